@@ -1,0 +1,304 @@
+"""One typed configuration for the simulated task: world, robot, sensors, reward and episode.
+
+Presets are data (`PRESETS`); files are YAML or JSON. Loading is strict: an unknown key, a value of
+the wrong type or an impossible value raises `ConfigError` naming the field (``world.size``), so
+a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from qrkit.errors import ConfigError
+
+# Table I of the paper: (linear m/s, angular rad/s) for actions 1..11, here ids 0..10.
+PAPER_ACTIONS: tuple[tuple[float, float], ...] = (
+    (1.0, -1.0), (1.0, -0.5), (1.0, 0.0), (1.0, 0.5), (1.0, 1.0),
+    (0.5, -1.0), (0.5, 0.0), (0.5, 1.0),
+    (0.0, -1.0), (0.0, 0.0), (0.0, 1.0),
+)
+
+
+@dataclass
+class WorldConfig:
+    size: float = 30.0
+    """Side of the square map in metres (paper: 30 m × 30 m), bounded by walls."""
+    num_obstacles: int = 40
+    """Number of cube obstacles (the paper does not say; 40 covers ~4.5 % of the floor)."""
+    obstacle_size: float = 1.0
+    """Side of each cube obstacle in metres (paper: 1 m)."""
+    goal_radius: float = 0.5
+    """Radius of the goal cylinder in metres (paper: 0.5 m)."""
+    goal_height: float = 1.0
+    """Height of the goal cylinder in metres."""
+    min_start_goal_distance: float = 20.0
+    """Smallest straight-line start–goal distance in metres (paper: not less than 20 m)."""
+    spawn_margin: float = 1.0
+    """Start and goal keep at least this distance from the walls, in metres."""
+    clearance: float = 1.0
+    """Cubes keep at least this gap (surface to point) from the start and from the goal rim."""
+    wall_height: float = 1.0
+    """Height of the boundary walls in metres."""
+    wall_thickness: float = 0.2
+    """Thickness of the boundary walls in metres (they stand outside the map square)."""
+
+
+@dataclass
+class RobotConfig:
+    length: float = 0.5
+    """Car body length in metres (x, forward)."""
+    width: float = 0.4
+    """Car body width in metres."""
+    height: float = 0.3
+    """Car body height in metres."""
+    control_period: float = 0.5
+    """Seconds each action is held. 113 rounds of ≥ 20 m in 6000 steps at ≤ 1 m/s needs ≥ 0.38 s."""
+    actions: tuple[tuple[float, float], ...] = PAPER_ACTIONS
+    """The discrete action table as (v m/s, ω rad/s) pairs (paper: Table I)."""
+    collision_step: float = 0.05
+    """Collisions are checked at sub-poses at most this far apart (m) along each arc."""
+
+
+@dataclass
+class CameraConfig:
+    width: int = 80
+    """Image width in pixels (paper: 80)."""
+    height: int = 80
+    """Image height in pixels (paper: 80)."""
+    frame_stack: int = 4
+    """Number of most recent frames in the observation (paper: 4)."""
+    fov_deg: float = 90.0
+    """Vertical field of view in degrees (square images: horizontal too)."""
+    mount_height: float = 0.4
+    """Camera height above the floor in metres; it looks straight ahead from the car's nose."""
+    near: float = 0.05
+    """Near clipping plane in metres."""
+    far: float = 15.0
+    """Far clipping plane in metres; farther geometry shows as background."""
+
+
+@dataclass
+class LidarConfig:
+    beams: int = 180
+    """Number of beams spread evenly over [angle_min, angle_max], both ends included."""
+    angle_min_deg: float = -90.0
+    """First beam angle in degrees, counter-clockwise from straight ahead (paper: -90)."""
+    angle_max_deg: float = 90.0
+    """Last beam angle in degrees (paper: 90)."""
+    range_min: float = 0.1
+    """Minimum range in metres (paper: 0.1 m)."""
+    range_max: float = 10.0
+    """Maximum range in metres (paper: 10 m); beams that hit nothing read this value."""
+    mount_height: float = 0.2
+    """Scan plane height above the floor in metres (below every obstacle's top)."""
+
+
+@dataclass
+class RewardConfig:
+    obstacle_distance: float = 1.5
+    """The obstacle term applies while the robot centre is within this distance of a surface."""
+    obstacle_penalty: float = -1.0
+    """Reward per step spent within `obstacle_distance` of an obstacle (paper: -1)."""
+    walls_are_obstacles: bool = True
+    """Whether walls count for the obstacle term (the paper does not say)."""
+    progress_scale: float = 0.1
+    """Progress term: scale × (d_{t-1} - d_t) (paper: 0.1, covering "closer" and "away")."""
+    smoothness_scale: float = 0.01
+    """Smoothness term: -scale × (|ω_t - ω_{t-1}| + |v_t - v_{t-1}|) (paper: 0.01)."""
+    goal_distance: float = 1.0
+    """Success when the robot centre is within this distance of the goal centre (paper: 1 m)."""
+    goal_reward: float = 20.0
+    """Reward on success (paper: +20)."""
+    collision_penalty: float = -20.0
+    """Reward on collision, which ends the episode (the paper does not say)."""
+
+
+@dataclass
+class EpisodeConfig:
+    max_steps: int = 400
+    """Steps before an episode is truncated (the paper does not say)."""
+
+
+@dataclass
+class SimConfig:
+    world: WorldConfig = field(default_factory=WorldConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+
+    def validate(self) -> SimConfig:
+        """Raise `ConfigError` naming the first impossible value; return self for chaining."""
+        w, r, c, l, rw = self.world, self.robot, self.camera, self.lidar, self.reward
+        checks = [
+            ("world.size", w.size > 0, "must be > 0"),
+            ("world.num_obstacles", w.num_obstacles >= 0, "must be >= 0"),
+            ("world.obstacle_size", w.obstacle_size > 0, "must be > 0"),
+            ("world.goal_radius", w.goal_radius > 0, "must be > 0"),
+            ("world.goal_height", w.goal_height > 0, "must be > 0"),
+            ("world.min_start_goal_distance", w.min_start_goal_distance >= 0, "must be >= 0"),
+            ("world.spawn_margin", 0 <= w.spawn_margin < w.size / 2, "must be >= 0 and < world.size / 2"),
+            ("world.clearance", w.clearance >= 0.5 * math.hypot(r.length, r.width),
+             "must be >= the robot's half-diagonal, so the start pose is clear of cubes"),
+            ("world.wall_height", w.wall_height > 0, "must be > 0"),
+            ("world.wall_thickness", w.wall_thickness > 0, "must be > 0"),
+            ("robot.length", r.length > 0, "must be > 0"),
+            ("robot.width", r.width > 0, "must be > 0"),
+            ("robot.height", r.height > 0, "must be > 0"),
+            ("robot.control_period", r.control_period > 0, "must be > 0"),
+            ("robot.actions", len(r.actions) > 0, "must list at least one (v, w) pair"),
+            ("robot.collision_step", r.collision_step > 0, "must be > 0"),
+            ("camera.width", c.width > 0, "must be > 0"),
+            ("camera.height", c.height > 0, "must be > 0"),
+            ("camera.frame_stack", c.frame_stack >= 1, "must be >= 1"),
+            ("camera.fov_deg", 0 < c.fov_deg < 180, "must be in (0, 180)"),
+            ("camera.mount_height", c.mount_height > 0, "must be > 0"),
+            ("camera.near", 0 < c.near < c.far, "must be > 0 and < camera.far"),
+            ("lidar.beams", l.beams >= 2, "must be >= 2"),
+            ("lidar.angle_max_deg", -180 <= l.angle_min_deg < l.angle_max_deg <= 180,
+             "must be > lidar.angle_min_deg, both within [-180, 180]"),
+            ("lidar.range_min", 0 <= l.range_min < l.range_max, "must be >= 0 and < lidar.range_max"),
+            ("lidar.mount_height", 0 < l.mount_height < min(w.obstacle_size, w.wall_height, w.goal_height),
+             "must be > 0 and below the tops of cubes, walls and goal"),
+            ("reward.obstacle_distance", rw.obstacle_distance >= 0, "must be >= 0"),
+            ("reward.goal_distance", rw.goal_distance > 0, "must be > 0"),
+            ("episode.max_steps", self.episode.max_steps >= 1, "must be >= 1"),
+        ]
+        for name, ok, message in checks:
+            if not ok:
+                raise ConfigError(f"{name}: {message}, got {_get(self, name)!r}")
+        for i, pair in enumerate(r.actions):
+            if len(pair) != 2 or not all(math.isfinite(x) for x in pair):
+                raise ConfigError(f"robot.actions[{i}]: must be a finite (v, w) pair, got {pair!r}")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data (tuples become lists)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: Any) -> SimConfig:
+        """Strictly parse nested data; raises `ConfigError` naming the offending field."""
+        return _parse_dataclass(cls, data, "").validate()
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's task (Sec. IV): 30 m square, 1 m cubes, 0.5 m goal at >= 20 m.
+    "paper": {},
+    # A quick task for learning experiments on a CPU: same robot, sensors and reward.
+    "small": {
+        "world": {"size": 10.0, "num_obstacles": 5, "min_start_goal_distance": 5.0},
+        "episode": {"max_steps": 150},
+    },
+}
+
+
+def preset(name: str) -> SimConfig:
+    """The named preset as a validated config."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r} (choose from: {', '.join(PRESETS)})")
+    return SimConfig.from_dict(copy.deepcopy(PRESETS[name]))
+
+
+def load_config(path: str | Path) -> SimConfig:
+    """Read a YAML (.yaml/.yml) or JSON (.json) file; keys left out keep the defaults."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (expected UTF-8 YAML or JSON)") from None
+    try:
+        data = _parse_text(text, path.suffix.lower())
+    except ValueError as exc:
+        raise ConfigError(f"{path}: not valid {path.suffix.lstrip('.').upper()}: {exc}") from None
+    try:
+        return SimConfig.from_dict({} if data is None else data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def dump_config(config: SimConfig, fmt: str = "yaml") -> str:
+    """The config as YAML or JSON text that `load_config` reads back to an equal config."""
+    data = config.to_dict()
+    if fmt == "json":
+        return json.dumps(data, indent=2) + "\n"
+    if fmt == "yaml":
+        import yaml
+
+        return yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
+    raise ConfigError(f"unknown config format {fmt!r} (choose from: yaml, json)")
+
+
+def _parse_text(text: str, suffix: str) -> Any:
+    if suffix == ".json":
+        return json.loads(text)
+    if suffix in (".yaml", ".yml"):
+        import yaml
+
+        try:
+            return yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ValueError(str(exc).replace("\n", " ")) from None
+    raise ValueError(f"unknown extension {suffix!r} (use .yaml, .yml or .json)")
+
+
+def _get(obj: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _parse_dataclass(cls: type, data: Any, prefix: str) -> Any:
+    where = prefix.rstrip(".") or "config"
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted((str(key) for key in set(data) - names))
+    if unknown:
+        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
+    values = {name: _parse_value(hints[name], value, f"{prefix}{name}") for name, value in data.items()}
+    return cls(**values)
+
+
+def _parse_value(hint: Any, value: Any, name: str) -> Any:
+    if dataclasses.is_dataclass(hint):
+        return _parse_dataclass(hint, value, name + ".")
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{name}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{name}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{name}: expected a finite number, got {value!r}")
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            raise ConfigError(f"{name}: expected a finite number, got {str(value)[:20]}")
+        return number
+    if typing.get_origin(hint) is tuple:  # the action table: a list of [v, w] pairs
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{name}: expected a list of [v, w] pairs, got {value!r}")
+        pairs = []
+        for i, pair in enumerate(value):
+            if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+                raise ConfigError(f"{name}[{i}]: expected a [v, w] pair, got {pair!r}")
+            pairs.append(tuple(_parse_value(float, x, f"{name}[{i}]") for x in pair))
+        return tuple(pairs)
+    raise TypeError(f"unsupported config type {hint!r} for {name}")  # a bug, not user input

@@ -1,0 +1,89 @@
+"""Reference policies that need no training: uniform random, and a scripted go-to-goal.
+
+Both act on the observation alone (never on hidden simulator state), so they run the same way live
+and against recorded logs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from qrkit.config import SimConfig
+from qrkit.sim.kinematics import arc_poses
+
+
+class Policy(Protocol):
+    name: str
+
+    def reset(self, seed: int) -> None:
+        """Start an episode; stochastic policies reseed here so episodes are reproducible."""
+
+    def act(self, observation: dict[str, np.ndarray]) -> int:
+        """The action id for this observation."""
+
+
+class RandomPolicy:
+    name = "random"
+
+    def __init__(self, config: SimConfig):
+        self._count = len(config.robot.actions)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def act(self, observation: dict[str, np.ndarray]) -> int:
+        return int(self._rng.integers(self._count))
+
+
+class ScriptedPolicy:
+    """Greedy go-to-goal with lidar obstacle checks: a baseline any learner should beat.
+
+    Each action's arc is rolled out over `horizon` control periods in the robot frame; an arc is
+    safe when every point of it keeps `margin` beyond the body's reach from every lidar return.
+    Among safe actions the one ending nearest the goal wins (ties: the lower id); with none safe,
+    the robot turns in place toward the side with more free space.
+    """
+
+    name = "scripted"
+
+    def __init__(self, config: SimConfig, horizon: int = 2, margin: float = 0.15):
+        lidar, robot = config.lidar, config.robot
+        self._range_max = lidar.range_max
+        self._beams = np.linspace(math.radians(lidar.angle_min_deg), math.radians(lidar.angle_max_deg), lidar.beams)
+        self._clearance = 0.5 * math.hypot(robot.length, robot.width) + margin
+        self._actions = np.asarray(robot.actions, dtype=np.float64)
+        samples = np.linspace(0.0, horizon * robot.control_period, 4 * horizon + 1)[1:]
+        # Robot-frame sample points along each action's arc → (A, S, 2), and each arc's end.
+        arcs = [arc_poses(np.zeros(3), v, w, samples) for v, w in self._actions]
+        self._arc_points = np.stack([a[:, :2] for a in arcs])
+        self._arc_ends = self._arc_points[:, -1]
+        spins = [i for i, (v, w) in enumerate(self._actions) if v == 0 and w != 0]
+        self._turn_left = max(spins, key=lambda i: self._actions[i, 1]) if spins else 0
+        self._turn_right = min(spins, key=lambda i: self._actions[i, 1]) if spins else 0
+
+    def reset(self, seed: int) -> None:
+        pass  # deterministic
+
+    def act(self, observation: dict[str, np.ndarray]) -> int:
+        scan = observation["scan"].astype(np.float64)
+        distance, bearing = (float(x) for x in observation["goal"])
+        hit = scan < self._range_max
+        points = np.stack([scan[hit] * np.cos(self._beams[hit]), scan[hit] * np.sin(self._beams[hit])], axis=1)
+        if len(points):
+            gaps = np.linalg.norm(self._arc_points[:, :, None, :] - points[None, None], axis=-1)  # (A, S, H)
+            safe = gaps.min(axis=(1, 2)) > self._clearance
+        else:
+            safe = np.ones(len(self._actions), dtype=bool)
+        goal = np.array([distance * math.cos(bearing), distance * math.sin(bearing)])
+        remaining = np.linalg.norm(self._arc_ends - goal, axis=1)
+        if safe.any():
+            return int(np.argmin(np.where(safe, remaining, np.inf)))
+        half = len(scan) // 2
+        return self._turn_left if scan[half:].mean() > scan[:half].mean() else self._turn_right
+
+
+BUILTIN_POLICIES = {"random": RandomPolicy, "scripted": ScriptedPolicy}

@@ -1,0 +1,186 @@
+"""`NavEnv`: the paper's navigation task as a Gymnasium environment (registered as qrkit/Nav-v0)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from qrkit.config import SimConfig, preset
+from qrkit.sim.geometry import distance_to_boxes, wrap_angle
+from qrkit.sim.kinematics import arc_poses, substep_times
+from qrkit.sim.lidar import Lidar
+from qrkit.sim.records import StepRecord
+from qrkit.sim.reward import TERMS, reward_terms, total_reward
+from qrkit.sim.scene import Scene
+from qrkit.sim.world import World, generate_world
+
+
+class NavEnv(gym.Env):
+    """A car drives to a goal cylinder among cube obstacles, from camera, lidar and goal state.
+
+    ## Action space
+    `Discrete(len(config.robot.actions))`: id k holds (v, ω) = actions[k] for one control period
+    (default Table I of the paper: ids 0–10 are the paper's actions 1–11).
+
+    ## Observation space
+    `Dict`:
+    - `image`: uint8 (frame_stack, H, W), the last grayscale camera frames, oldest first;
+    - `scan`: float32 (beams,), lidar ranges in [range_min, range_max];
+    - `goal`: float32 (2,), distance to the goal centre (m) and angle from heading to the goal
+      direction (rad, counter-clockwise positive, in [-pi, pi]).
+
+    ## Rewards
+    Table II, term by term in `info["reward_terms"]` (see `qrkit.sim.reward`): -1 per step within
+    1.5 m of an obstacle, 0.1 × progress to the goal, -0.01 × change of (v, ω), +20 on success,
+    and a collision penalty.
+
+    ## Episode end
+    Terminated on success (centre within 1 m of the goal) or collision (the body touches a cube or
+    wall); truncated after `episode.max_steps` steps. Along each arc the episode ends at the first
+    of these events, and the robot stops there.
+
+    ## Info
+    `pose`, `twist`, `reward_terms`, `outcome` (None, "success", "collision", "timeout"),
+    `path_length`, `step`, `sim_time_ns`; `env.last_record` holds the full `StepRecord`.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: SimConfig | None = None, preset_name: str | None = None):
+        if config is not None and preset_name is not None:
+            raise ValueError("pass either config or preset_name, not both")
+        self.config = (config if config is not None else preset(preset_name or "paper")).validate()
+        cfg = self.config
+        self.actions = np.asarray(cfg.robot.actions, dtype=np.float64)
+        self.action_space = spaces.Discrete(len(self.actions))
+        diagonal = math.sqrt(2) * cfg.world.size
+        self.observation_space = spaces.Dict({
+            "image": spaces.Box(0, 255, (cfg.camera.frame_stack, cfg.camera.height, cfg.camera.width), np.uint8),
+            "scan": spaces.Box(cfg.lidar.range_min, cfg.lidar.range_max, (cfg.lidar.beams,), np.float32),
+            "goal": spaces.Box(np.array([0.0, -math.pi], np.float32), np.array([diagonal, math.pi], np.float32)),
+        })
+        self._scene = Scene(cfg)
+        self._lidar = Lidar(cfg.lidar)
+        self._reach = 0.5 * math.hypot(cfg.robot.length, cfg.robot.width)
+        self.world: World | None = None
+        self.last_record: StepRecord | None = None
+
+    # -- Gymnasium API -------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """New world from `self.np_random`; `options={"world": World}` replays a given world."""
+        super().reset(seed=seed)
+        world = (options or {}).get("world") or generate_world(self.config.world, self.np_random)
+        self.world = world
+        self._scene.load(world)
+        self._sensed_boxes = np.concatenate([world.obstacle_boxes, world.wall_boxes])
+        self._reward_boxes = self._sensed_boxes if self.config.reward.walls_are_obstacles else world.obstacle_boxes
+        self._pose = world.start.copy()
+        self._twist = (0.0, 0.0)
+        self._step = 0
+        self._path_length = 0.0
+        self._frames = None
+        record = self._observe(action=-1, terms=dict.fromkeys(TERMS, 0.0), outcome=None)
+        return self._observation(record), self._info(record)
+
+    def step(self, action):
+        if self.world is None:
+            raise RuntimeError("call reset() before step()")
+        if self.last_record.terminated or self.last_record.truncated:
+            raise RuntimeError("the episode has ended; call reset()")
+        action = int(action)
+        if not 0 <= action < len(self.actions):
+            raise ValueError(f"action {action} outside [0, {len(self.actions) - 1}]")
+        cfg = self.config
+        v, omega = (float(c) for c in self.actions[action])
+        times = substep_times(v, omega, cfg.robot.control_period, cfg.robot.collision_step, self._reach)
+        poses = arc_poses(self._pose, v, omega, times)
+        end, outcome = self._first_event(poses)
+        previous_distance = self._goal_distance(self._pose)  # float64: the observation's is float32
+        self._pose = poses[end]
+        self._path_length += abs(v) * float(times[end])
+        self._step += 1
+        previous_twist, self._twist = self._twist, (v, omega)
+        if outcome is None and self._step >= cfg.episode.max_steps:
+            outcome = "timeout"
+        terms = reward_terms(
+            cfg.reward,
+            obstacle_clearance=float(distance_to_boxes(self._pose[None, :2], self._reward_boxes)[0]),
+            previous_goal_distance=previous_distance,
+            goal_distance=self._goal_distance(self._pose),
+            previous_twist=previous_twist,
+            twist=self._twist,
+            success=outcome == "success",
+            collision=outcome == "collision",
+        )
+        record = self._observe(action=action, terms=terms, outcome=outcome)
+        return self._observation(record), record.reward, record.terminated, record.truncated, self._info(record)
+
+    def close(self):
+        self._scene.close()
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _first_event(self, poses: np.ndarray) -> tuple[int, str | None]:
+        """Index of the sub-pose where the step ends and why: success wins a tie with collision."""
+        goal = self.world.goal
+        reached = np.hypot(poses[:, 0] - goal[0], poses[:, 1] - goal[1]) < self.config.reward.goal_distance
+        success_at = int(np.argmax(reached)) if reached.any() else None
+        collision_at = self._scene.first_collision(poses if success_at is None else poses[:success_at])
+        if collision_at is not None:
+            return collision_at, "collision"
+        if success_at is not None:
+            return success_at, "success"
+        return len(poses) - 1, None
+
+    def _goal_distance(self, pose: np.ndarray) -> float:
+        return float(math.hypot(self.world.goal[0] - pose[0], self.world.goal[1] - pose[1]))
+
+    def _observe(self, *, action: int, terms: dict[str, float], outcome: str | None) -> StepRecord:
+        pose = np.array([self._pose[0], self._pose[1], wrap_angle(self._pose[2])])
+        self._pose = pose  # keep yaw bounded over long episodes
+        self._scene.place_robot(pose)
+        frame = self._scene.render(pose)
+        goal = self.world.goal
+        bearing = wrap_angle(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2])
+        record = StepRecord(
+            step=self._step,
+            sim_time_ns=round(self._step * self.config.robot.control_period * 1e9),
+            pose=pose,
+            twist=self._twist,
+            action=action,
+            frame=frame,
+            scan=self._lidar.scan(pose, self._sensed_boxes, goal, self.world.goal_radius),
+            goal=np.array([self._goal_distance(pose), bearing], dtype=np.float32),
+            reward=total_reward(terms),
+            reward_terms=terms,
+            terminated=outcome in ("success", "collision"),
+            truncated=outcome == "timeout",
+            outcome=outcome,
+            path_length=self._path_length,
+        )
+        self.last_record = record
+        return record
+
+    def _observation(self, record: StepRecord) -> dict[str, np.ndarray]:
+        if self._frames is None:  # after reset the stack is the first frame repeated
+            self._frames = np.repeat(record.frame[None], self.config.camera.frame_stack, axis=0)
+        else:
+            self._frames = np.concatenate([self._frames[1:], record.frame[None]])
+        return {"image": self._frames.copy(), "scan": record.scan.copy(), "goal": record.goal.copy()}
+
+    @staticmethod
+    def _info(record: StepRecord) -> dict[str, Any]:
+        return {
+            "pose": record.pose.copy(),
+            "twist": record.twist,
+            "reward_terms": dict(record.reward_terms),
+            "outcome": record.outcome,
+            "path_length": record.path_length,
+            "step": record.step,
+            "sim_time_ns": record.sim_time_ns,
+        }

@@ -1,0 +1,271 @@
+"""Config: presets, file round trips and strict, single-line, field-naming errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from qrkit.config import PRESETS, SimConfig, dump_config, load_config, preset
+from qrkit.errors import ConfigError, QrkitError
+
+
+def one_line_error(excinfo) -> str:
+    message = str(excinfo.value)
+    assert "\n" not in message and "\r" not in message, message
+    assert isinstance(excinfo.value, QrkitError)
+    return message
+
+
+def test_presets_load():
+    assert set(PRESETS) >= {"paper", "small"}
+    paper, small = preset("paper"), preset("small")
+    assert paper == SimConfig()  # the paper preset is the defaults
+    assert paper.world.size == 30.0 and paper.world.num_obstacles == 40
+    assert paper.world.min_start_goal_distance == 20.0 and paper.world.goal_radius == 0.5
+    assert small.world.size == 10.0 and small.world.num_obstacles == 5
+    assert small.world.min_start_goal_distance == 5.0 and small.episode.max_steps == 150
+    # Same robot, sensors and reward.
+    for section in ("robot", "camera", "lidar", "reward"):
+        assert getattr(small, section) == getattr(paper, section)
+
+
+def test_preset_returns_a_fresh_copy():
+    a = preset("small")
+    a.world.size = 99.0
+    assert preset("small").world.size == 10.0
+    assert PRESETS["small"]["world"]["size"] == 10.0
+
+
+def test_unknown_preset_lists_the_choices():
+    with pytest.raises(ConfigError) as info:
+        preset("papr")
+    message = one_line_error(info)
+    assert "'papr'" in message and "paper" in message and "small" in message
+
+
+@pytest.mark.parametrize("name", ["paper", "small"])
+@pytest.mark.parametrize("fmt,suffix", [("yaml", ".yaml"), ("yaml", ".yml"), ("json", ".json")])
+def test_dump_load_round_trip(tmp_path, name, fmt, suffix):
+    config = preset(name)
+    path = tmp_path / f"config{suffix}"
+    path.write_text(dump_config(config, fmt))
+    again = load_config(path)
+    assert again == config
+    assert again.robot.actions == config.robot.actions and isinstance(again.robot.actions[0], tuple)
+
+
+def test_round_trip_of_unusual_values(tmp_path):
+    config = preset("small")
+    config.robot.actions = ((0.25, -0.125), (1e-3, 1e3), (-0.5, 0.0))
+    config.robot.collision_step = 1e-5
+    config.world.size = 12.5
+    config.reward.walls_are_obstacles = False
+    config.reward.collision_penalty = -1e20
+    config.camera.width = 64
+    for fmt in ("yaml", "json"):
+        path = tmp_path / f"c.{fmt}"
+        path.write_text(dump_config(config, fmt))
+        assert load_config(path) == config
+
+
+def test_dump_is_plain_data():
+    data = yaml.safe_load(dump_config(preset("paper"), "yaml"))
+    assert data == json.loads(dump_config(preset("paper"), "json")) == preset("paper").to_dict()
+    assert data["robot"]["actions"][0] == [1.0, -1.0]
+
+
+def test_dump_unknown_format():
+    with pytest.raises(ConfigError, match="toml"):
+        dump_config(preset("paper"), "toml")
+
+
+def test_partial_file_keeps_defaults(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("world:\n  size: 12.0\nepisode:\n  max_steps: 7\n")
+    config = load_config(path)
+    assert config.world.size == 12.0 and config.episode.max_steps == 7
+    assert config.world.num_obstacles == 40 and config.lidar == SimConfig().lidar
+
+
+def test_empty_file_is_the_defaults(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("")
+    assert load_config(path) == SimConfig()
+
+
+def test_int_accepted_for_float():
+    config = SimConfig.from_dict({"world": {"size": 12}})
+    assert config.world.size == 12.0 and isinstance(config.world.size, float)
+
+
+@pytest.mark.parametrize("data,field", [
+    ({"world": {"sizee": 10}}, "world.sizee"),
+    ({"lidar": {"beam": 10}}, "lidar.beam"),
+    ({"wrld": {}}, "wrld"),
+    ({"reward": {"goal_reward": 1.0, "zz": 1}}, "reward.zz"),
+])
+def test_unknown_key_names_the_field(data, field):
+    with pytest.raises(ConfigError) as info:
+        SimConfig.from_dict(data)
+    message = one_line_error(info)
+    assert message.startswith(f"{field}: unknown key")
+
+
+def test_unknown_key_lists_the_known_ones():
+    with pytest.raises(ConfigError) as info:
+        SimConfig.from_dict({"world": {"sizee": 10}})
+    assert "size" in str(info.value) and "num_obstacles" in str(info.value)
+
+
+@pytest.mark.parametrize("data,field", [
+    ({"world": {"size": "big"}}, "world.size"),           # string for float
+    ({"world": {"size": None}}, "world.size"),
+    ({"world": {"size": True}}, "world.size"),             # bool for float
+    ({"world": {"size": float("nan")}}, "world.size"),
+    ({"world": {"size": float("inf")}}, "world.size"),
+    ({"world": {"num_obstacles": 5.0}}, "world.num_obstacles"),  # float for int
+    ({"world": {"num_obstacles": "5"}}, "world.num_obstacles"),
+    ({"episode": {"max_steps": False}}, "episode.max_steps"),    # bool for int
+    ({"reward": {"walls_are_obstacles": 1}}, "reward.walls_are_obstacles"),
+    ({"reward": {"walls_are_obstacles": "yes"}}, "reward.walls_are_obstacles"),
+    ({"camera": {"width": 80.5}}, "camera.width"),
+    ({"robot": {"actions": "fast"}}, "robot.actions"),
+    ({"robot": {"actions": [[1.0, 0.0], [1.0]]}}, "robot.actions[1]"),
+    ({"robot": {"actions": [[1.0, "x"]]}}, "robot.actions[0]"),
+    ({"world": 5}, "world"),
+])
+def test_wrong_type_names_the_field(data, field):
+    with pytest.raises(ConfigError) as info:
+        SimConfig.from_dict(data)
+    message = one_line_error(info)
+    assert message.startswith(f"{field}: "), message
+
+
+def test_top_level_must_be_a_mapping():
+    with pytest.raises(ConfigError) as info:
+        SimConfig.from_dict([1, 2])
+    assert one_line_error(info).startswith("config: expected a mapping")
+
+
+@pytest.mark.parametrize("data,field", [
+    ({"world": {"size": -1.0}}, "world.size"),
+    ({"world": {"size": 0}}, "world.size"),
+    ({"world": {"num_obstacles": -1}}, "world.num_obstacles"),
+    ({"world": {"obstacle_size": 0.0}}, "world.obstacle_size"),
+    ({"world": {"spawn_margin": 15.0}}, "world.spawn_margin"),
+    ({"lidar": {"range_min": 10.0}}, "lidar.range_min"),       # range_min >= range_max
+    ({"lidar": {"range_min": 5.0, "range_max": 4.0}}, "lidar.range_min"),
+    ({"lidar": {"range_min": -0.1}}, "lidar.range_min"),
+    ({"lidar": {"beams": 1}}, "lidar.beams"),
+    ({"lidar": {"angle_min_deg": 10.0, "angle_max_deg": 10.0}}, "lidar.angle_max_deg"),
+    ({"lidar": {"angle_max_deg": 190.0}}, "lidar.angle_max_deg"),
+    ({"lidar": {"mount_height": 1.5}}, "lidar.mount_height"),
+    ({"camera": {"fov_deg": 200.0}}, "camera.fov_deg"),
+    ({"camera": {"fov_deg": 0.0}}, "camera.fov_deg"),
+    ({"camera": {"near": 20.0}}, "camera.near"),
+    ({"camera": {"frame_stack": 0}}, "camera.frame_stack"),
+    ({"camera": {"width": 0}}, "camera.width"),
+    ({"robot": {"control_period": 0.0}}, "robot.control_period"),
+    ({"robot": {"actions": []}}, "robot.actions"),
+    ({"robot": {"collision_step": -0.05}}, "robot.collision_step"),
+    ({"episode": {"max_steps": 0}}, "episode.max_steps"),
+    ({"reward": {"goal_distance": 0.0}}, "reward.goal_distance"),
+])
+def test_impossible_value_names_the_field(data, field):
+    with pytest.raises(ConfigError) as info:
+        SimConfig.from_dict(data)
+    message = one_line_error(info)
+    assert message.startswith(f"{field}: must"), message
+    assert "got" in message
+
+
+def test_loading_a_bad_value_names_file_and_field(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("camera:\n  fov_deg: 200\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = one_line_error(info)
+    assert str(path) in message and "camera.fov_deg" in message
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({"world": {"sizee": 3}}))
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = one_line_error(info)
+    assert str(path) in message and "world.sizee" in message
+
+
+def test_missing_file_names_the_file(tmp_path):
+    path = tmp_path / "nope.yaml"
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = one_line_error(info)
+    assert str(path) in message and "cannot read" in message
+
+
+def test_directory_is_unreadable(tmp_path):
+    with pytest.raises(ConfigError) as info:
+        load_config(tmp_path)
+    assert str(tmp_path) in one_line_error(info)
+
+
+@pytest.mark.parametrize("name,text", [
+    ("bad.yaml", "world: [1, 2\n  size: 3\n"),
+    ("bad.yml", "world:\n  size: 3\n   x: : 4\n\t- y\n"),
+    ("bad.json", '{"world": {"size": 3,}}'),
+    ("bad.json", "{\n\n  'world': 1\n}"),
+])
+def test_invalid_syntax_names_the_file(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = one_line_error(info)
+    assert str(path) in message and "not valid" in message
+
+
+def test_file_that_is_not_a_mapping(tmp_path):
+    path = tmp_path / "list.yaml"
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = one_line_error(info)
+    assert str(path) in message and "expected a mapping" in message
+
+
+def test_unknown_extension(tmp_path):
+    path = tmp_path / "config.toml"
+    path.write_text("[world]\nsize = 3\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = one_line_error(info)
+    assert str(path) in message and ".toml" in message
+
+
+def test_binary_file_names_the_file(tmp_path):
+    path = tmp_path / "model.yaml"
+    path.write_bytes(b"\xff\xfe\x00\x81 binary")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert str(path) in one_line_error(info)
+
+
+def test_non_string_keys_name_the_field(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("world:\n  1: 2\n  sizee: 3\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert "world." in one_line_error(info)
+
+
+def test_huge_integer_names_the_field():
+    with pytest.raises(ConfigError) as info:
+        SimConfig.from_dict({"world": {"size": 10**400}})
+    assert one_line_error(info).startswith("world.size: ")
+
+
+def test_validate_returns_self_and_to_dict_is_json():
+    config = preset("small")
+    assert config.validate() is config
+    assert SimConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
