@@ -18,6 +18,9 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(BIN)/qrkit eval random scripted --preset small --episodes 20 --seed 0
 	$(BIN)/qrkit eval random scripted --preset paper --episodes 10 --seed 0
+	$(BIN)/qrkit record --out runs/demo-dataset --preset small --policy scripted --episodes 8 --seed 0 --overwrite
+	$(BIN)/qrkit info runs/demo-dataset
+	$(BIN)/qrkit verify runs/demo-dataset
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
@@ -27,6 +30,7 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_env.py
+	$(BIN)/python bench/bench_log.py
 
 clean:
-	rm -rf $(VENV) build dist *.egg-info
+	rm -rf $(VENV) build dist *.egg-info runs

@@ -62,6 +62,148 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     click.echo(_summary_table(rows))
 
 
+@cli.command("record")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), metavar="DIR",
+              help="Dataset folder to write (meta/info.json, meta/episodes.jsonl, data/*.mcap).")
+@click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True,
+              help="Episodes the dataset should hold (with --resume: in total).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Base seed: episode k uses a seed derived from (seed, k).")
+@click.option("--policy", type=click.Choice(sorted(BUILTIN_POLICIES)), default="scripted", show_default=True,
+              help="Who drives.")
+@config_options
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Parallel processes; the files are the same for any number.")
+@click.option("--resume", is_flag=True, help="Continue an interrupted recording in DIR.")
+@click.option("--overwrite", is_flag=True, help="Replace the dataset in DIR.")
+def record_command(out, episodes, seed, policy, config, workers, resume, overwrite) -> None:
+    """Record episodes as ROS 2 MCAP logs (one self-contained file per episode) in a dataset folder.
+
+    Each file holds /camera/image, /scan, /odom, /tf, /tf_static, /cmd_vel and /qrkit/step, all
+    stamped with sim time: the same options give byte-identical files on any machine.
+    """
+    import time
+
+    from tqdm import tqdm
+
+    from qrkit.record import record_dataset
+
+    outcomes: dict[str, int] = {}
+    steps = 0
+    start = time.perf_counter()
+    with tqdm(total=episodes, desc="record", unit="ep", disable=None) as bar:
+        def advance(row):
+            nonlocal steps
+            steps += row["steps"]
+            outcomes[row["outcome"]] = outcomes.get(row["outcome"], 0) + 1
+            rate = steps / max(time.perf_counter() - start, 1e-9)
+            bar.set_postfix_str(f"{rate:.0f} steps/s, " + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
+            bar.update()
+
+        rows = record_dataset(out, config, episodes=episodes, seed=seed, policy=policy, workers=workers,
+                              resume=resume, overwrite=overwrite, on_episode=advance)
+    new = sum(outcomes.values())
+    click.echo(f"{out}: {len(rows)} episodes ({new} new, {steps} steps), "
+               f"success {sum(r['outcome'] == 'success' for r in rows) / len(rows):.0%}")
+
+
+@cli.command("info")
+@click.argument("path", type=click.Path(exists=True))
+@click.option("--json", "as_json", is_flag=True, help="Print the full report as JSON.")
+def info_command(path: str, as_json: bool) -> None:
+    """Summarise and validate PATH: a dataset folder or one episode .mcap.
+
+    Shows episodes, steps, outcomes, sizes and topics, and checks CRCs, the summary and its
+    statistics, timestamps, schemas and (for a dataset) each file's sha256 against the index.
+    Exits 1 when anything is wrong, naming the file and the problem.
+    """
+    import json
+
+    from qrkit.log.validate import DatasetReport, inspect_path
+
+    report = inspect_path(path)
+    if as_json:
+        click.echo(json.dumps(report.to_dict(), indent=2))
+    else:
+        click.echo(_dataset_summary(report) if isinstance(report, DatasetReport) else _episode_summary(report))
+        if report.ok:
+            click.echo("valid: magic, CRCs, summary, statistics, schemas, timestamps"
+                       + (" and sha256 all check out" if isinstance(report, DatasetReport) else " all check out"))
+        else:
+            click.echo(f"INVALID: {len(report.problems)} problem(s)")
+            for problem in report.problems:
+                click.echo(f"  {problem}")
+    if not report.ok:
+        raise SystemExit(1)
+
+
+def _dataset_summary(report) -> str:
+    rate = "n/a" if report.success_rate is None else f"{report.success_rate:.0%}"
+    lines = [
+        f"{report.root}: qrkit dataset, {report.episodes} episodes, {report.steps} steps, {report.bytes / 1e6:.2f} MB",
+        "outcomes: " + ", ".join(f"{name} {count}" for name, count in report.outcomes.items())
+        + f" (success rate {rate})",
+    ]
+    return "\n".join(lines + _topic_lines(report.topics))
+
+
+def _episode_summary(report) -> str:
+    size = "?" if report.size is None else f"{report.size / 1e3:.1f} kB"
+    duration = "" if report.end_ns is None else f", {report.end_ns / 1e9:.1f} s sim time"
+    lines = [
+        f"{report.path}: episode {report.episode}, seed {report.episode_seed}, {report.steps} steps, "
+        f"outcome {report.outcome}, {size}{duration}",
+        f"profile {report.profile}, library {report.library}, {report.message_count} messages "
+        f"in {report.chunk_count} chunks",
+    ]
+    return "\n".join(lines + _topic_lines(report.topics))
+
+
+def _topic_lines(topics) -> list[str]:
+    lines = ["topics:"]
+    for topic, stats in topics.items():
+        lines.append(f"  {topic:<15} {stats.type:<32} {stats.message_encoding:<5} {stats.count:>7}")
+    return lines
+
+
+@cli.command("verify")
+@click.argument("path", type=click.Path(exists=True))
+def verify_command(path: str) -> None:
+    """Re-simulate each episode of PATH (a dataset folder or one .mcap) and compare bit for bit.
+
+    Replays the recorded actions from the recorded config and seed and checks every observation,
+    reward and pose; prints 'identical' or the first divergence (topic, step, field). Exits 1 when
+    any episode differs or cannot be read.
+    """
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from qrkit.errors import QrkitError
+    from qrkit.log.dataset import read_rows
+    from qrkit.log.verify import verify_episode
+
+    root = Path(path)
+    files = [root / row["file"] for row in read_rows(root)] if root.is_dir() else [root]
+    if root.is_dir() and not files:
+        raise click.ClickException(f"{root}: no episodes to verify")
+    failures = 0
+    for file in tqdm(files, desc="verify", unit="ep", disable=None, leave=False):
+        try:
+            divergence = verify_episode(file)
+        except QrkitError as exc:
+            divergence = exc
+        if divergence is None:
+            click.echo(f"{file}: identical")
+        else:
+            failures += 1
+            click.echo(f"{divergence}" if not isinstance(divergence, QrkitError) else f"{file}: {divergence}")
+    if failures:
+        click.echo(f"{failures} of {len(files)} episodes differ or could not be checked", err=True)
+        raise SystemExit(1)
+    click.echo(f"all {len(files)} episodes identical")
+
+
 def _summary_table(rows: list[tuple[str, dict]]) -> str:
     header = f"{'policy':<10} {'episodes':>8} {'success':>8} {'collision':>9} {'timeout':>8} {'steps':>7} {'path m':>7}"
     lines = [header, "-" * len(header)]

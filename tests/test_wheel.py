@@ -28,6 +28,8 @@ def test_wheel_has_no_stray_top_level_modules(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     top = {name.split("/")[0] for name in names if not name.split("/")[0].endswith((".dist-info", ".data"))}
     assert top == {"qrkit", "qrkit_cli"}
+    assert "qrkit/schemas/qrkit_msgs/msg/Step.msg" in names
+    assert "qrkit/schemas/sensor_msgs/msg/LaserScan.msg" in names
 
 
 def test_installed_wheel_runs_from_outside_the_checkout(wheel, tmp_path):
@@ -53,3 +55,7 @@ def test_installed_wheel_runs_from_outside_the_checkout(wheel, tmp_path):
         [qrkit, "eval", "scripted", "--preset", "small", "--episodes", "1"], capture_output=True, text=True, cwd=tmp_path
     )
     assert smoke.returncode == 0, smoke.stderr
+    # Recording needs the .msg schemas, which must ship inside the wheel.
+    for command in (["record", "--out", "ds", "--preset", "small", "--episodes", "1"], ["info", "ds"]):
+        result = subprocess.run([qrkit, *command], capture_output=True, text=True, cwd=tmp_path)
+        assert result.returncode == 0, result.stdout + result.stderr

@@ -1,0 +1,179 @@
+"""Read qrkit MCAP episodes back as numpy arrays, and as (s, a, r, s', terminated, truncated)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from qrkit.config import SimConfig
+from qrkit.errors import QrkitError
+from qrkit.log import messages as msg
+from qrkit.log.writer import METADATA_NAME, WORLD_ATTACHMENT
+from qrkit.sim.reward import TERMS
+from qrkit.sim.world import World
+
+
+# What `EpisodeLog.transitions` needs; reading only these skips decoding the rest.
+TRANSITION_TOPICS = (msg.IMAGE, msg.SCAN, msg.STEP)
+
+
+class LogError(QrkitError):
+    """A log file cannot be read as a qrkit episode; the message names the file."""
+
+
+@dataclass
+class EpisodeLog:
+    """One episode's recorded data; arrays are indexed by step (row 0 = the state after reset).
+
+    Topics left out by a filter have None in their fields.
+    """
+
+    path: Path
+    metadata: dict[str, str]
+    world: World
+    steps: np.ndarray | None = None  # (T,) uint32, from /qrkit/step
+    times_ns: np.ndarray | None = None  # (T,) int64
+    actions: np.ndarray | None = None  # (T,) int64, -1 in row 0
+    rewards: np.ndarray | None = None  # (T,) float64
+    reward_terms: dict[str, np.ndarray] | None = None  # term → (T,) float64
+    terminated: np.ndarray | None = None  # (T,) bool
+    truncated: np.ndarray | None = None  # (T,) bool
+    outcomes: list[str] | None = None  # "" while running
+    goals: np.ndarray | None = None  # (T, 2) float32
+    path_lengths: np.ndarray | None = None  # (T,) float64
+    frames: np.ndarray | None = None  # (T, H, W) uint8, from /camera/image
+    scans: np.ndarray | None = None  # (T, beams) float32, from /scan
+    poses: np.ndarray | None = None  # (T, 7) float64 x, y, z, qx, qy, qz, qw, from /odom
+    twists: np.ndarray | None = None  # (T, 2) float64 v, ω, from /odom
+
+    @property
+    def config(self) -> SimConfig:
+        return SimConfig.from_dict(json.loads(self.metadata["config"]))
+
+    @property
+    def episode(self) -> int:
+        return int(self.metadata["episode"])
+
+    @property
+    def episode_seed(self) -> int:
+        return int(self.metadata["episode_seed"])
+
+    def transitions(self, frame_stack: int) -> Transitions:
+        """Every transition of the episode, observations built exactly as `NavEnv` builds them."""
+        if self.frames is None or self.scans is None or self.goals is None:
+            raise LogError(f"{self.path}: transitions need the topics {', '.join(TRANSITION_TOPICS)}")
+        stacked = self.frames[stack_indices(len(self.frames), frame_stack)]  # (T, S, H, W)
+        # image and next_image are two views of one array of stacks, offset by one step.
+        return Transitions(
+            image=stacked[:-1],
+            scan=self.scans[:-1],
+            goal=self.goals[:-1],
+            action=self.actions[1:],
+            reward=self.rewards[1:],
+            next_image=stacked[1:],
+            next_scan=self.scans[1:],
+            next_goal=self.goals[1:],
+            terminated=self.terminated[1:],
+            truncated=self.truncated[1:],
+        )
+
+
+@dataclass
+class Transitions:
+    image: np.ndarray  # (N, S, H, W) uint8
+    scan: np.ndarray  # (N, beams) float32
+    goal: np.ndarray  # (N, 2) float32
+    action: np.ndarray  # (N,)
+    reward: np.ndarray  # (N,)
+    next_image: np.ndarray
+    next_scan: np.ndarray
+    next_goal: np.ndarray
+    terminated: np.ndarray  # (N,) bool
+    truncated: np.ndarray  # (N,) bool
+
+    def __len__(self) -> int:
+        return len(self.action)
+
+
+def stack_indices(count: int, frame_stack: int) -> np.ndarray:
+    """Frame indices of each step's stack → (count, frame_stack), oldest first.
+
+    The env starts an episode with the first frame repeated, so indices clip at 0.
+    """
+    return np.maximum(np.arange(count)[:, None] - np.arange(frame_stack - 1, -1, -1)[None, :], 0)
+
+
+def read_episode(
+    path: str | Path,
+    topics: Iterable[str] | None = None,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+) -> EpisodeLog:
+    """Read one episode file; `topics` and the [start_ns, end_ns) window filter what is decoded."""
+    path = Path(path)
+    wanted = set(msg.TOPIC_TYPES if topics is None else topics)
+    unknown = wanted - set(msg.TOPIC_TYPES)
+    if unknown:
+        raise LogError(f"unknown topic {sorted(unknown)[0]!r} (known: {', '.join(msg.TOPIC_TYPES)})")
+    try:
+        with path.open("rb") as stream:
+            reader = make_reader(stream)
+            metadata, world = _read_context(reader, path)
+            payloads: dict[str, list[bytes]] = {topic: [] for topic in wanted}
+            for _, channel, message in reader.iter_messages(
+                topics=sorted(wanted), starting_at=start_ns, ending_before=end_ns, log_time_order=False
+            ):
+                payloads[channel.topic].append(message.data)
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read ({exc.strerror})") from None
+    except (McapError, ValueError, EOFError) as exc:
+        raise LogError(f"{path}: not a readable MCAP file ({exc})") from None
+    log = EpisodeLog(path=path, metadata=metadata, world=world)
+    try:
+        _decode_columns(log, payloads)
+    except (QrkitError, ValueError) as exc:
+        raise LogError(f"{path}: {exc}") from None
+    return log
+
+
+def _read_context(reader, path: Path) -> tuple[dict[str, str], World]:
+    metadata = next((m.metadata for m in reader.iter_metadata() if m.name == METADATA_NAME), None)
+    if metadata is None:
+        raise LogError(f"{path}: no '{METADATA_NAME}' metadata record: not a qrkit episode")
+    world = next((a for a in reader.iter_attachments() if a.name == WORLD_ATTACHMENT), None)
+    if world is None:
+        raise LogError(f"{path}: no '{WORLD_ATTACHMENT}' attachment: not a qrkit episode")
+    return dict(metadata), World.from_dict(json.loads(world.data))
+
+
+def _decode_columns(log: EpisodeLog, payloads: dict[str, list[bytes]]) -> None:
+    if msg.STEP in payloads:
+        step = msg.decode(msg.STEP, payloads[msg.STEP])
+        log.steps = step["step"]
+        log.times_ns = step["time_ns"]
+        log.actions = step["action"].astype(np.int64)
+        log.rewards = step["reward"]
+        log.reward_terms = {name: step[f"reward_{name}"] for name in TERMS}
+        log.terminated = step["terminated"]
+        log.truncated = step["truncated"]
+        log.outcomes = step["outcome"]
+        log.goals = np.stack([step["goal_distance"], step["goal_angle"]], axis=1)
+        log.path_lengths = step["path_length"]
+    if msg.IMAGE in payloads:
+        image = msg.decode(msg.IMAGE, payloads[msg.IMAGE])
+        if len(image["data"]):
+            log.frames = image["data"].reshape(len(image["data"]), int(image["height"][0]), int(image["width"][0]))
+        else:
+            log.frames = np.zeros((0, 0, 0), np.uint8)
+    if msg.SCAN in payloads:
+        log.scans = msg.decode(msg.SCAN, payloads[msg.SCAN])["ranges"]
+    if msg.ODOM in payloads:
+        odom = msg.decode(msg.ODOM, payloads[msg.ODOM])
+        log.poses = odom["pose"]
+        log.twists = odom["twist"][:, [0, 5]]  # linear.x, angular.z

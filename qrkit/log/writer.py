@@ -1,0 +1,87 @@
+"""One episode → one self-contained ROS 2 MCAP file (CDR messages, ros2msg schemas, zstd chunks)."""
+
+from __future__ import annotations
+
+import json
+from typing import IO
+
+from mcap.writer import CompressionType, IndexType, Writer
+
+import qrkit
+from qrkit.config import SimConfig
+from qrkit.log import messages as msg
+from qrkit.log.schema import schema_text
+from qrkit.sim.records import StepRecord
+from qrkit.sim.world import World
+
+FORMAT_VERSION = 1
+METADATA_NAME = "qrkit"
+WORLD_ATTACHMENT = "world.json"
+
+
+class EpisodeWriter:
+    """Writes the step records of one episode; use as a context manager.
+
+    Every timestamp is sim time, so one config, seed and action sequence give the same bytes.
+    """
+
+    def __init__(self, stream: IO[bytes], config: SimConfig, episode: int, episode_seed: int, world: World,
+                 provenance: dict[str, str]):
+        self._config = config
+        self._episode = episode
+        self._previous_time = 0
+        # The data-section CRC lets a lone file show any flipped bit, metadata included.
+        self._writer = Writer(stream, compression=CompressionType.ZSTD, index_types=IndexType.ALL, enable_data_crcs=True)
+        self._writer.start(profile="ros2", library=f"qrkit {qrkit.__version__}")
+        schema_ids = {}
+        for type_name in dict.fromkeys(msg.TOPIC_TYPES.values()):  # named pkg/msg/Type, as rosbag2 does
+            schema_ids[type_name] = self._writer.register_schema(
+                name=type_name, encoding="ros2msg", data=schema_text(type_name).encode()
+            )
+        self._channels = {
+            topic: self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=schema_ids[type_name])
+            for topic, type_name in msg.TOPIC_TYPES.items()
+        }
+        self._sequence = dict.fromkeys(self._channels, 0)
+        self._writer.add_metadata(METADATA_NAME, {
+            "format_version": str(FORMAT_VERSION),
+            "config": json.dumps(config.to_dict(), sort_keys=True),
+            "episode": str(episode),
+            "episode_seed": str(episode_seed),
+            **provenance,
+        })
+        self._writer.add_attachment(
+            create_time=0, log_time=0, name=WORLD_ATTACHMENT, media_type="application/json",
+            data=json.dumps(world.to_dict(), sort_keys=True).encode(),
+        )
+        camera = (config.robot.length / 2, 0.0, config.camera.mount_height)
+        self._add(msg.TF_STATIC, 0, msg.encode_transform(0, msg.BASE_FRAME, msg.CAMERA_FRAME, camera, (0.0, 0.0, 0.0, 1.0)))
+
+    def write(self, record: StepRecord) -> None:
+        t = record.sim_time_ns
+        if record.step > 0:  # the command, stamped when it was issued: at the previous state
+            self._add(msg.CMD_VEL, self._previous_time, msg.encode_twist(self._previous_time, record.twist))
+        self._add(msg.IMAGE, t, msg.encode_image(t, record.frame))
+        self._add(msg.SCAN, t, msg.encode_scan(t, record.scan, self._config.lidar, self._config.robot.control_period))
+        self._add(msg.ODOM, t, msg.encode_odom(t, record.pose, record.twist))
+        pose = record.pose
+        self._add(msg.TF, t, msg.encode_transform(
+            t, msg.ODOM_FRAME, msg.BASE_FRAME, (float(pose[0]), float(pose[1]), 0.0), msg.yaw_quaternion(float(pose[2]))
+        ))
+        self._add(msg.STEP, t, msg.encode_step(t, self._episode, record))
+        self._previous_time = t
+
+    def _add(self, topic: str, time_ns: int, data: bytes) -> None:
+        self._writer.add_message(self._channels[topic], log_time=time_ns, data=data, publish_time=time_ns,
+                                 sequence=self._sequence[topic])
+        self._sequence[topic] += 1
+
+    def close(self) -> None:
+        self._writer.finish()
+
+    def __enter__(self) -> EpisodeWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if exc[0] is None:
+            self.close()

@@ -1,0 +1,76 @@
+"""A recording killed with SIGKILL loses at most the episodes in flight, and --resume completes it."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from qrkit.config import preset
+from qrkit.log.dataset import EPISODES, read_rows
+from qrkit.record import record_dataset
+
+QRKIT = Path(sys.executable).parent / "qrkit"
+EPISODES_TOTAL = 12
+
+
+def _rows_on_disk(root: Path) -> int:
+    try:
+        return (root / EPISODES).read_text().count("\n")
+    except FileNotFoundError:
+        return 0
+
+
+def _kill_after(root: Path, rows: int, *extra: str) -> None:
+    command = [str(QRKIT), "record", "--out", str(root), "--preset", "small", "--policy", "random",
+               "--episodes", str(EPISODES_TOTAL), "--seed", "7", *extra]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    try:
+        while _rows_on_disk(root) < rows:
+            assert process.poll() is None, "the recording ended before it could be killed"
+            assert time.monotonic() < deadline, "the recording made no progress"
+            time.sleep(0.005)
+        os.kill(process.pid, signal.SIGKILL)
+    finally:
+        process.wait()
+    assert process.returncode == -signal.SIGKILL
+
+
+def _check_complete_files(root: Path) -> list[dict]:
+    rows = read_rows(root)
+    for row in rows:
+        data = (root / row["file"]).read_bytes()
+        assert hashlib.sha256(data).hexdigest() == row["sha256"]
+    return rows
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> list[dict]:
+    root = tmp_path_factory.mktemp("whole")
+    return record_dataset(root, preset("small"), episodes=EPISODES_TOTAL, seed=7, policy="random")
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_sigkill_then_resume_equals_an_uninterrupted_recording(tmp_path, uninterrupted, workers):
+    root = tmp_path / "killed"
+    _kill_after(root, 3, "--workers", workers)
+    survivors = _check_complete_files(root)  # every indexed episode is whole
+    assert 3 <= len(survivors) < EPISODES_TOTAL
+    assert survivors == uninterrupted[: len(survivors)]
+
+    result = subprocess.run(
+        [str(QRKIT), "record", "--out", str(root), "--preset", "small", "--policy", "random",
+         "--episodes", str(EPISODES_TOTAL), "--seed", "7", "--resume", "--workers", workers],
+        capture_output=True, text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    assert _check_complete_files(root) == uninterrupted
+    leftovers = sorted(p.name for p in (root / "data").iterdir())
+    assert leftovers == [Path(row["file"]).name for row in uninterrupted]
