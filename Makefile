@@ -21,6 +21,9 @@ demo: $(STAMP)
 	$(BIN)/qrkit record --out runs/demo-dataset --preset small --policy scripted --episodes 8 --seed 0 --overwrite
 	$(BIN)/qrkit info runs/demo-dataset
 	$(BIN)/qrkit verify runs/demo-dataset
+	rm -rf runs/demo-train
+	$(BIN)/qrkit train --out runs/demo-train --preset fast --steps 6000 --dataset runs/demo-dataset
+	$(BIN)/qrkit eval runs/demo-train random scripted --preset small --episodes 20 --seed 0
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -8,7 +8,8 @@ import qrkit
 from qrkit_cli.common import QrkitGroup, config_options
 from qrkit.config import SimConfig, dump_config
 from qrkit.eval import evaluate, summarize
-from qrkit.policies import BUILTIN_POLICIES
+from qrkit.agents.config import ALGORITHMS
+from qrkit.policies import make_policy
 
 
 @click.group(cls=QrkitGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -39,17 +40,12 @@ def config_command(config: SimConfig, fmt: str) -> None:
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Base seed: episode k's world comes from (seed, k), the same for every policy.")
 def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, seed: int) -> None:
-    """Run each POLICY (random, scripted) on the same seeded worlds and compare outcomes.
+    """Run each POLICY (random, scripted, or a checkpoint / run folder) on the same seeded worlds.
 
     Prints success, collision and timeout rates, mean steps and mean path length per policy.
     """
     from tqdm import tqdm
 
-    unknown = [name for name in policies if name not in BUILTIN_POLICIES]
-    if unknown:
-        raise click.BadParameter(
-            f"unknown policy {unknown[0]!r} (choose from: {', '.join(BUILTIN_POLICIES)})", param_hint="POLICY"
-        )
     rows = []
     for name in policies:
         with tqdm(total=episodes, desc=name, unit="ep", leave=False, disable=None) as bar:
@@ -57,7 +53,8 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
                 bar.set_postfix_str(f"last: {result.outcome} in {result.steps} steps")
                 bar.update()
 
-            results = evaluate(config, BUILTIN_POLICIES[name], episodes, seed, on_episode=advance)
+            results = evaluate(config, lambda cfg, name=name: make_policy(name, cfg), episodes, seed,
+                               on_episode=advance)
         rows.append((name, summarize(results)))
     click.echo(_summary_table(rows))
 
@@ -69,8 +66,8 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
               help="Episodes the dataset should hold (with --resume: in total).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Base seed: episode k uses a seed derived from (seed, k).")
-@click.option("--policy", type=click.Choice(sorted(BUILTIN_POLICIES)), default="scripted", show_default=True,
-              help="Who drives.")
+@click.option("--policy", default="scripted", show_default=True, metavar="POLICY",
+              help="Who drives: random, scripted, or a trained agent (a checkpoint file or run folder), greedy.")
 @config_options
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Parallel processes; the files are the same for any number.")
@@ -164,6 +161,71 @@ def _topic_lines(topics) -> list[str]:
     for topic, stats in topics.items():
         lines.append(f"  {topic:<15} {stats.type:<32} {stats.message_encoding:<5} {stats.count:>7}")
     return lines
+
+
+@cli.command("train")
+@click.option("--out", required=True, type=click.Path(file_okay=False), metavar="RUN_DIR",
+              help="Run folder: config.json, metrics.jsonl, checkpoints/ and a `last` pointer.")
+@click.option("--preset", "preset_name", type=click.Choice(["paper", "fast"]), default=None,
+              help="paper: Table III on the paper's task, camera + lidar (hours on a CPU). "
+                   "fast: the small world, lidar + goal, a small net (minutes). Default: paper.")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False), metavar="FILE", default=None,
+              help="YAML or JSON training config (sim, agent, steps, …); keys left out keep the paper values.")
+@click.option("--algo", type=click.Choice(list(ALGORITHMS)), default=None,
+              help="Override the algorithm (d3qn is the paper's comparison).")
+@click.option("--per/--no-per", default=None, help="Override prioritized replay.")
+@click.option("--steps", type=click.IntRange(min=1), default=None, help="Override the number of env steps "
+              "(with --offline: gradient updates).")
+@click.option("--checkpoint-every", type=click.IntRange(min=1), default=None, help="Override the checkpoint interval.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seeds weights, exploration, "
+              "replay sampling and the training worlds.")
+@click.option("--dataset", "datasets", multiple=True, type=click.Path(exists=True, file_okay=False), metavar="DIR",
+              help="Prefill the replay from a recorded dataset (repeatable).")
+@click.option("--offline", is_flag=True, help="Train from the --dataset logs alone; never step the sim.")
+@click.option("--record", "record_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="Also write every live training episode to DIR as a dataset (qrkit record's format).")
+@click.option("--resume", is_flag=True, help="Continue the run in RUN_DIR from its last checkpoint, exactly.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
+              help="auto: CUDA when available.")
+def train_command(out, preset_name, config_path, algo, per, steps, checkpoint_every, seed, datasets, offline,
+                  record_dir, resume, device) -> None:
+    """Train a QR-D3QN-family agent, live in the sim or from recorded logs.
+
+    Live training is ε-greedy in the sim; --dataset prefills the replay from logs recorded with
+    `qrkit record`, and --offline learns from them alone. A run killed at any point continues with
+    --resume exactly as if it had never stopped (same seed, CPU).
+    """
+    import torch
+    from tqdm import tqdm
+
+    from qrkit.train.config import load_train_config, train_preset
+    from qrkit.train.loop import train
+
+    if preset_name is not None and config_path is not None:
+        raise click.UsageError("give either --preset or --config, not both")
+    config = load_train_config(config_path) if config_path else train_preset(preset_name or "paper")
+    for field, value in (("algo", algo), ("per", per)):
+        if value is not None:
+            setattr(config.agent, field, value)
+    for field, value in (("steps", steps), ("checkpoint_every", checkpoint_every)):
+        if value is not None:
+            setattr(config, field, value)
+    config.validate()
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    elif device == "cuda" and not torch.cuda.is_available():
+        raise click.UsageError("--device cuda: no CUDA device is available")
+    with tqdm(total=config.steps, desc="train", unit="step", disable=None) as bar:
+        def progress(row):
+            bar.update(row["step"] - bar.n)
+            success = "-" if row["success_rate"] is None else f"{row['success_rate']:.0%}"
+            bar.set_postfix_str(f"{row['steps_per_s']:.0f} steps/s, success {success}, loss {row['loss']:.3g}"
+                                + (f", eps {row['epsilon']:.2f}" if "epsilon" in row else ""))
+
+        result = train(out, config, seed=seed, datasets=list(datasets), offline=offline, resume=resume,
+                       record_dir=record_dir, device=device, on_progress=progress)
+    click.echo(f"{out}: {result['step']} steps, {result['updates']} updates, {result['episodes']} episodes; "
+               f"last checkpoint in {out}/last")
 
 
 @cli.command("verify")

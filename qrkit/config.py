@@ -187,7 +187,7 @@ class SimConfig:
     @classmethod
     def from_dict(cls, data: Any) -> SimConfig:
         """Strictly parse nested data; raises `ConfigError` naming the offending field."""
-        return _parse_dataclass(cls, data, "").validate()
+        return parse_dataclass(cls, data, "").validate()
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -208,8 +208,8 @@ def preset(name: str) -> SimConfig:
     return SimConfig.from_dict(copy.deepcopy(PRESETS[name]))
 
 
-def load_config(path: str | Path) -> SimConfig:
-    """Read a YAML (.yaml/.yml) or JSON (.json) file; keys left out keep the defaults."""
+def read_config_data(path: str | Path) -> Any:
+    """The data of a YAML (.yaml/.yml) or JSON (.json) file; errors name the file."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -221,14 +221,21 @@ def load_config(path: str | Path) -> SimConfig:
         data = _parse_text(text, path.suffix.lower())
     except ValueError as exc:
         raise ConfigError(f"{path}: not valid {path.suffix.lstrip('.').upper()}: {exc}") from None
+    return {} if data is None else data
+
+
+def load_config(path: str | Path) -> SimConfig:
+    """Read a YAML or JSON task config; keys left out keep the defaults."""
+    path = Path(path)
+    data = read_config_data(path)
     try:
-        return SimConfig.from_dict({} if data is None else data)
+        return SimConfig.from_dict(data)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 
 
-def dump_config(config: SimConfig, fmt: str = "yaml") -> str:
-    """The config as YAML or JSON text that `load_config` reads back to an equal config."""
+def dump_config(config: Any, fmt: str = "yaml") -> str:
+    """A config (anything with `to_dict`) as YAML or JSON text that loads back to an equal config."""
     data = config.to_dict()
     if fmt == "json":
         return json.dumps(data, indent=2) + "\n"
@@ -258,7 +265,8 @@ def _get(obj: Any, dotted: str) -> Any:
     return obj
 
 
-def _parse_dataclass(cls: type, data: Any, prefix: str) -> Any:
+def parse_dataclass(cls: type, data: Any, prefix: str = "") -> Any:
+    """Strictly build dataclass `cls` from nested data; `prefix` names the field path in errors."""
     where = prefix.rstrip(".") or "config"
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
@@ -273,7 +281,11 @@ def _parse_dataclass(cls: type, data: Any, prefix: str) -> Any:
 
 def _parse_value(hint: Any, value: Any, name: str) -> Any:
     if dataclasses.is_dataclass(hint):
-        return _parse_dataclass(hint, value, name + ".")
+        return parse_dataclass(hint, value, name + ".")
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{name}: expected a string, got {value!r}")
+        return value
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{name}: expected true or false, got {value!r}")
@@ -292,13 +304,13 @@ def _parse_value(hint: Any, value: Any, name: str) -> Any:
         if not math.isfinite(number):
             raise ConfigError(f"{name}: expected a finite number, got {str(value)[:20]}")
         return number
-    if typing.get_origin(hint) is tuple:  # the action table: a list of [v, w] pairs
+    if typing.get_origin(hint) is tuple:  # tuple[X, ...] or a fixed tuple[X, Y] (e.g. a [v, w] pair)
+        args = typing.get_args(hint)
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{name}: expected a list of [v, w] pairs, got {value!r}")
-        pairs = []
-        for i, pair in enumerate(value):
-            if not isinstance(pair, (list, tuple)) or len(pair) != 2:
-                raise ConfigError(f"{name}[{i}]: expected a [v, w] pair, got {pair!r}")
-            pairs.append(tuple(_parse_value(float, x, f"{name}[{i}]") for x in pair))
-        return tuple(pairs)
+            raise ConfigError(f"{name}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_parse_value(args[0], item, f"{name}[{i}]") for i, item in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{name}: expected a list of {len(args)} values, got {value!r}")
+        return tuple(_parse_value(arg, item, name) for arg, item in zip(args, value))
     raise TypeError(f"unsupported config type {hint!r} for {name}")  # a bug, not user input

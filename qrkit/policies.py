@@ -87,3 +87,18 @@ class ScriptedPolicy:
 
 
 BUILTIN_POLICIES = {"random": RandomPolicy, "scripted": ScriptedPolicy}
+
+
+def make_policy(spec: str, config: SimConfig) -> Policy:
+    """A built-in policy by name, or a trained agent from a checkpoint file or run folder."""
+    if spec in BUILTIN_POLICIES:
+        return BUILTIN_POLICIES[spec](config)
+    from pathlib import Path
+
+    from qrkit.errors import QrkitError
+
+    if not Path(spec).exists():
+        raise QrkitError(f"unknown policy {spec!r}: not {', '.join(BUILTIN_POLICIES)}, nor a checkpoint or run folder")
+    from qrkit.agents.policy import CheckpointPolicy  # torch, only when a checkpoint is asked for
+
+    return CheckpointPolicy(spec, config)

@@ -29,6 +29,9 @@ def test_wheel_has_no_stray_top_level_modules(wheel):
     top = {name.split("/")[0] for name in names if not name.split("/")[0].endswith((".dist-info", ".data"))}
     assert top == {"qrkit", "qrkit_cli"}
     assert "qrkit/schemas/qrkit_msgs/msg/Step.msg" in names
+    source_packages = {str(p.parent.relative_to(ROOT)) for p in (ROOT / "qrkit").rglob("__init__.py")}
+    wheel_packages = {name.rsplit("/", 1)[0] for name in names if name.endswith("/__init__.py")}
+    assert source_packages <= wheel_packages, source_packages - wheel_packages
     assert "qrkit/schemas/sensor_msgs/msg/LaserScan.msg" in names
 
 

@@ -1,0 +1,101 @@
+"""The agent's configuration: algorithm switches and Table III's hyper-parameters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from qrkit.errors import ConfigError
+
+# Each algorithm is a combination of three switches (PER is a fourth, independent one).
+ALGORITHMS: dict[str, dict[str, bool]] = {
+    "dqn": {"distributional": False, "double": False, "dueling": False},
+    "double-dqn": {"distributional": False, "double": True, "dueling": False},
+    "dueling-dqn": {"distributional": False, "double": False, "dueling": True},
+    "d3qn": {"distributional": False, "double": True, "dueling": True},  # the paper's comparison
+    "qr-dqn": {"distributional": True, "double": False, "dueling": False},
+    "qr-d3qn": {"distributional": True, "double": True, "dueling": True},  # the paper's method
+}
+OBSERVATIONS = ("camera+lidar", "lidar")
+
+
+@dataclass
+class AgentConfig:
+    algo: str = "qr-d3qn"
+    """One of ALGORITHMS."""
+    per: bool = True
+    """Prioritized experience replay (eq. 9)."""
+    observation: str = "camera+lidar"
+    """What the network sees besides the goal state: 'camera+lidar' (paper) or 'lidar'."""
+    quantiles: int = 30
+    """Quantiles of the return distribution (Table III: 30); non-distributional algorithms use 1."""
+    gamma: float = 0.99
+    """Discount (Table III)."""
+    learning_rate: float = 1e-4
+    """Adam step size (Table III)."""
+    batch_size: int = 32
+    """Transitions per update (Table III)."""
+    replay_size: int = 40000
+    """Replay capacity in transitions (Table III: experience pool 40000)."""
+    target_update: int = 800
+    """Steps between target-network copies (Table III)."""
+    epsilon_start: float = 1.0
+    """Exploration rate at step 0."""
+    epsilon_final: float = 0.1
+    """Exploration rate after the decay (Table III: 0.1)."""
+    epsilon_decay_steps: int = 200000
+    """Steps of linear decay from epsilon_start to epsilon_final (the paper does not say)."""
+    learning_starts: int = 1000
+    """Steps of pure exploration before the first update."""
+    train_freq: int = 1
+    """Env steps per gradient update."""
+    per_alpha: float = 0.6
+    """Priority exponent."""
+    per_beta_start: float = 0.4
+    """Importance-sampling exponent at step 0, annealed linearly to 1 (eq. 9's 0.4 + 0.6 t/T)."""
+    per_eps: float = 1e-6
+    """Added to every priority so no transition is never sampled again."""
+    kappa: float = 1.0
+    """Huber threshold (eq. 8)."""
+    max_grad_norm: float = 10.0
+    """Gradient clipping by global norm."""
+    conv_channels: tuple[int, int, int] = (32, 64, 64)
+    lstm_hidden: int = 64
+    hidden: int = 256
+    scan_chunk: int = 10
+    """The scan enters the LSTM as beams/scan_chunk steps of scan_chunk beams."""
+
+    @property
+    def switches(self) -> dict[str, bool]:
+        return ALGORITHMS[self.algo]
+
+    @property
+    def effective_quantiles(self) -> int:
+        return self.quantiles if self.switches["distributional"] else 1
+
+    def validate(self) -> AgentConfig:
+        if self.algo not in ALGORITHMS:
+            raise ConfigError(f"agent.algo: unknown algorithm {self.algo!r} (choose from: {', '.join(ALGORITHMS)})")
+        if self.observation not in OBSERVATIONS:
+            raise ConfigError(f"agent.observation: must be one of {', '.join(OBSERVATIONS)}, got {self.observation!r}")
+        checks = [
+            ("agent.quantiles", self.quantiles >= 1),
+            ("agent.gamma", 0 <= self.gamma <= 1),
+            ("agent.learning_rate", self.learning_rate > 0),
+            ("agent.batch_size", self.batch_size >= 1),
+            ("agent.replay_size", self.replay_size >= self.batch_size),
+            ("agent.target_update", self.target_update >= 1),
+            ("agent.epsilon_final", 0 <= self.epsilon_final <= self.epsilon_start <= 1),
+            ("agent.epsilon_decay_steps", self.epsilon_decay_steps >= 1),
+            ("agent.learning_starts", self.learning_starts >= self.batch_size),
+            ("agent.train_freq", self.train_freq >= 1),
+            ("agent.per_alpha", self.per_alpha >= 0),
+            ("agent.per_beta_start", 0 <= self.per_beta_start <= 1),
+            ("agent.per_eps", self.per_eps > 0),
+            ("agent.kappa", self.kappa > 0),
+            ("agent.max_grad_norm", self.max_grad_norm > 0),
+            ("agent.scan_chunk", self.scan_chunk >= 1),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise ConfigError(f"{name}: impossible value {getattr(self, name.split('.')[1])!r}")
+        return self

@@ -1,0 +1,50 @@
+"""A trained agent as a policy: greedy (ε = 0) on the mean of its quantiles, from a checkpoint."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from qrkit.agents.agent import build_network
+from qrkit.config import SimConfig
+from qrkit.train.checkpoint import checkpoint_config, load_checkpoint
+from qrkit.train.prefill import check_compatible
+from qrkit.train.run import LAST
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint file, or a run folder meaning its last checkpoint."""
+    path = Path(path)
+    if path.is_dir() and (path / LAST).exists():
+        return path / (path / LAST).read_text().strip()
+    return path
+
+
+class CheckpointPolicy:
+    def __init__(self, path: str | Path, config: SimConfig):
+        path = resolve_checkpoint(path)
+        payload = load_checkpoint(path)
+        trained = checkpoint_config(payload)
+        check_compatible(path, trained.sim.to_dict(), config)
+        self.name = str(path)
+        self.sha256 = hashlib.sha256(path.read_bytes()).hexdigest()
+        self._uses_camera = trained.agent.observation == "camera+lidar"
+        self._network = build_network(trained.agent, trained.sim)
+        self._network.load_state_dict(payload["agent"]["online"])
+        self._network.eval()
+
+    def reset(self, seed: int) -> None:
+        pass  # greedy: deterministic
+
+    @torch.no_grad()
+    def quantiles(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """Z(s, ·, τ) → (actions, quantiles)."""
+        image = torch.from_numpy(observation["image"][None]) if self._uses_camera else None
+        z = self._network(image, torch.from_numpy(observation["scan"][None]), torch.from_numpy(observation["goal"][None]))
+        return z[0].numpy()
+
+    def act(self, observation: dict[str, np.ndarray]) -> int:
+        return int(self.quantiles(observation).mean(-1).argmax())

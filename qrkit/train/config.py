@@ -1,0 +1,85 @@
+"""One config for a training run: the task, the agent and the budget; presets `paper` and `fast`."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from qrkit.agents.config import AgentConfig
+from qrkit.config import SimConfig, parse_dataclass, preset as sim_preset, read_config_data
+from qrkit.errors import ConfigError
+
+
+@dataclass
+class TrainConfig:
+    sim: SimConfig = field(default_factory=SimConfig)
+    """The task (see `qrkit config`)."""
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    """Algorithm and hyper-parameters."""
+    steps: int = 435000
+    """Env steps to train for (Table III: 435000 training steps)."""
+    checkpoint_every: int = 10000
+    """Steps between checkpoints (and at the end)."""
+    log_every: int = 1000
+    """Steps between loss/throughput rows in metrics.jsonl (episodes are logged as they end)."""
+    keep_checkpoints: int = 2
+    """Newest checkpoints kept in the run folder; 0 keeps every one (e.g. for a learning curve)."""
+
+    def validate(self) -> TrainConfig:
+        self.sim.validate()
+        self.agent.validate()
+        for name in ("steps", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)!r}")
+        if self.keep_checkpoints < 0:
+            raise ConfigError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: Any) -> TrainConfig:
+        return parse_dataclass(cls, data).validate()
+
+
+TRAIN_PRESETS: dict[str, dict[str, Any]] = {
+    # Table III on the paper's task, camera + lidar: hours on a CPU.
+    "paper": {"sim": "paper", "train": {}},
+    # The small world from lidar and goal alone with a small net: learns in minutes on 2 cores.
+    "fast": {
+        "sim": "small",
+        "train": {
+            "steps": 30000,
+            "checkpoint_every": 5000,
+            "agent": {
+                "observation": "lidar", "quantiles": 16, "learning_rate": 5e-4, "replay_size": 20000,
+                "target_update": 500, "epsilon_decay_steps": 15000, "epsilon_final": 0.05,
+                "learning_starts": 1000, "lstm_hidden": 32, "hidden": 128,
+            },
+        },
+    },
+}
+
+
+def train_preset(name: str) -> TrainConfig:
+    if name not in TRAIN_PRESETS:
+        raise ConfigError(f"unknown preset {name!r} (choose from: {', '.join(TRAIN_PRESETS)})")
+    spec = copy.deepcopy(TRAIN_PRESETS[name])
+    data = spec["train"]
+    data["sim"] = sim_preset(spec["sim"]).to_dict()
+    return TrainConfig.from_dict(data)
+
+
+def load_train_config(path: str | Path) -> TrainConfig:
+    """A YAML or JSON file; keys left out keep the defaults (the `paper` preset)."""
+    path = Path(path)
+    data = read_config_data(path)
+    try:
+        return TrainConfig.from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None

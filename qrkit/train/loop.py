@@ -1,0 +1,202 @@
+"""The training loop, top to bottom (CleanRL style): live ε-greedy in the sim, or offline from logs."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from qrkit.agents.agent import Agent, build_replay
+from qrkit.agents.replay import _pack_rng, _unpack_rng
+from qrkit.errors import QrkitError
+from qrkit.log.recorder import DatasetAppender, EpisodeFile
+from qrkit.provenance import provenance
+from qrkit.seeding import train_episode_seed
+from qrkit.sim import NavEnv
+from qrkit.train.config import TrainConfig
+from qrkit.train.prefill import prefill
+from qrkit.train.run import Metrics, RunDir, settings_of
+
+
+def linear(start: float, end: float, progress: float) -> float:
+    return start + (end - start) * min(max(progress, 0.0), 1.0)
+
+
+def train(
+    run_dir: str | Path,
+    config: TrainConfig,
+    *,
+    seed: int = 0,
+    datasets: list[str] = (),
+    offline: bool = False,
+    resume: bool = False,
+    record_dir: str | Path | None = None,
+    device: str = "cpu",
+    on_progress: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Train to `config.steps` env steps (offline: gradient updates); returns the final state.
+
+    With `record_dir`, every live episode is also written there as a dataset (`qrkit record`'s
+    format), so a run's experience can be shared and trained from.
+    """
+    cfg, agent_cfg = config, config.agent
+    datasets = [str(Path(d)) for d in datasets]
+    if offline and not datasets:
+        raise QrkitError("--offline trains from logs alone: give at least one --dataset")
+    if offline and record_dir is not None:
+        raise QrkitError("--record logs live episodes; --offline has none")
+    run = RunDir(run_dir)
+    record_dir = None if record_dir is None else str(Path(record_dir))
+    run.start(settings_of(cfg, seed=seed, datasets=datasets, offline=offline, record=record_dir), resume=resume)
+    checkpoint = run.load_last() if resume else None
+
+    # ---- set-up: agent, replay, exploration RNG -----------------------------------------------
+    agent = Agent(agent_cfg, cfg.sim, device=device, seed=seed)
+    replay = build_replay(agent_cfg, cfg.sim, seed=seed)
+    explore = np.random.default_rng([seed, 1])
+    state = {"step": 0, "updates": 0, "episodes": 0, "episode_actions": []}
+    if checkpoint is None:
+        state["prefilled"] = prefill(replay, datasets, cfg.sim)
+    else:
+        agent.load_state_dict(checkpoint["agent"])
+        replay.load_state_dict(checkpoint["replay"])
+        explore.bit_generator.state = _unpack_rng(checkpoint["explore_rng"].numpy())
+        torch.set_rng_state(checkpoint["torch_rng"])
+        state.update(step=checkpoint["step"], updates=checkpoint["updates"], episodes=checkpoint["episodes"],
+                     episode_actions=checkpoint["episode_actions"].tolist(), prefilled=checkpoint["prefilled"])
+    metrics = Metrics(run.metrics_path, keep_bytes=None if checkpoint is None else checkpoint["metrics_bytes"])
+
+    # ---- the env, at the state the run had reached --------------------------------------------
+    env = None if offline else NavEnv(cfg.sim)
+    log = None if record_dir is None else _EpisodeLog(record_dir, cfg, seed, resume, state["episodes"])
+    episode_return = 0.0
+    if env is not None:
+        observation, _ = env.reset(seed=train_episode_seed(seed, state["episodes"]))
+        if log is not None:
+            log.begin(env, state["episodes"])
+        if checkpoint is None:
+            replay.start_episode(_frame(observation, replay), observation["scan"], observation["goal"])
+        for action in state["episode_actions"]:  # replay the episode in flight (already in replay)
+            observation, reward, *_ = env.step(action)
+            episode_return += reward
+            if log is not None:
+                log.write(env)
+    recent = deque([] if checkpoint is None else checkpoint["recent_outcomes"], maxlen=100)  # last 100 outcomes
+    loss = float("nan")
+    started, started_step = time.perf_counter(), state["step"]
+
+    try:
+        while state["step"] < cfg.steps:
+            step = state["step"]
+            # ---- act (live only) --------------------------------------------------------------
+            if env is not None:
+                epsilon = linear(agent_cfg.epsilon_start, agent_cfg.epsilon_final, step / agent_cfg.epsilon_decay_steps)
+                action = agent.act(observation, epsilon, explore)
+                observation, reward, terminated, truncated, info = env.step(action)
+                replay.add(action, reward, _frame(observation, replay), observation["scan"], observation["goal"], terminated)
+                state["episode_actions"].append(action)
+                episode_return += reward
+                if log is not None:
+                    log.write(env)
+                if terminated or truncated:
+                    recent.append(info["outcome"])
+                    metrics.write({"kind": "episode", "step": step + 1, "episode": state["episodes"],
+                                   "return": episode_return, "outcome": info["outcome"], "steps": info["step"],
+                                   "path_length": info["path_length"], "success": info["outcome"] == "success",
+                                   "collision": info["outcome"] == "collision", "epsilon": epsilon})
+                    state["episodes"] += 1
+                    state["episode_actions"] = []
+                    episode_return = 0.0
+                    if log is not None:
+                        log.end()
+                    observation, _ = env.reset(seed=train_episode_seed(seed, state["episodes"]))
+                    if log is not None:
+                        log.begin(env, state["episodes"])
+                    replay.start_episode(_frame(observation, replay), observation["scan"], observation["goal"])
+            state["step"] = step = step + 1
+
+            # ---- learn -----------------------------------------------------------------------
+            learning = offline or step >= agent_cfg.learning_starts
+            if learning and step % agent_cfg.train_freq == 0 and len(replay) >= agent_cfg.batch_size:
+                beta = linear(agent_cfg.per_beta_start, 1.0, step / cfg.steps)  # eq. 9: 0.4 → 1
+                batch = replay.sample(agent_cfg.batch_size, beta)
+                loss, priorities = agent.update(batch, agent_cfg.gamma)
+                replay.update_priorities(batch.indices, priorities)
+                state["updates"] += 1
+            if step % agent_cfg.target_update == 0:
+                agent.sync_target()
+
+            # ---- report and checkpoint ---------------------------------------------------------
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                elapsed = time.perf_counter() - started
+                row = {"kind": "train", "step": step, "updates": state["updates"], "loss": loss,
+                       "steps_per_s": (step - started_step) / max(elapsed, 1e-9),
+                       "success_rate": _rate(recent, "success"), "collision_rate": _rate(recent, "collision")}
+                if env is not None:
+                    row["epsilon"] = epsilon
+                metrics.write(row)
+                if on_progress is not None:
+                    on_progress(row)
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                run.save(step, {
+                    "config": run_config_text(cfg), "seed": seed, "step": step, "updates": state["updates"],
+                    "episodes": state["episodes"], "prefilled": state["prefilled"],
+                    "episode_actions": torch.tensor(state["episode_actions"], dtype=torch.int64),
+                    "agent": agent.state_dict(), "replay": replay.state_dict(),
+                    "explore_rng": _pack_rng(explore), "torch_rng": torch.get_rng_state(),
+                    "recent_outcomes": list(recent), "metrics_bytes": metrics.flush(),
+                }, keep=cfg.keep_checkpoints)
+        if log is not None:
+            log.discard()  # the episode in flight when the budget ran out is incomplete
+    finally:
+        metrics.close()
+        if env is not None:
+            env.close()
+    return {**state, "agent": agent, "replay": replay}
+
+
+class _EpisodeLog:
+    """Live episodes → a dataset folder; a resumed run keeps the episodes its checkpoint had seen."""
+
+    def __init__(self, root: str, config: TrainConfig, seed: int, resume: bool, episodes_done: int):
+        self._root, self._sim, self._seed, self._stamp = root, config.sim, seed, provenance()
+        recording = {"seed": seed, "policy": f"qrkit train {config.agent.algo} (epsilon-greedy)"}
+        self._index = DatasetAppender(root, config.sim, recording, self._stamp, resume=resume, overwrite=False,
+                                      keep_rows=episodes_done if resume else None)
+        self._file: EpisodeFile | None = None
+
+    def begin(self, env: NavEnv, episode: int) -> None:
+        self._file = EpisodeFile(self._root, episode, train_episode_seed(self._seed, episode), self._sim, env.world,
+                                 self._stamp)
+        self._file.write(env.last_record)
+
+    def write(self, env: NavEnv) -> None:
+        self._file.write(env.last_record)
+
+    def end(self) -> None:
+        self._index.append(self._file.close())
+        self._file = None
+
+    def discard(self) -> None:
+        if self._file is not None:
+            self._file.discard()
+            self._file = None
+
+
+def run_config_text(config: TrainConfig) -> str:
+    import json
+
+    return json.dumps(config.to_dict(), sort_keys=True)
+
+
+def _frame(observation: dict[str, np.ndarray], replay) -> np.ndarray | None:
+    return observation["image"][-1] if replay.use_frames else None
+
+
+def _rate(outcomes, name: str) -> float | None:
+    return sum(o == name for o in outcomes) / len(outcomes) if outcomes else None

@@ -1,0 +1,152 @@
+"""Training: runs end to end, resume after a real SIGKILL is exact, offline from logs, bad inputs."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from qrkit.log.dataset import read_rows
+from qrkit.log.validate import inspect_dataset
+from qrkit.train.checkpoint import CheckpointError, load_checkpoint
+from qrkit_cli.main import cli
+
+QRKIT = Path(sys.executable).parent / "qrkit"
+# A short fast-preset run: 1200 steps, learning from step 1000 (the preset's learning_starts).
+RUN = ["--preset", "fast", "--steps", "1200", "--checkpoint-every", "200", "--seed", "3"]
+
+
+def weights_digest(run_dir: Path) -> str:
+    payload = load_checkpoint(run_dir / (run_dir / "last").read_text().strip())
+    digest = hashlib.sha256()
+    for name, tensor in sorted(payload["agent"]["online"].items()):
+        digest.update(name.encode() + tensor.numpy().tobytes())
+    return digest.hexdigest()
+
+
+def without_timing(path: Path) -> list[dict]:
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    for row in rows:
+        row.pop("steps_per_s", None)
+    return rows
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("train") / "whole"
+    result = CliRunner().invoke(cli, ["train", "--out", str(root), *RUN, "--record", str(root / "episodes")],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    return root
+
+
+def test_a_run_writes_config_metrics_and_checkpoints(uninterrupted):
+    settings = json.loads((uninterrupted / "config.json").read_text())
+    assert settings["config"]["steps"] == 1200 and settings["seed"] == 3
+    payload = load_checkpoint(uninterrupted / (uninterrupted / "last").read_text().strip())
+    assert payload["step"] == 1200 and payload["updates"] == 201
+    rows = without_timing(uninterrupted / "metrics.jsonl")
+    assert any(row["kind"] == "episode" for row in rows)
+    assert [row["step"] for row in rows if row["kind"] == "train"] == [1000, 1200]
+    assert len(list((uninterrupted / "checkpoints").glob("*.pt"))) == 2  # older ones are dropped
+
+
+def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path):
+    root = tmp_path / "killed"
+    record = ["--record", str(root / "episodes")]
+    process = subprocess.Popen([str(QRKIT), "train", "--out", str(root), *RUN, *record],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    try:
+        # Kill once learning has started and a checkpoint past it exists, mid-way to the next one.
+        while not (root / "last").exists() or "step_000001000" not in (root / "last").read_text():
+            assert process.poll() is None, "training ended before it could be killed"
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        time.sleep(0.2)
+        os.kill(process.pid, signal.SIGKILL)
+    finally:
+        process.wait()
+    assert process.returncode == -signal.SIGKILL
+    result = subprocess.run([str(QRKIT), "train", "--out", str(root), *RUN, *record, "--resume"],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert weights_digest(root) == weights_digest(uninterrupted)
+    assert without_timing(root / "metrics.jsonl") == without_timing(uninterrupted / "metrics.jsonl")
+    # The episodes logged with --record are the same files, none lost or doubled by the kill.
+    assert read_rows(root / "episodes") == read_rows(uninterrupted / "episodes")
+    assert inspect_dataset(root / "episodes").ok
+
+
+def test_checkpoints_load_without_running_code(uninterrupted):
+    path = uninterrupted / (uninterrupted / "last").read_text().strip()
+    torch.load(path, weights_only=True)  # raises if anything but tensors and plain data is inside
+
+
+def test_damaged_and_foreign_checkpoints_are_refused(tmp_path, uninterrupted):
+    good = uninterrupted / (uninterrupted / "last").read_text().strip()
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(good.read_bytes()[:1000])
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, foreign)
+    for path, message in ((cut, "not a loadable checkpoint"), (foreign, "not a qrkit checkpoint"),
+                          (tmp_path / "absent.pt", "no such checkpoint")):
+        with pytest.raises(CheckpointError, match=message):
+            load_checkpoint(path)
+
+
+def test_offline_training_from_a_dataset(tmp_path):
+    runner = CliRunner()
+    dataset = tmp_path / "ds"
+    assert runner.invoke(cli, ["record", "--out", str(dataset), "--preset", "small", "--episodes", "3"]).exit_code == 0
+    result = runner.invoke(cli, ["train", "--out", str(tmp_path / "run"), "--preset", "fast", "--steps", "20",
+                                 "--dataset", str(dataset), "--offline"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    payload = load_checkpoint(tmp_path / "run" / (tmp_path / "run" / "last").read_text().strip())
+    assert payload["updates"] == 20 and payload["episodes"] == 0 and payload["prefilled"] > 0
+
+
+def test_a_dataset_with_other_sensors_is_refused(tmp_path):
+    runner = CliRunner()
+    config = tmp_path / "task.yaml"
+    config.write_text("world: {size: 10.0, num_obstacles: 5, min_start_goal_distance: 5.0}\n"
+                      "episode: {max_steps: 50}\nlidar: {beams: 90}\n")
+    dataset = tmp_path / "ds"
+    assert runner.invoke(cli, ["record", "--out", str(dataset), "--config", str(config), "--episodes", "1"]).exit_code == 0
+    result = runner.invoke(cli, ["train", "--out", str(tmp_path / "run"), "--preset", "fast", "--steps", "5",
+                                 "--dataset", str(dataset), "--offline"])
+    assert result.exit_code == 2
+    assert "lidar.beams" in result.output and "Traceback" not in result.output
+
+
+def test_a_checkpoint_drives_record_and_eval(uninterrupted, tmp_path):
+    runner = CliRunner()
+    result = runner.invoke(cli, ["eval", str(uninterrupted), "random", "--preset", "small", "--episodes", "2"],
+                           catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert str(uninterrupted) in result.stdout or "checkpoints" in result.stdout
+    result = runner.invoke(cli, ["record", "--out", str(tmp_path / "ds"), "--preset", "small", "--episodes", "2",
+                                 "--policy", str(uninterrupted)], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert inspect_dataset(tmp_path / "ds").ok
+    other = tmp_path / "other-lidar.yaml"
+    other.write_text("world: {size: 10.0, num_obstacles: 5, min_start_goal_distance: 5.0}\nlidar: {beams: 90}\n")
+    result = runner.invoke(cli, ["eval", str(uninterrupted), "--config", str(other), "--episodes", "1"])
+    assert result.exit_code == 2 and "lidar.beams" in result.output and "Traceback" not in result.output
+
+
+def test_offline_without_a_dataset_and_resume_without_a_run(tmp_path):
+    runner = CliRunner()
+    result = runner.invoke(cli, ["train", "--out", str(tmp_path / "a"), "--preset", "fast", "--offline"])
+    assert result.exit_code == 2 and "--dataset" in result.output
+    result = runner.invoke(cli, ["train", "--out", str(tmp_path / "b"), "--preset", "fast", "--resume"])
+    assert result.exit_code == 2 and "no run to resume" in result.output
