@@ -32,8 +32,12 @@ test-all: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev,bench]'
 	$(BIN)/python bench/bench_env.py
 	$(BIN)/python bench/bench_log.py
+	$(BIN)/python bench/bench_agent.py
+	$(BIN)/python bench/bench_replay_memory.py
+	$(BIN)/python bench/bench_learning.py
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info runs

@@ -188,13 +188,18 @@ def _slice(slots: list[_Slot], table: np.ndarray) -> dict[str, np.ndarray | list
             end = slot.data_at + slot.count - 1  # the NUL terminator's offset
             if (table[:, end] != 0).any():
                 raise CdrDecodeError(f"{slot.name}: CDR string without its NUL terminator")
+            text = table[:, slot.data_at : end]
             try:
-                columns[slot.name] = [row[slot.data_at : end].tobytes().decode() for row in table]
+                if (text == text[0]).all():  # frame ids and the like: decode once
+                    columns[slot.name] = [text[0].tobytes().decode()] * len(table)
+                else:
+                    columns[slot.name] = [row.tobytes().decode() for row in text]
             except UnicodeDecodeError:
                 raise CdrDecodeError(f"{slot.name}: CDR string is not UTF-8") from None
             continue
-        raw = np.ascontiguousarray(table[:, slot.data_at : slot.data_at + slot.count * slot.dtype.itemsize])
-        values = raw.view(slot.dtype)
+        raw = table[:, slot.data_at : slot.data_at + slot.count * slot.dtype.itemsize]
+        # Bytes (image data) stay a strided view of the table; wider types need contiguous rows to view.
+        values = raw.view(slot.dtype) if slot.dtype.itemsize == 1 else np.ascontiguousarray(raw).view(slot.dtype)
         scalar = slot.length_at is None and "[" not in slot.kind
         columns[slot.name] = values[:, 0] if scalar else values
     return columns

@@ -1,0 +1,526 @@
+"""Agent costs, each against a baseline measured in the same run (best of alternating rounds).
+
+- train: env steps/s of qrkit's real training loop (`qrkit.train.loop.train`, its env swapped for a
+  dummy one) against sb3-contrib's `QRDQN` on the same dummy problem: (4, 80, 80) uint8 frames,
+  Discrete(11), random rewards, 200-step episodes, next to no env cost. Both: 30 quantiles, a
+  Nature-CNN trunk with one 512-unit hidden layer, no dueling, no double, batch 32, train_freq 1,
+  learning_starts 100, buffer 10000, target copy every 800 steps, gradient clipping at 10, CPU,
+  ε = 0.01 once learning starts; qrkit's net also runs its lidar LSTM and goal branch (on a
+  constant scan and goal), as it always does. Timed: the learning phase only. qrkit with uniform
+  replay (as sb3's QRDQN) and with PER; goal >= 1.5x sb3. Also prints each part's median cost.
+- update: updates/s (sample + update + priorities) of the paper agent (qr-d3qn, camera + lidar,
+  30 quantiles, dueling, double, batch 32, PER) from a filled replay, against a naive update of
+  the same network and loss (see `NaiveUpdate`); goal >= 20 updates/s.
+- prefill: transitions/s of `qrkit.train.prefill.prefill` into a fresh replay (camera + lidar with
+  frames, and lidar only) against plain `mcap` iteration over every message of the same files;
+  goal >= 0.7.
+- memory: the paper replay at 40000 transitions, filled, in a fresh interpreter
+  (bench/bench_replay_memory.py); goal <= 0.5 GB.
+
+    python bench/bench_agent.py [--only train,update,prefill,memory] [--repeats 2] [--threads N] [--quick]
+
+torch keeps its default thread count unless --threads is given. OMP_WAIT_POLICY defaults to PASSIVE
+here (set it to ACTIVE to override): with OpenMP's spinning waits, on this 2-core machine at load
+~5 torch's 2 threads slowed qrkit's update ~40x (its LSTM ~400x) but sb3's train step ~2x, so
+the ratios measured the load, and a default run took over 10 minutes. Each bench prints the
+threads, the policy and the load average.
+
+`train` needs sb3-contrib (benchmark-only): pip install sb3-contrib -c constraints.txt
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+# Read once, when torch loads its OpenMP runtime: so before the first torch import.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from qrkit.agents.agent import Agent, build_replay  # noqa: E402
+from qrkit.agents.config import AgentConfig  # noqa: E402
+from qrkit.agents.losses import quantile_midpoints  # noqa: E402
+from qrkit.agents.networks import parameter_count, q_values  # noqa: E402
+from qrkit.agents.replay import Batch, ReplayBuffer  # noqa: E402
+from qrkit.config import SimConfig, preset  # noqa: E402
+
+BENCHES = ("train", "update", "prefill", "memory")
+EPISODE_STEPS = 200  # dummy env episode length (truncation)
+LEARNING_STARTS = 100
+WARM_STEPS = 150  # learning_starts + 50 updates before the timed window
+LOG_EVERY = 50  # qrkit's on_progress cadence: the timed window starts and ends on these rows
+
+
+def verdict(ok: bool) -> str:
+    return "met" if ok else "MISSED"
+
+
+def machine_load(load: float) -> str:
+    """What the numbers ran under (see the module docstring on OMP_WAIT_POLICY)."""
+    return (f"load average {load:.1f} on {os.cpu_count()} cores, "
+            f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}")
+
+
+# =============================================================================================
+# 1. training loop: qrkit vs sb3-contrib QRDQN on one dummy problem
+# =============================================================================================
+
+
+class DummyFrames:
+    """Fixed-length episodes of random frames and rewards; the work per step is a few µs.
+
+    Frames cycle through a bank of random images; the observation is the stack of the last
+    `frame_stack` frames, oldest first, the first frame repeated after reset (as `NavEnv` does).
+    """
+
+    def __init__(self, frame_stack: int, size: int, length: int, seed: int):
+        self.length = length
+        self.rng = np.random.default_rng(seed)
+        self.bank = self.rng.integers(0, 256, (251, size, size), dtype=np.uint8)
+        self.t = 0
+        self.cursor = 0
+        self.stack = np.repeat(self.bank[:1], frame_stack, axis=0)
+
+    def reset(self) -> np.ndarray:
+        self.t = 0
+        self.cursor = (self.cursor + 1) % len(self.bank)
+        self.stack = np.repeat(self.bank[self.cursor][None], len(self.stack), axis=0)
+        return self.stack
+
+    def step(self) -> tuple[np.ndarray, float, bool]:
+        self.t += 1
+        self.cursor = (self.cursor + 1) % len(self.bank)
+        self.stack = np.concatenate((self.stack[1:], self.bank[self.cursor][None]))  # a new array
+        return self.stack, float(self.rng.standard_normal()), self.t >= self.length
+
+
+def make_sb3_env(sim: SimConfig, seed: int):
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    class DummyImageEnv(gym.Env):
+        """The dummy problem as sb3 sees it: a channels-first uint8 Box in [0, 255] (an image space)."""
+
+        def __init__(self):
+            cam = sim.camera
+            self.observation_space = spaces.Box(0, 255, (cam.frame_stack, cam.height, cam.width), np.uint8)
+            self.action_space = spaces.Discrete(len(sim.robot.actions))
+            self.frames = DummyFrames(cam.frame_stack, cam.width, EPISODE_STEPS, seed)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return self.frames.reset(), {}
+
+        def step(self, action):
+            observation, reward, truncated = self.frames.step()
+            return observation, reward, False, truncated, {}
+
+    return DummyImageEnv()
+
+
+class DummyNavEnv:
+    """The same problem in `NavEnv`'s shape: frames + a constant scan and goal (so only the camera matters)."""
+
+    def __init__(self, sim: SimConfig, seed: int):
+        self.frames = DummyFrames(sim.camera.frame_stack, sim.camera.width, EPISODE_STEPS, seed)
+        self.scan = np.full(sim.lidar.beams, sim.lidar.range_max / 2, np.float32)
+        self.goal = np.array([5.0, 0.3], np.float32)
+
+    def _observation(self, image: np.ndarray) -> dict[str, np.ndarray]:
+        return {"image": image, "scan": self.scan, "goal": self.goal}
+
+    def reset(self, *, seed=None, options=None):
+        return self._observation(self.frames.reset()), {}
+
+    def step(self, action):
+        image, reward, truncated = self.frames.step()
+        info = {"outcome": "timeout" if truncated else "", "step": self.frames.t, "path_length": 0.0}
+        return self._observation(image), reward, False, truncated, info
+
+    def close(self) -> None:
+        pass
+
+
+@contextmanager
+def dummy_env_in_loop(seed: int):
+    """Run the real `train` loop with `DummyNavEnv` in place of `NavEnv`."""
+    import qrkit.train.loop as loop
+
+    original = loop.NavEnv
+    loop.NavEnv = lambda sim: DummyNavEnv(sim, seed)
+    try:
+        yield loop.train
+    finally:
+        loop.NavEnv = original
+
+
+def time_sb3(sim: SimConfig, steps: int, seed: int):
+    """Seconds per env step of QRDQN.learn over `steps` steps after a warm-up of WARM_STEPS; the model."""
+    try:
+        from sb3_contrib import QRDQN
+    except ImportError:
+        raise SystemExit("bench_agent train needs sb3-contrib: pip install sb3-contrib -c constraints.txt") from None
+
+    model = QRDQN(
+        "CnnPolicy", make_sb3_env(sim, seed),
+        # The Box is uint8 in [0, 255] with the channels first (smallest axis first), so sb3 takes it
+        # as an image as is (no VecTransposeImage). CnnPolicy's net_arch []: NatureCNN (3 convs,
+        # 6·6·64 = 2304 features at 80×80, Linear(2304, 512), ReLU) -> Linear(512, A·N).
+        # normalize_images (default True) divides the uint8 pixels by 255, as qrkit's network does.
+        policy_kwargs={"n_quantiles": 30, "normalize_images": True},
+        learning_rate=1e-4, buffer_size=10000, learning_starts=LEARNING_STARTS, batch_size=32,
+        train_freq=1, gradient_steps=1, target_update_interval=800, max_grad_norm=10.0,
+        exploration_final_eps=0.01, seed=seed, device="cpu", verbose=0,
+    )
+    model.learn(total_timesteps=WARM_STEPS)
+    start = time.perf_counter()
+    model.learn(total_timesteps=steps, reset_num_timesteps=False)
+    elapsed = time.perf_counter() - start
+    if model.num_timesteps != WARM_STEPS + steps:
+        raise RuntimeError(f"sb3 ran {model.num_timesteps} steps, expected {WARM_STEPS + steps}")
+    return elapsed / steps, model
+
+
+def qrkit_train_config(per: bool):
+    from qrkit.train.config import train_preset
+
+    config = train_preset("paper")
+    config.agent = AgentConfig(
+        algo="qr-dqn",  # distributional, no double, no dueling: what sb3's QRDQN is
+        per=per, observation="camera+lidar", quantiles=30, hidden=512, batch_size=32, replay_size=10000,
+        learning_starts=LEARNING_STARTS, train_freq=1, target_update=800, max_grad_norm=10.0,
+        epsilon_start=1.0, epsilon_final=0.01, epsilon_decay_steps=LEARNING_STARTS,
+    )
+    config.log_every = LOG_EVERY
+    config.checkpoint_every = 10**9  # only the final one, after the timed window
+    config.keep_checkpoints = 1
+    return config
+
+
+def time_qrkit_loop(per: bool, steps: int, seed: int):
+    """Seconds per env step of the real training loop between its rows at WARM_STEPS and the end;
+    the trained agent and its replay."""
+    config = qrkit_train_config(per)
+    config.steps = WARM_STEPS + steps
+    config.validate()
+    stamps: dict[int, float] = {}
+    with tempfile.TemporaryDirectory() as tmp, dummy_env_in_loop(seed) as train:
+        final = train(Path(tmp) / "run", config, seed=seed,
+                      on_progress=lambda row: stamps.__setitem__(row["step"], time.perf_counter()))
+    if final["updates"] != config.steps - LEARNING_STARTS + 1:
+        raise RuntimeError(f"qrkit made {final['updates']} updates in {config.steps} steps")
+    return (stamps[config.steps] - stamps[WARM_STEPS]) / steps, final["agent"], final["replay"]
+
+
+def median_ms(call, calls: int = 20) -> float:
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times))
+
+
+def step_parts(agent: Agent, replay: ReplayBuffer, model, sim: SimConfig) -> str:
+    """Median cost of each learning-phase part, for reading the ratio (not part of it)."""
+    frames = DummyFrames(sim.camera.frame_stack, sim.camera.width, EPISODE_STEPS, seed=0)
+    nav = DummyNavEnv(sim, seed=0)
+    observation = nav._observation(frames.reset())
+    rng = np.random.default_rng(0)
+    batch = replay.sample(32, beta=0.4)
+    qrkit = {"act": median_ms(lambda: agent.act(observation, 0.0, rng)),
+             "sample": median_ms(lambda: replay.sample(32, beta=0.4)),
+             "update": median_ms(lambda: agent.update(batch, 0.99))}
+    image = observation["image"][None]
+    sb3 = {"predict": median_ms(lambda: model.predict(image, deterministic=True)),
+           "train (sample + update)": median_ms(lambda: model.train(gradient_steps=1, batch_size=32))}
+    return ("  per-step parts, median of 20 calls (ms): qrkit " + ", ".join(f"{k} {v:.1f}" for k, v in qrkit.items())
+            + "; sb3 " + ", ".join(f"{k} {v:.1f}" for k, v in sb3.items()))
+
+
+def bench_train(steps: int, repeats: int) -> None:
+    if steps % LOG_EVERY:
+        raise SystemExit(f"--train-steps must be a multiple of {LOG_EVERY}")
+    try:
+        import sb3_contrib
+        import stable_baselines3
+    except ImportError:
+        raise SystemExit("bench_agent train needs sb3-contrib: pip install sb3-contrib -c constraints.txt") from None
+    sim = preset("paper")
+    best = {"sb3": math.inf, "uniform": math.inf, "per": math.inf}
+    load = os.getloadavg()[0]
+    for round_ in range(repeats):
+        seconds, model = time_sb3(sim, steps, seed=round_)
+        best["sb3"] = min(best["sb3"], seconds)
+        seconds, agent, replay = time_qrkit_loop(False, steps, seed=round_)
+        best["uniform"] = min(best["uniform"], seconds)
+        seconds, *_ = time_qrkit_loop(True, steps, seed=round_)
+        best["per"] = min(best["per"], seconds)
+    parts = step_parts(agent, replay, model, sim)
+    qrkit_params = parameter_count(agent.online)
+    sb3_params = sum(p.numel() for p in model.policy.quantile_net.parameters())
+    del model, agent, replay
+    print(f"train: dummy (4, 80, 80) uint8 env, Discrete(11), {EPISODE_STEPS}-step episodes; {steps} timed "
+          f"steps after {WARM_STEPS} ({LEARNING_STARTS} before learning); best of {repeats} rounds; "
+          f"torch {torch.__version__}, {torch.get_num_threads()} threads; sb3-contrib {sb3_contrib.__version__}, "
+          f"stable-baselines3 {stable_baselines3.__version__}; {machine_load(load)}")
+    print("  qrkit: qrkit.train.loop.train, algo qr-dqn (no dueling, no double), camera+lidar net, hidden 512 "
+          f"(constant scan and goal), {qrkit_params} parameters; sb3: {sb3_params} parameters")
+    print(f"  sb3-contrib QRDQN (CnnPolicy):  {1 / best['sb3']:7.1f} steps/s")
+    for key, name in (("uniform", "uniform replay"), ("per", "PER           ")):
+        ratio = best["sb3"] / best[key]
+        print(f"  qrkit loop, {name}:     {1 / best[key]:7.1f} steps/s   ratio qrkit / sb3: {ratio:.2f}  "
+              f"(goal >= 1.5: {verdict(ratio >= 1.5)})")
+    print(parts)
+
+
+# =============================================================================================
+# 2. updates/s of the paper network: qrkit's Agent.update vs a naive update
+# =============================================================================================
+
+
+def fill_synthetic(replay: ReplayBuffer, observations: int, sim: SimConfig, seed: int,
+                   episode_steps: int = 200) -> int:
+    """Write at least `observations` observations in whole episodes of random data → transitions added."""
+    rng = np.random.default_rng(seed)
+    actions = len(sim.robot.actions)
+    written = transitions = 0
+    episode = 0
+    while written < observations:
+        t = min(episode_steps, max(observations - written - 1, 1))
+        frames = (rng.integers(0, 256, (t + 1, replay.frame_shape[0], replay.frame_shape[1]), dtype=np.uint8)
+                  if replay.use_frames else None)
+        scans = rng.uniform(sim.lidar.range_min, sim.lidar.range_max, (t + 1, replay.scan_beams)).astype(np.float32)
+        goals = np.stack([rng.uniform(0, sim.world.size, t + 1), rng.uniform(-np.pi, np.pi, t + 1)], 1)
+        terminated = np.zeros(t, np.bool_)
+        terminated[-1] = episode % 2 == 0  # half the episodes end terminal, half truncated
+        replay.add_episode(frames, scans, goals.astype(np.float32), rng.integers(0, actions, t),
+                           rng.standard_normal(t).astype(np.float32), terminated)
+        written += t + 1
+        transitions += t
+        episode += 1
+    return transitions
+
+
+class NaiveUpdate:
+    """A straightforward first implementation of the same update (same network, same loss):
+
+    plain for-loop Adam (`foreach=False`) and for-loop gradient clipping; three separate forward
+    passes (target and online at s', online at s); the quantile Huber loss and the target computed
+    with a Python loop over the batch, one (N, N) pair matrix per sample.
+    """
+
+    def __init__(self, agent: Agent):
+        self.config = agent.config
+        self.online = copy.deepcopy(agent.online)
+        self.target = copy.deepcopy(agent.target)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=self.config.learning_rate, foreach=False)
+        self.tau = quantile_midpoints(self.online.quantiles)
+
+    def loss(self, batch: Batch, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
+        kappa = self.config.kappa
+        image, next_image = torch.tensor(batch.image), torch.tensor(batch.next_image)
+        scan, next_scan = torch.tensor(batch.scan), torch.tensor(batch.next_scan)
+        goal, next_goal = torch.tensor(batch.goal), torch.tensor(batch.next_goal)
+        with torch.no_grad():
+            target_next = self.target(next_image, next_scan, next_goal)  # (B, A, N)
+            online_next = self.online(next_image, next_scan, next_goal)  # (B, A, N)
+            next_action = q_values(online_next).argmax(dim=1)  # double DQN
+        current_all = self.online(image, scan, goal)  # (B, A, N)
+        per_sample = []
+        for b in range(len(batch)):
+            bootstrap = 0.0 if batch.terminated[b] else gamma
+            target = float(batch.reward[b]) + bootstrap * target_next[b, next_action[b]]  # (N,)
+            current = current_all[b, int(batch.action[b])]  # (N,)
+            u = target[None, :] - current[:, None]  # (N, N): u_ij = target_j - current_i
+            huber = torch.where(u.abs() <= kappa, 0.5 * u ** 2, kappa * (u.abs() - 0.5 * kappa))
+            weight = (self.tau[:, None] - (u.detach() < 0).float()).abs()
+            per_sample.append((weight * huber / kappa).sum(dim=0).mean())  # sum over i, mean over j
+        per_sample = torch.stack(per_sample)  # (B,)
+        return (torch.tensor(batch.weights) * per_sample).mean(), per_sample
+
+    def update(self, batch: Batch, gamma: float) -> tuple[float, np.ndarray]:
+        loss, per_sample = self.loss(batch, gamma)
+        self.optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm, foreach=False)
+        self.optimizer.step()
+        return float(loss.detach()), per_sample.detach().numpy()
+
+
+def agent_loss(agent: Agent, batch: Batch, gamma: float) -> torch.Tensor:
+    """Agent.update's loss without the step: run it on a copy so the agent is left as it was."""
+    probe = copy.copy(agent)
+    probe.online, probe.target = copy.deepcopy(agent.online), copy.deepcopy(agent.target)
+    probe.optimizer = torch.optim.SGD(probe.online.parameters(), lr=0.0)
+    loss, _ = probe.update(batch, gamma)
+    return loss
+
+
+def time_updates(learner, replay: ReplayBuffer, updates: int, gamma: float) -> float:
+    start = time.perf_counter()
+    for _ in range(updates):
+        batch = replay.sample(32, beta=0.4)
+        _, priorities = learner.update(batch, gamma)
+        replay.update_priorities(batch.indices, priorities)
+    return (time.perf_counter() - start) / updates
+
+
+def bench_update(updates: int, repeats: int, transitions: int) -> None:
+    from qrkit.train.config import train_preset
+
+    config = train_preset("paper")
+    sim, agent_cfg = config.sim, config.agent  # qr-d3qn, camera+lidar, 30 quantiles, PER, batch 32
+    agent_cfg.replay_size = transitions
+    agent = Agent(agent_cfg, sim, seed=0)
+    naive = NaiveUpdate(agent)
+    replays = {}
+    for name in ("qrkit", "naive"):  # one replay each (same data and seed): priorities evolve apart
+        replays[name] = build_replay(agent_cfg, sim, seed=0)
+        fill_synthetic(replays[name], transitions + sim.camera.frame_stack, sim, seed=0)
+    check = replays["qrkit"].sample(32, beta=0.4, rng=np.random.default_rng(1))
+    difference = abs(agent_loss(agent, check, agent_cfg.gamma) - naive.loss(check, agent_cfg.gamma)[0].item())
+    for learner, name in ((agent, "qrkit"), (naive, "naive")):  # warm-up
+        time_updates(learner, replays[name], 5, agent_cfg.gamma)
+    best = {"qrkit": math.inf, "naive": math.inf}
+    load = os.getloadavg()[0]
+    for _ in range(repeats):
+        best["naive"] = min(best["naive"], time_updates(naive, replays["naive"], updates, agent_cfg.gamma))
+        best["qrkit"] = min(best["qrkit"], time_updates(agent, replays["qrkit"], updates, agent_cfg.gamma))
+    print(f"update: paper agent ({agent_cfg.algo}, {agent_cfg.observation}, {agent_cfg.quantiles} quantiles, "
+          f"dueling, double, PER, batch {agent_cfg.batch_size}) from a replay of {len(replays['qrkit'])} synthetic "
+          f"transitions; {updates} updates (sample + update + priorities) per round, best of {repeats} rounds; "
+          f"{torch.get_num_threads()} torch threads; {machine_load(load)}")
+    print(f"  naive loss == qrkit loss on one batch: |difference| = {difference:.2e}")
+    print("  naive: Adam(foreach=False), clip foreach=False, Python loop over the batch for target and loss")
+    print(f"  naive update:      {1 / best['naive']:6.1f} updates/s")
+    print(f"  qrkit Agent.update: {1 / best['qrkit']:6.1f} updates/s   (goal >= 20: "
+          f"{verdict(1 / best['qrkit'] >= 20)})")
+    print(f"  ratio qrkit / naive: {best['naive'] / best['qrkit']:.2f}")
+
+
+# =============================================================================================
+# 3. dataset -> replay prefill vs plain mcap iteration
+# =============================================================================================
+
+
+def time_plain_read(files: list[Path]) -> tuple[float, int]:
+    from mcap.reader import make_reader
+
+    start = time.perf_counter()
+    messages = 0
+    for path in files:
+        with path.open("rb") as stream:
+            for _ in make_reader(stream).iter_messages(log_time_order=False):
+                messages += 1
+    return time.perf_counter() - start, messages
+
+
+def time_read_episodes(files: list[Path]) -> float:
+    """The decoding part of prefill alone: read_episode over the topics it reads."""
+    from qrkit.log.reader import TRANSITION_TOPICS, read_episode
+
+    start = time.perf_counter()
+    for path in files:
+        read_episode(path, TRANSITION_TOPICS)
+    return time.perf_counter() - start
+
+
+def time_prefill(root: Path, sim: SimConfig, observation: str) -> tuple[float, int]:
+    from qrkit.train.prefill import prefill
+
+    agent_cfg = AgentConfig(observation=observation)  # paper: 40000 transitions, PER
+    replay = build_replay(agent_cfg, sim, seed=0)  # allocation outside the timing (pages are not touched yet)
+    start = time.perf_counter()
+    added = prefill(replay, [root], sim)
+    return time.perf_counter() - start, added
+
+
+def bench_prefill(episodes: int, repeats: int) -> None:
+    from qrkit.record import record_dataset
+
+    sim = preset("paper")
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "dataset"
+        rows = record_dataset(root, sim, episodes=episodes, seed=0, policy="scripted")
+        files = sorted((root / "data").glob("*.mcap"))
+        transitions = sum(row["steps"] for row in rows)
+        best = {"mcap": math.inf, "read": math.inf, "camera+lidar": math.inf, "lidar": math.inf}
+        for _ in range(repeats):
+            seconds, messages = time_plain_read(files)
+            best["mcap"] = min(best["mcap"], seconds / transitions)  # per transition's messages
+            best["read"] = min(best["read"], time_read_episodes(files) / transitions)
+            for observation in ("camera+lidar", "lidar"):
+                seconds, added = time_prefill(root, sim, observation)
+                if added != transitions:
+                    raise RuntimeError(f"prefill added {added} transitions, the dataset has {transitions}")
+                best[observation] = min(best[observation], seconds / added)
+        size = sum(p.stat().st_size for p in files)
+    print(f"prefill: paper preset, {episodes} scripted episodes, {transitions} transitions, {messages} messages, "
+          f"{size / 1e6:.1f} MB; best of {repeats} rounds")
+    print(f"  plain mcap iteration:         {1 / best['mcap']:8.0f} transitions/s")
+    for observation, name in (("camera+lidar", "camera+lidar (frames)"), ("lidar", "lidar only          ")):
+        ratio = best["mcap"] / best[observation]
+        print(f"  prefill, {name}: {1 / best[observation]:8.0f} transitions/s   ratio prefill / mcap: "
+              f"{ratio:.2f}  (goal >= 0.7: {verdict(ratio >= 0.7)})")
+    rest = {key: 1e6 * (best[key] - best["read"]) for key in ("camera+lidar", "lidar")}
+    print(f"  parts: read_episode(TRANSITION_TOPICS) alone {1 / best['read']:.0f} transitions/s (µs each: mcap "
+          f"{1e6 * best['mcap']:.1f}, read {1e6 * best['read']:.1f}); the rest of prefill (add_episode, dataset "
+          f"info and rows) {rest['camera+lidar']:.1f} µs with frames, {rest['lidar']:.1f} lidar only")
+
+
+# =============================================================================================
+# 4. replay memory: in a fresh interpreter so the process peak is the replay's
+# =============================================================================================
+
+
+def bench_memory(quick: bool) -> None:
+    script = Path(__file__).with_name("bench_replay_memory.py")
+    command = [sys.executable, str(script)] + (["--capacity", "4000"] if quick else [])
+    sys.stdout.flush()  # the child writes to the same stream
+    subprocess.run(command, check=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", default=",".join(BENCHES), help=f"comma-separated subset of {','.join(BENCHES)}")
+    parser.add_argument("--repeats", type=int, default=None, help="alternating rounds; the best of each is kept")
+    parser.add_argument("--train-steps", type=int, default=600, help="timed env steps per training-loop run")
+    parser.add_argument("--updates", type=int, default=150, help="timed updates per round")
+    parser.add_argument("--replay-transitions", type=int, default=4000, help="update bench replay size")
+    parser.add_argument("--episodes", type=int, default=10, help="recorded episodes for the prefill bench")
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes, one round: a smoke run")
+    args = parser.parse_args()
+    sys.stdout.reconfigure(line_buffering=True)  # each result as soon as it is measured
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    chosen = [name.strip() for name in args.only.split(",") if name.strip()]
+    unknown = set(chosen) - set(BENCHES)
+    if unknown:
+        parser.error(f"unknown benchmark(s) {', '.join(sorted(unknown))} (choose from {', '.join(BENCHES)})")
+    if args.quick:
+        args.train_steps, args.updates, args.replay_transitions, args.episodes = 50, 5, 500, 2
+    repeats = args.repeats or (1 if args.quick else 2)
+    if "train" in chosen:
+        bench_train(args.train_steps, repeats)
+    if "update" in chosen:
+        bench_update(args.updates, repeats, args.replay_transitions)
+    if "prefill" in chosen:
+        bench_prefill(args.episodes, args.repeats or (1 if args.quick else 15))  # ~0.1 s a round
+    if "memory" in chosen:
+        bench_memory(args.quick)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""The agent: every algorithm switch builds and learns a trivial task; training is deterministic."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from qrkit.agents.agent import Agent, build_replay
+from qrkit.agents.config import ALGORITHMS
+from qrkit.train.config import train_preset
+
+BEST = 3  # the one rewarding action of the bandit below
+
+
+def bandit_agent(algo: str, per: bool, seed: int = 0):
+    """A one-step task: from a fixed observation, action BEST pays 1, every other 0, then the episode ends."""
+    config = train_preset("fast")
+    config.agent.algo, config.agent.per = algo, per
+    config.agent.learning_rate = 3e-3
+    agent = Agent(config.agent, config.sim, seed=seed)
+    replay = build_replay(config.agent, config.sim, seed=seed)
+    rng = np.random.default_rng(seed)
+    scan, goal = np.full(180, 5.0, np.float32), np.array([3.0, 0.0], np.float32)
+    for _ in range(300):
+        action = int(rng.integers(11))
+        replay.start_episode(None, scan, goal)
+        replay.add(action, float(action == BEST), None, scan, goal, terminated=True)
+    return agent, replay, {"scan": scan, "goal": goal}, config.agent
+
+
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+@pytest.mark.parametrize("per", [True, False])
+def test_every_variant_learns_a_bandit(algo, per):
+    agent, replay, observation, config = bandit_agent(algo, per)
+    for step in range(150):
+        batch = replay.sample(32, beta=0.4 + 0.6 * step / 150)
+        _, priorities = agent.update(batch, gamma=0.99)
+        replay.update_priorities(batch.indices, priorities)
+    z = agent.quantiles(observation)
+    assert z.shape == (11, config.effective_quantiles)
+    assert agent.act(observation, epsilon=0.0, rng=np.random.default_rng(0)) == BEST
+    assert z.mean(-1)[BEST] == pytest.approx(1.0, abs=0.25)
+
+
+def weights_hash(agent: Agent) -> str:
+    digest = hashlib.sha256()
+    for name, tensor in sorted(agent.online.state_dict().items()):
+        digest.update(name.encode() + tensor.numpy().tobytes())
+    return digest.hexdigest()
+
+
+def test_same_seed_same_weights_other_seed_other_weights():
+    hashes = []
+    for seed in (5, 5, 6):
+        agent, replay, _, _ = bandit_agent("qr-d3qn", True, seed=seed)
+        for _ in range(20):
+            batch = replay.sample(32, beta=0.4)
+            _, priorities = agent.update(batch, gamma=0.99)
+            replay.update_priorities(batch.indices, priorities)
+        hashes.append(weights_hash(agent))
+    assert hashes[0] == hashes[1] != hashes[2]
+
+
+def test_target_network_follows_only_on_sync():
+    agent, replay, _, _ = bandit_agent("qr-d3qn", False)
+    before = weights_hash(agent)
+    agent.update(replay.sample(32, beta=1.0), gamma=0.99)
+    assert weights_hash(agent) != before
+    target = {k: v.clone() for k, v in agent.target.state_dict().items()}
+    assert any((target[k] != v).any() for k, v in agent.online.state_dict().items())
+    agent.sync_target()
+    assert all((agent.target.state_dict()[k] == v).all() for k, v in agent.online.state_dict().items())
+
+
+def test_epsilon_one_explores_uniformly():
+    agent, _, observation, _ = bandit_agent("qr-d3qn", False)
+    rng = np.random.default_rng(0)
+    counts = np.bincount([agent.act(observation, 1.0, rng) for _ in range(2200)], minlength=11)
+    assert counts.min() > 140  # ~200 each
