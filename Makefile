@@ -22,7 +22,7 @@ demo: $(STAMP)
 	$(BIN)/qrkit info runs/demo-dataset
 	$(BIN)/qrkit verify runs/demo-dataset
 	rm -rf runs/demo-train
-	$(BIN)/qrkit train --out runs/demo-train --preset fast --steps 6000 --dataset runs/demo-dataset
+	$(BIN)/qrkit train --out runs/demo-train --preset fast --steps 15000 --dataset runs/demo-dataset
 	$(BIN)/qrkit eval runs/demo-train random scripted --preset small --episodes 20 --seed 0
 
 test: $(STAMP)

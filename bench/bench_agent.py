@@ -19,10 +19,11 @@
 
     python bench/bench_agent.py [--only train,update,prefill,memory] [--repeats 2] [--threads N] [--quick]
 
-torch keeps its default thread count unless --threads is given. OMP_WAIT_POLICY defaults to PASSIVE
-here (set it to ACTIVE to override): with OpenMP's spinning waits, on this 2-core machine at load
-~5 torch's 2 threads slowed qrkit's update ~40x (its LSTM ~400x) but sb3's train step ~2x, so
-the ratios measured the load, and a default run took over 10 minutes. Each bench prints the
+torch keeps its default thread count unless --threads is given, and OpenMP its default (spinning)
+wait policy: that is what training runs with, and PASSIVE makes qrkit's training ~3x slower on an
+idle machine. On a machine loaded by other work (load ~5 on these 2 cores) the spinning waits slowed
+qrkit's update ~40x (its LSTM ~400x) but sb3's train step only ~2x, so the ratios measure the load:
+run it on an idle machine, or compare both under OMP_WAIT_POLICY=PASSIVE. Each bench prints the
 threads, the policy and the load average.
 
 `train` needs sb3-contrib (benchmark-only): pip install sb3-contrib -c constraints.txt
@@ -41,18 +42,15 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-# Read once, when torch loads its OpenMP runtime: so before the first torch import.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-from qrkit.agents.agent import Agent, build_replay  # noqa: E402
-from qrkit.agents.config import AgentConfig  # noqa: E402
-from qrkit.agents.losses import quantile_midpoints  # noqa: E402
-from qrkit.agents.networks import parameter_count, q_values  # noqa: E402
-from qrkit.agents.replay import Batch, ReplayBuffer  # noqa: E402
-from qrkit.config import SimConfig, preset  # noqa: E402
+from qrkit.agents.agent import Agent, build_replay
+from qrkit.agents.config import AgentConfig
+from qrkit.agents.losses import quantile_midpoints
+from qrkit.agents.networks import parameter_count, q_values
+from qrkit.agents.replay import Batch, ReplayBuffer
+from qrkit.config import SimConfig, preset
 
 BENCHES = ("train", "update", "prefill", "memory")
 EPISODE_STEPS = 200  # dummy env episode length (truncation)

@@ -267,11 +267,12 @@ def verify_command(path: str) -> None:
 
 
 def _summary_table(rows: list[tuple[str, dict]]) -> str:
-    header = f"{'policy':<10} {'episodes':>8} {'success':>8} {'collision':>9} {'timeout':>8} {'steps':>7} {'path m':>7}"
+    width = max(10, *(len(name) for name, _ in rows))
+    header = f"{'policy':<{width}} {'episodes':>8} {'success':>8} {'collision':>9} {'timeout':>8} {'steps':>7} {'path m':>7}"
     lines = [header, "-" * len(header)]
     for name, s in rows:
         lines.append(
-            f"{name:<10} {s['episodes']:>8d} {s['success_rate']:>8.0%} {s['collision_rate']:>9.0%} "
+            f"{name:<{width}} {s['episodes']:>8d} {s['success_rate']:>8.0%} {s['collision_rate']:>9.0%} "
             f"{s['timeout_rate']:>8.0%} {s['mean_steps']:>7.1f} {s['mean_path_length']:>7.2f}"
         )
     return "\n".join(lines)

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qrkit.agents.sumtree import SumTree
+from qrkit.seeding import pack_generator, unpack_generator
 
 STATE_FORMAT = 1
 _CONFIG_INTS = ("capacity", "frame_height", "frame_width", "frame_stack", "scan_beams", "goal_dim",
@@ -313,7 +314,7 @@ class ReplayBuffer:
                      max_priority=self._max_priority)
         state.update({name: array.copy() for name, array in self._arrays().items()})
         state["priority_tree"] = self._tree.state_dict()["tree"]
-        state["rng_state"] = _pack_rng(self._rng)
+        state["rng_state"] = pack_generator(self._rng)
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -335,7 +336,7 @@ class ReplayBuffer:
         self._size = int(state["size"])
         self._episode_step = int(state["episode_step"])
         self._max_priority = float(state["max_priority"])
-        self._rng.bit_generator.state = _unpack_rng(np.asarray(state["rng_state"]))
+        self._rng.bit_generator.state = unpack_generator(np.asarray(state["rng_state"]))
 
     def _config(self) -> dict:
         return {"capacity": self.capacity, "frame_height": self.frame_shape[0], "frame_width": self.frame_shape[1],
@@ -343,21 +344,3 @@ class ReplayBuffer:
                 "use_frames": int(self.use_frames), "prioritized": int(self.prioritized),
                 "alpha": self.alpha, "priority_eps": self.priority_eps}
 
-
-def _pack_rng(rng: np.random.Generator) -> np.ndarray:
-    """PCG64 state → int64 (10,): 128-bit ints do not fit a tensor, their 32-bit words do."""
-    state = rng.bit_generator.state
-    if state["bit_generator"] != "PCG64":
-        raise ValueError(f"expected a PCG64 generator, got {state['bit_generator']}")
-    words = [(value >> (32 * i)) & 0xFFFFFFFF for value in (state["state"]["state"], state["state"]["inc"])
-             for i in range(4)]
-    return np.array([*words, state["has_uint32"], state["uinteger"]], dtype=np.int64)
-
-
-def _unpack_rng(packed: np.ndarray) -> dict:
-    words = [int(word) for word in packed.reshape(-1)]
-    if len(words) != 10:
-        raise ValueError(f"rng_state must have 10 entries, got {len(words)}")
-    state, inc = (sum(word << (32 * i) for i, word in enumerate(words[start:start + 4])) for start in (0, 4))
-    return {"bit_generator": "PCG64", "state": {"state": state, "inc": inc},
-            "has_uint32": words[8], "uinteger": words[9]}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 from collections.abc import Callable
@@ -12,11 +13,10 @@ import numpy as np
 import torch
 
 from qrkit.agents.agent import Agent, build_replay
-from qrkit.agents.replay import _pack_rng, _unpack_rng
 from qrkit.errors import QrkitError
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.provenance import provenance
-from qrkit.seeding import train_episode_seed
+from qrkit.seeding import pack_generator, train_episode_seed, unpack_generator
 from qrkit.sim import NavEnv
 from qrkit.train.config import TrainConfig
 from qrkit.train.prefill import prefill
@@ -65,7 +65,7 @@ def train(
     else:
         agent.load_state_dict(checkpoint["agent"])
         replay.load_state_dict(checkpoint["replay"])
-        explore.bit_generator.state = _unpack_rng(checkpoint["explore_rng"].numpy())
+        explore.bit_generator.state = unpack_generator(checkpoint["explore_rng"].numpy())
         torch.set_rng_state(checkpoint["torch_rng"])
         state.update(step=checkpoint["step"], updates=checkpoint["updates"], episodes=checkpoint["episodes"],
                      episode_actions=checkpoint["episode_actions"].tolist(), prefilled=checkpoint["prefilled"])
@@ -144,11 +144,11 @@ def train(
                     on_progress(row)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                 run.save(step, {
-                    "config": run_config_text(cfg), "seed": seed, "step": step, "updates": state["updates"],
+                    "config": json.dumps(cfg.to_dict(), sort_keys=True), "seed": seed, "step": step, "updates": state["updates"],
                     "episodes": state["episodes"], "prefilled": state["prefilled"],
                     "episode_actions": torch.tensor(state["episode_actions"], dtype=torch.int64),
                     "agent": agent.state_dict(), "replay": replay.state_dict(),
-                    "explore_rng": _pack_rng(explore), "torch_rng": torch.get_rng_state(),
+                    "explore_rng": pack_generator(explore), "torch_rng": torch.get_rng_state(),
                     "recent_outcomes": list(recent), "metrics_bytes": metrics.flush(),
                 }, keep=cfg.keep_checkpoints)
         if log is not None:
@@ -186,12 +186,6 @@ class _EpisodeLog:
         if self._file is not None:
             self._file.discard()
             self._file = None
-
-
-def run_config_text(config: TrainConfig) -> str:
-    import json
-
-    return json.dumps(config.to_dict(), sort_keys=True)
 
 
 def _frame(observation: dict[str, np.ndarray], replay) -> np.ndarray | None:
