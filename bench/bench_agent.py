@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from bench_log import time_plain_read  # the same baseline as the reader benchmark (bench/ is on sys.path)
 
 from qrkit.agents.agent import Agent, build_replay
 from qrkit.agents.config import AgentConfig
@@ -410,18 +411,6 @@ def bench_update(updates: int, repeats: int, transitions: int) -> None:
 # =============================================================================================
 # 3. dataset -> replay prefill vs plain mcap iteration
 # =============================================================================================
-
-
-def time_plain_read(files: list[Path]) -> tuple[float, int]:
-    from mcap.reader import make_reader
-
-    start = time.perf_counter()
-    messages = 0
-    for path in files:
-        with path.open("rb") as stream:
-            for _ in make_reader(stream).iter_messages(log_time_order=False):
-                messages += 1
-    return time.perf_counter() - start, messages
 
 
 def time_read_episodes(files: list[Path]) -> float:
