@@ -102,7 +102,7 @@ class QNetwork(nn.Module):
                 layers += [nn.Conv2d(channels, out_channels, kernel, stride), nn.ReLU()]
                 channels = out_channels
             layers.append(nn.Flatten())
-            self.camera = nn.Sequential(*layers)
+            self.camera = nn.Sequential(*layers).to(memory_format=torch.channels_last)
             camera_features = channels * conv_output_size(image_size) ** 2
 
         # -- lidar: an LSTM over the scan (Sec. III.A) ------------------------------------------
@@ -139,7 +139,8 @@ class QNetwork(nn.Module):
             # be divided again, so refuse anything else.
             raise TypeError(f"image must be uint8 (raw pixels), got {image.dtype}")
         pixels = image.to(torch.float32) / 255.0  # (B, C, H, W) in [0, 1]
-        return self.camera(pixels)  # (B, C3 * h * w)
+        # channels_last: oneDNN's convolutions run about twice as fast in it on a CPU (bench/).
+        return self.camera(pixels.contiguous(memory_format=torch.channels_last))  # (B, C3 * h * w)
 
     def _scan_features(self, scan: Tensor) -> Tensor:
         batch = scan.shape[0]
