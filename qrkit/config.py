@@ -126,8 +126,21 @@ class EpisodeConfig:
     """Steps before an episode is truncated (the paper does not say)."""
 
 
+class ConfigData:
+    """Plain-data round trip shared by the top-level configs (they define `validate`)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data (tuples become lists)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: Any):
+        """Strictly parse nested data, then validate; raises `ConfigError` naming the offending field."""
+        return parse_dataclass(cls, data).validate()
+
+
 @dataclass
-class SimConfig:
+class SimConfig(ConfigData):
     world: WorldConfig = field(default_factory=WorldConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -180,14 +193,6 @@ class SimConfig:
                 raise ConfigError(f"robot.actions[{i}]: must be a finite (v, w) pair, got {pair!r}")
         return self
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able data (tuples become lists)."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
-
-    @classmethod
-    def from_dict(cls, data: Any) -> SimConfig:
-        """Strictly parse nested data; raises `ConfigError` naming the offending field."""
-        return parse_dataclass(cls, data, "").validate()
 
 
 PRESETS: dict[str, dict[str, Any]] = {

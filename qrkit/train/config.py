@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from qrkit.agents.config import AgentConfig
-from qrkit.config import SimConfig, parse_dataclass, preset as sim_preset, read_config_data
+from qrkit.config import ConfigData, SimConfig, preset as sim_preset, read_config_data
 from qrkit.errors import ConfigError
 
 
 @dataclass
-class TrainConfig:
+class TrainConfig(ConfigData):
     sim: SimConfig = field(default_factory=SimConfig)
     """The task (see `qrkit config`)."""
     agent: AgentConfig = field(default_factory=AgentConfig)
@@ -38,13 +36,6 @@ class TrainConfig:
         if self.keep_checkpoints < 0:
             raise ConfigError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
         return self
-
-    def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(dataclasses.asdict(self)))
-
-    @classmethod
-    def from_dict(cls, data: Any) -> TrainConfig:
-        return parse_dataclass(cls, data).validate()
 
 
 TRAIN_PRESETS: dict[str, dict[str, Any]] = {
