@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 from qrkit.eval import evaluate, summarize
-from qrkit.policies import make_policy
 from qrkit.train.config import train_preset
 from qrkit.train.loop import train
 
@@ -46,7 +45,7 @@ def main() -> None:
     print(f"trained {config.agent.algo} on the fast preset: {config.steps} steps in {minutes:.1f} min")
 
     def success(spec: str) -> dict:
-        return summarize(evaluate(config.sim, lambda cfg: make_policy(spec, cfg), args.episodes, EVAL_SEED))
+        return summarize(evaluate(config.sim, [spec], args.episodes, EVAL_SEED)[0].evaluated)
 
     print(f"held-out evaluation: {args.episodes} episodes, eval seed {EVAL_SEED}")
     print(f"{'policy':<22} {'success':>8} {'collision':>9} {'timeout':>8} {'path m':>7}")
@@ -55,7 +54,7 @@ def main() -> None:
         rows.append((f"{config.agent.algo} @ {int(checkpoint.stem.split('_')[1])}", success(str(checkpoint))))
     for name, s in rows:
         print(f"{name:<22} {s['success_rate']:>8.0%} {s['collision_rate']:>9.0%} {s['timeout_rate']:>8.0%} "
-              f"{s['mean_path_length']:>7.2f}")
+              f"{s['mean_path_length'] or float('nan'):>7.2f}")  # route over successes
 
 
 if __name__ == "__main__":

@@ -7,9 +7,7 @@ import click
 import qrkit
 from qrkit_cli.common import QrkitGroup, config_options
 from qrkit.config import SimConfig, dump_config
-from qrkit.eval import evaluate, summarize
 from qrkit.agents.config import ALGORITHMS
-from qrkit.policies import make_policy
 
 
 @click.group(cls=QrkitGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -38,25 +36,65 @@ def config_command(config: SimConfig, fmt: str) -> None:
 @click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True,
               help="Episodes per policy.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Base seed: episode k's world comes from (seed, k), the same for every policy.")
-def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, seed: int) -> None:
-    """Run each POLICY (random, scripted, or a checkpoint / run folder) on the same seeded worlds.
+              help="Base seed: episode k's world comes from (seed, k), the same for every policy; "
+                   "also seeds the bootstrap.")
+@click.option("--step-budget", type=click.IntRange(min=1), default=None, metavar="STEPS",
+              help="Also the paper's rounds metric: drive STEPS steps back to back (a new world after each "
+                   "round) and count rounds and goals (the paper: 6000).")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
+              help="Write the full report: per_episode, aggregate, comparison, provenance (docs/eval-report.md).")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, metavar="FILE.png",
+              help="Draw every policy's path on the first worlds (up to 4), like the paper's Fig. 5.")
+@click.option("--record", "record_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="Write each policy's evaluation episodes as a dataset DIR/<policy> (qrkit record's format; "
+                   "agents add /qrkit/quantiles, their per-step return distributions).")
+@click.option("--overwrite", is_flag=True, help="Replace datasets already in the --record DIR.")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Parallel processes; results are identical for any number.")
+def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, seed: int, step_budget: int | None,
+                 out: str | None, plot: str | None, record_dir: str | None, overwrite: bool, workers: int) -> None:
+    """Run each POLICY (random, scripted, or a checkpoint / run folder, greedy) on the same seeded worlds.
 
-    Prints success, collision and timeout rates, mean steps and mean path length per policy.
+    Prints success, collision and timeout rates, steps, route length and obstacle-avoidance path
+    (over successes), SPL and return per policy. With two or more policies, every policy is compared
+    with the first, paired by world: relative route length, avoidance path and rounds as the paper
+    states them, with bootstrap 95% confidence intervals and a plain verdict.
     """
     from tqdm import tqdm
 
-    rows = []
-    for name in policies:
-        with tqdm(total=episodes, desc=name, unit="ep", leave=False, disable=None) as bar:
-            def advance(result, bar=bar):
-                bar.set_postfix_str(f"last: {result.outcome} in {result.steps} steps")
-                bar.update()
+    from qrkit.eval import evaluate
+    from qrkit.eval.report import build_report, write_report
 
-            results = evaluate(config, lambda cfg, name=name: make_policy(name, cfg), episodes, seed,
-                               on_episode=advance)
-        rows.append((name, summarize(results)))
-    click.echo(_summary_table(rows))
+    if len(set(policies)) != len(policies):
+        raise click.UsageError("each POLICY may be given once")
+    with tqdm(total=episodes * len(policies), desc="eval", unit="ep", leave=False, disable=None) as bar:
+        def advance(name, result):
+            if bar.n >= bar.total:  # the rounds run goes on past the evaluation episodes
+                bar.total += 1
+            bar.set_postfix_str(f"{name}: {result.outcome} in {result.steps} steps")
+            bar.update()
+
+        evaluations = evaluate(config, list(policies), episodes, seed, step_budget=step_budget, workers=workers,
+                               record_dir=record_dir, overwrite=overwrite, on_episode=advance)
+    report = build_report(config, evaluations, seed=seed, step_budget=step_budget)
+    click.echo(_summary_table(report))
+    for comparison in report["comparison"]:
+        click.echo(f"\n{comparison['policy']} vs {comparison['baseline']} (paired by world; 95% bootstrap CI):")
+        for name, entry in comparison["metrics"].items():
+            click.echo(f"  {entry['verdict']}  [{entry['paired']} worlds]")
+    if out is not None:
+        write_report(out, report)
+        click.echo(f"\nreport: {out}")
+    if plot is not None:
+        from qrkit.eval.plot import write_path_png
+
+        write_path_png(plot, report, list(range(min(4, episodes))))
+        click.echo(f"path plot: {plot}")
+    if record_dir is not None:
+        from qrkit.eval.rollout import recording_labels
+
+        for label in recording_labels(list(policies)):
+            click.echo(f"episodes: {record_dir}/{label}")
 
 
 @cli.command("record")
@@ -159,7 +197,7 @@ def _episode_summary(report) -> str:
 def _topic_lines(topics) -> list[str]:
     lines = ["topics:"]
     for topic, stats in topics.items():
-        lines.append(f"  {topic:<15} {stats.type:<32} {stats.message_encoding:<5} {stats.count:>7}")
+        lines.append(f"  {topic:<16} {stats.type:<32} {stats.message_encoding:<5} {stats.count:>7}")
     return lines
 
 
@@ -266,16 +304,31 @@ def verify_command(path: str) -> None:
     click.echo(f"all {len(files)} episodes identical")
 
 
-def _summary_table(rows: list[tuple[str, dict]]) -> str:
-    width = max(10, *(len(name) for name, _ in rows))
-    header = f"{'policy':<{width}} {'episodes':>8} {'success':>8} {'collision':>9} {'timeout':>8} {'steps':>7} {'path m':>7}"
+def _summary_table(report: dict) -> str:
+    """One row per policy; route and avoidance path are over successful episodes."""
+    names = [p["name"] for p in report["policies"]]
+    budget = report["step_budget"] is not None
+    width = max(10, *(len(name) for name in names))
+    header = (f"{'policy':<{width}} {'episodes':>8} {'success':>8} {'collision':>9} {'timeout':>8} {'steps':>7} "
+              f"{'route m':>8} {'avoid m':>8} {'SPL':>5} {'return':>7}")
+    if budget:
+        header += f" {'rounds':>7} {'goals':>6}"
     lines = [header, "-" * len(header)]
-    for name, s in rows:
-        lines.append(
-            f"{name:<{width}} {s['episodes']:>8d} {s['success_rate']:>8.0%} {s['collision_rate']:>9.0%} "
-            f"{s['timeout_rate']:>8.0%} {s['mean_steps']:>7.1f} {s['mean_path_length']:>7.2f}"
-        )
+    for name in names:
+        s = report["aggregate"][name]
+        row = (f"{name:<{width}} {s['episodes']:>8d} {s['success_rate']:>8.0%} {s['collision_rate']:>9.0%} "
+               f"{s['timeout_rate']:>8.0%} {s['mean_steps']:>7.1f} {_number(s['mean_path_length'], 8)} "
+               f"{_number(s['mean_avoidance_path'], 8)} {s['spl']:>5.2f} {s['mean_return']:>7.1f}")
+        if budget:
+            row += f" {s['rounds']['rounds']:>7d} {s['rounds']['goals']:>6d}"
+        lines.append(row)
+    if budget:
+        lines.append(f"(rounds and goals: within {report['step_budget']} steps driven back to back)")
     return "\n".join(lines)
+
+
+def _number(value: float | None, width: int) -> str:
+    return f"{'-':>{width}}" if value is None else f"{value:>{width}.2f}"
 
 
 def main() -> None:

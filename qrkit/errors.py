@@ -16,3 +16,12 @@ class ConfigError(QrkitError):
 
 class WorldGenerationError(QrkitError):
     """The world constraints cannot be met (too many cubes, start–goal distance impossible)."""
+
+
+def check_format(data: object, where: object, kind: str, name: str, version: int,
+                 error: type[QrkitError]) -> None:
+    """Raise `error` unless `data` is a dict marked `"format": name` at `"format_version": version`."""
+    if not isinstance(data, dict) or data.get("format") != name:
+        raise error(f"{where}: not a qrkit {kind}")
+    if data.get("format_version") != version:
+        raise error(f"{where}: {kind} format version {data.get('format_version')!r}, this qrkit reads {version}")

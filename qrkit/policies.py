@@ -24,8 +24,16 @@ class Policy(Protocol):
     def act(self, observation: dict[str, np.ndarray]) -> int:
         """The action id for this observation."""
 
+    def describe(self) -> dict[str, object]:
+        """What a report needs to tell this policy apart from another of the same name."""
 
-class RandomPolicy:
+
+class _Builtin:
+    def describe(self) -> dict[str, object]:
+        return {"kind": "builtin"}
+
+
+class RandomPolicy(_Builtin):
     name = "random"
 
     def __init__(self, config: SimConfig):
@@ -39,7 +47,7 @@ class RandomPolicy:
         return int(self._rng.integers(self._count))
 
 
-class ScriptedPolicy:
+class ScriptedPolicy(_Builtin):
     """Greedy go-to-goal with lidar obstacle checks: a baseline any learner should beat.
 
     Each action's arc is rolled out over `horizon` control periods in the robot frame; an arc is

@@ -35,7 +35,8 @@ def test_version(run):
 def test_eval_prints_a_row_per_policy(run):
     result = run("eval", "random", "scripted", "--preset", "small", "--episodes", "2", "--seed", "3")
     assert result.exit_code == 0, result.output
-    rows = [line.split() for line in result.stdout.splitlines() if line.startswith(("random", "scripted"))]
+    table = result.stdout.split("\n\n")[0].splitlines()
+    rows = [line.split() for line in table if line.startswith(("random", "scripted"))]
     assert [row[0] for row in rows] == ["random", "scripted"]
     assert all(row[1] == "2" for row in rows)
 

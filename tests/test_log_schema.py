@@ -13,7 +13,8 @@ from qrkit.log import messages as msg
 from qrkit.log import schema
 from qrkit.log.schema import definition, schema_text
 
-STEP = "qrkit_msgs/msg/Step"
+STEP, QUANTILES = "qrkit_msgs/msg/Step", "qrkit_msgs/msg/ActionQuantiles"
+QRKIT_TYPES = {STEP, QUANTILES}
 STANDARD_TYPES = sorted({t for t in msg.TOPIC_TYPES.values() if t != STEP})
 SEPARATOR = "=" * 80
 REPO_SCHEMAS = Path(__file__).resolve().parents[1] / "schemas"
@@ -21,7 +22,7 @@ REPO_SCHEMAS = Path(__file__).resolve().parents[1] / "schemas"
 # Every type a qrkit log embeds: the topic types and everything they use.
 ALL_TYPES = sorted({
     "sensor_msgs/msg/Image", "sensor_msgs/msg/LaserScan", "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage",
-    "geometry_msgs/msg/TwistStamped", STEP, "std_msgs/msg/Header", "builtin_interfaces/msg/Time",
+    "geometry_msgs/msg/TwistStamped", STEP, QUANTILES, "std_msgs/msg/Header", "builtin_interfaces/msg/Time",
     "geometry_msgs/msg/PoseWithCovariance", "geometry_msgs/msg/Pose", "geometry_msgs/msg/Point",
     "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/TwistWithCovariance", "geometry_msgs/msg/Twist",
     "geometry_msgs/msg/Vector3", "geometry_msgs/msg/TransformStamped", "geometry_msgs/msg/Transform",
@@ -45,7 +46,7 @@ def test_schema_text_equals_rosbags_generated_msgdef(jazzy, type_name):
     assert schema_text(type_name) == jazzy.generate_msgdef(type_name, ros_version=2)[0]
 
 
-@pytest.mark.parametrize("type_name", sorted(set(ALL_TYPES) - {STEP}))
+@pytest.mark.parametrize("type_name", sorted(set(ALL_TYPES) - QRKIT_TYPES))
 def test_each_definition_equals_the_jazzy_one(jazzy, type_name):
     """Own definitions (no dependencies inlined) equal ROS 2 Jazzy's, comment-free."""
     own = jazzy.generate_msgdef(type_name, ros_version=2)[0].split(SEPARATOR, 1)[0]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from qrkit.config import preset
 from qrkit.eval import evaluate, summarize
-from qrkit.policies import RandomPolicy, ScriptedPolicy
 from qrkit.seeding import episode_seed
 
 
@@ -15,27 +14,26 @@ def test_episode_seeds_are_stable_and_distinct():
     assert episode_seed(1, 0) != episode_seed(0, 0)
 
 
+def _results(policy: str, episodes: int, seed: int):
+    return evaluate(preset("small"), [policy], episodes, seed)[0].evaluated
+
+
 def test_evaluation_is_reproducible_and_paired():
-    config = preset("small")
-    first = evaluate(config, RandomPolicy, episodes=3, seed=5)
-    again = evaluate(config, RandomPolicy, episodes=3, seed=5)
-    assert first == again
-    scripted = evaluate(config, ScriptedPolicy, episodes=3, seed=5)
+    first, again = _results("random", 3, 5), _results("random", 3, 5)
+    assert [r.to_dict() for r in first] == [r.to_dict() for r in again]
+    scripted = _results("scripted", 3, 5)
     # Paired: the same worlds, so the same straight-line start–goal distances.
-    assert [r.start_goal_distance for r in scripted] == [r.start_goal_distance for r in first]
+    assert [r.straight_line_distance for r in scripted] == [r.straight_line_distance for r in first]
 
 
 def test_scripted_policy_beats_random_on_the_small_world():
-    config = preset("small")
-    scripted = summarize(evaluate(config, ScriptedPolicy, episodes=12, seed=0))
-    random = summarize(evaluate(config, RandomPolicy, episodes=12, seed=0))
+    scripted, random = summarize(_results("scripted", 12, 0)), summarize(_results("random", 12, 0))
     assert scripted["success_rate"] >= 0.6
     assert scripted["success_rate"] > random["success_rate"]
     assert scripted["collision_rate"] <= 0.1
 
 
 def test_summary_rates_add_up():
-    results = evaluate(preset("small"), RandomPolicy, episodes=4, seed=1)
-    summary = summarize(results)
+    summary = summarize(_results("random", 4, 1))
     assert summary["success_rate"] + summary["collision_rate"] + summary["timeout_rate"] == 1.0
     assert summary["episodes"] == 4

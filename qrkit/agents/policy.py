@@ -31,6 +31,7 @@ class CheckpointPolicy:
         check_compatible(path, trained.sim.to_dict(), config)
         self.name = str(path)
         self.sha256 = hashlib.sha256(path.read_bytes()).hexdigest()
+        self.algo, self.step = trained.agent.algo, int(payload["step"])
         self._uses_camera = trained.agent.observation == "camera+lidar"
         self._network = build_network(trained.agent, trained.sim)
         self._network.load_state_dict(payload["agent"]["online"])
@@ -46,5 +47,15 @@ class CheckpointPolicy:
         z = self._network(image, torch.from_numpy(observation["scan"][None]), torch.from_numpy(observation["goal"][None]))
         return z[0].numpy()
 
+    def decide(self, observation: dict[str, np.ndarray]) -> tuple[int, np.ndarray]:
+        """The greedy action and the quantiles it was chosen from, for logs that show both."""
+        z = self.quantiles(observation)
+        return int(z.mean(-1).argmax()), z
+
     def act(self, observation: dict[str, np.ndarray]) -> int:
-        return int(self.quantiles(observation).mean(-1).argmax())
+        return self.decide(observation)[0]
+
+    def describe(self) -> dict[str, object]:
+        """Provenance for reports: which checkpoint, exactly."""
+        return {"kind": "checkpoint", "checkpoint": self.name, "sha256": self.sha256, "algo": self.algo,
+                "step": self.step}

@@ -1,5 +1,6 @@
-"""Evaluation: run policies on seeded worlds and summarise outcomes and path lengths."""
+"""Evaluation: policies on the same seeded worlds, the paper's path metrics, paired comparisons."""
 
-from qrkit.eval.rollout import EpisodeResult, evaluate, run_episode, summarize
+from qrkit.eval.metrics import EpisodeResult, rounds_within, summarize
+from qrkit.eval.rollout import PolicyEvaluation, evaluate, run_episode
 
-__all__ = ["EpisodeResult", "evaluate", "run_episode", "summarize"]
+__all__ = ["EpisodeResult", "PolicyEvaluation", "evaluate", "rounds_within", "run_episode", "summarize"]

@@ -1,88 +1,223 @@
-"""Roll a policy out over seeded episodes and summarise the results."""
+"""Roll policies out on the same seeded worlds, in parallel processes or here, identically either way.
+
+Episode k of every policy runs on the world of `episode_seed(seed, k)` and each episode depends on
+nothing else (stochastic policies reseed per episode), so results do not depend on the number of
+workers or on the order episodes run in.
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from qrkit.config import SimConfig
-from qrkit.policies import Policy
+from qrkit.eval.metrics import EpisodeResult, rounds_within, shortest_path_length
+from qrkit.log.recorder import DatasetAppender, EpisodeFile
+from qrkit.parallel import ordered_map
+from qrkit.policies import BUILTIN_POLICIES, Policy, make_policy
+from qrkit.provenance import provenance
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
 
 
-@dataclass(frozen=True)
-class EpisodeResult:
-    index: int
-    seed: int
-    outcome: str
-    steps: int
-    episode_return: float
-    path_length: float
-    start_goal_distance: float
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-def run_episode(env: NavEnv, policy: Policy, seed: int, index: int = 0) -> EpisodeResult:
-    """One episode of `policy` on the world of `seed`, to its end."""
+def start_episode(env: NavEnv, policy: Policy, seed: int) -> dict[str, np.ndarray]:
+    """Reset env and policy for the world of `seed`; returns the first observation."""
     observation, _ = env.reset(seed=seed)
     policy.reset(seed)
-    episode_return, info = 0.0, {}
-    done = False
-    while not done:
-        observation, reward, terminated, truncated, info = env.step(policy.act(observation))
+    return observation
+
+
+def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed: int, episode: int = 0,
+          log: EpisodeFile | None = None) -> EpisodeResult:
+    """Run a started episode to its end, logging every step (and the quantiles behind each action
+    when the policy has them) to `log` if given."""
+    record = env.last_record
+    poses, episode_return = [record.pose], 0.0
+    quantiles = log is not None and log.quantiles and hasattr(policy, "decide")
+    if log is not None:
+        log.write(record)
+    while not (record.terminated or record.truncated):
+        if quantiles:
+            action, z = policy.decide(observation)
+            log.write_quantiles(record.step, record.sim_time_ns, z, action)
+        else:
+            action = policy.act(observation)
+        observation, reward, *_ = env.step(action)
+        record = env.last_record
         episode_return += reward
-        done = terminated or truncated
+        poses.append(record.pose)
+        if log is not None:
+            log.write(record)
+    straight = env.world.start_goal_distance
     return EpisodeResult(
-        index=index,
+        episode=episode,
         seed=seed,
-        outcome=info["outcome"],
-        steps=info["step"],
+        outcome=record.outcome,
+        steps=record.step,
         episode_return=episode_return,
-        path_length=info["path_length"],
-        start_goal_distance=env.world.start_goal_distance,
+        path_length=record.path_length,
+        straight_line_distance=straight,
+        shortest_path_length=shortest_path_length(straight, env.config.reward.goal_distance),
+        path=np.stack(poses),
     )
+
+
+def run_episode(env: NavEnv, policy: Policy, seed: int, episode: int = 0) -> EpisodeResult:
+    """One episode of `policy` on the world of `seed`, to its end."""
+    return drive(env, policy, start_episode(env, policy, seed), seed, episode)
+
+
+@dataclass
+class PolicyEvaluation:
+    spec: str
+    """The policy as given: random, scripted, or a checkpoint / run folder."""
+    description: dict[str, Any]
+    episodes: int
+    """How many of `results` are the evaluation episodes; the rest only extend the rounds run."""
+    results: list[EpisodeResult] = field(default_factory=list)
+    rounds: dict[str, int] | None = None
+
+    @property
+    def evaluated(self) -> list[EpisodeResult]:
+        return self.results[:self.episodes]
+
+    @property
+    def steps_run(self) -> int:
+        return sum(r.steps for r in self.results)
 
 
 def evaluate(
     config: SimConfig,
-    policy_factory: Callable[[SimConfig], Policy],
+    policies: list[str],
     episodes: int,
     seed: int,
-    on_episode: Callable[[EpisodeResult], None] | None = None,
-) -> list[EpisodeResult]:
-    """Episodes 0..episodes-1 with seeds `episode_seed(seed, k)`: every policy sees the same worlds."""
-    env = NavEnv(config)
-    policy = policy_factory(config)
-    results = []
-    try:
-        for index in range(episodes):
-            result = run_episode(env, policy, episode_seed(seed, index), index)
-            results.append(result)
+    *,
+    step_budget: int | None = None,
+    workers: int = 1,
+    record_dir: str | Path | None = None,
+    overwrite: bool = False,
+    on_episode: Callable[[str, EpisodeResult], None] | None = None,
+) -> list[PolicyEvaluation]:
+    """Episodes 0..episodes-1 of each policy, greedy where the policy is a checkpoint.
+
+    With `step_budget`, each policy also drives episodes episodes, episodes+1, … until its rounds
+    cover the budget (see `rounds_within`). With `record_dir`, the evaluation episodes of policy i go
+    to the dataset `record_dir/<label i>` (`recording_labels`), with quantiles for agents; `overwrite`
+    replaces datasets already there.
+    """
+    if len(set(policies)) != len(policies):
+        raise ValueError("each policy may be given once")
+    probes = [make_policy(spec, config) for spec in policies]  # bad names and checkpoints fail here
+    evaluations = [PolicyEvaluation(spec, probe.describe(), episodes) for spec, probe in zip(policies, probes)]
+    job = _Job(config, tuple(policies), seed, episodes)
+    datasets: list[DatasetAppender] = []
+    if record_dir is not None:
+        job.stamp = provenance()
+        for label, spec, probe in zip(recording_labels(policies), policies, probes):
+            recording = {"seed": seed, "policy": spec, "source": "qrkit eval"}
+            if hasattr(probe, "sha256"):
+                recording["policy_sha256"] = probe.sha256
+            quantiles = hasattr(probe, "decide")
+            datasets.append(DatasetAppender(Path(record_dir) / label, config, recording, job.stamp, resume=False,
+                                            overwrite=overwrite, quantiles=quantiles))
+            job.record_roots.append(str(datasets[-1].root))
+            job.record_quantiles.append(quantiles)
+
+    def run(items):
+        for (index, _), (result, row) in zip(items, ordered_map(
+                _evaluate_one, items, workers=workers, initializer=_init_worker, initargs=(job,),
+                cleanup=_close_worker)):
+            evaluations[index].results.append(result)
+            if row is not None:
+                datasets[index].append(row)
             if on_episode is not None:
-                on_episode(result)
-    finally:
-        env.close()
-    return results
+                on_episode(policies[index], result)
+
+    run([(i, k) for i in range(len(policies)) for k in range(episodes)])
+    while step_budget is not None:
+        more = []
+        for i, evaluation in enumerate(evaluations):
+            missing = step_budget - evaluation.steps_run
+            if missing > 0:  # guess from the steps per round so far; repeat until covered
+                per_round = max(evaluation.steps_run / len(evaluation.results), 1.0)
+                start = len(evaluation.results)
+                more += [(i, k) for k in range(start, start + math.ceil(missing / per_round) + 1)]
+        if not more:
+            break
+        run(more)
+    if step_budget is not None:
+        for evaluation in evaluations:
+            evaluation.rounds = rounds_within(evaluation.results, step_budget)
+    return evaluations
 
 
-def summarize(results: list[EpisodeResult]) -> dict[str, float]:
-    """Rates over all episodes; steps and path length over all and over successes."""
-    if not results:
-        raise ValueError("no episodes to summarise")
-    outcomes = [r.outcome for r in results]
-    successes = [r for r in results if r.outcome == "success"]
-    return {
-        "episodes": len(results),
-        "success_rate": outcomes.count("success") / len(results),
-        "collision_rate": outcomes.count("collision") / len(results),
-        "timeout_rate": outcomes.count("timeout") / len(results),
-        "mean_steps": float(np.mean([r.steps for r in results])),
-        "mean_path_length": float(np.mean([r.path_length for r in results])),
-        "mean_return": float(np.mean([r.episode_return for r in results])),
-        "mean_success_path_length": float(np.mean([r.path_length for r in successes])) if successes else float("nan"),
-    }
+def recording_labels(policies: list[str]) -> list[str]:
+    """Folder names for each policy's recorded episodes: its name or its folder / file stem."""
+    labels = []
+    for spec in policies:
+        path = Path(spec)
+        base = (path.stem if path.suffix else path.name) or "policy"
+        label, n = base, 2
+        while label in labels:
+            label, n = f"{base}-{n}", n + 1
+        labels.append(label)
+    return labels
+
+
+@dataclass
+class _Job:
+    """What every worker needs to run any (policy, episode) item."""
+
+    config: SimConfig
+    specs: tuple[str, ...]
+    seed: int
+    episodes: int
+    stamp: dict[str, str] | None = None
+    record_roots: list[str] = field(default_factory=list)
+    """Per policy: the dataset its evaluation episodes go to (empty: no recording)."""
+    record_quantiles: list[bool] = field(default_factory=list)
+
+
+_worker: dict[str, Any] = {}
+
+
+def _init_worker(job: _Job) -> None:
+    if not all(spec in BUILTIN_POLICIES for spec in job.specs):
+        import torch
+
+        # One thread everywhere: the same arithmetic, hence the same greedy actions, in any number
+        # of processes (batch-1 inference gains nothing from more).
+        _worker["threads"] = torch.get_num_threads()
+        torch.set_num_threads(1)
+    _worker.update(job=job, env=NavEnv(job.config), policies={})
+
+
+def _close_worker() -> None:
+    _worker.pop("env").close()
+    if "threads" in _worker:
+        import torch
+
+        torch.set_num_threads(_worker["threads"])
+    _worker.clear()
+
+
+def _evaluate_one(item: tuple[int, int]) -> tuple[EpisodeResult, dict | None]:
+    index, k = item
+    job: _Job = _worker["job"]
+    env, policies = _worker["env"], _worker["policies"]
+    if index not in policies:
+        policies[index] = make_policy(job.specs[index], job.config)
+    policy = policies[index]
+    seed_k = episode_seed(job.seed, k)
+    observation = start_episode(env, policy, seed_k)
+    log = None
+    if job.record_roots and k < job.episodes:
+        log = EpisodeFile(job.record_roots[index], k, seed_k, job.config, env.world, job.stamp,
+                          quantiles=job.record_quantiles[index])
+    result = drive(env, policy, observation, seed_k, k, log)
+    return result, (log.close() if log is not None else None)

@@ -13,7 +13,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from qrkit.errors import QrkitError
+from qrkit.errors import QrkitError, check_format
 
 DATASET_FORMAT = "qrkit-dataset"
 DATASET_FORMAT_VERSION = 1
@@ -57,13 +57,7 @@ def read_info(root: Path) -> dict[str, Any]:
         raise DatasetError(f"{root}: not a qrkit dataset (no {INFO})") from None
     except (OSError, ValueError) as exc:
         raise DatasetError(f"{root / INFO}: unreadable ({exc})") from None
-    if not isinstance(info, dict) or info.get("format") != DATASET_FORMAT:
-        raise DatasetError(f"{root / INFO}: not a qrkit dataset info file")
-    if info.get("format_version") != DATASET_FORMAT_VERSION:
-        raise DatasetError(
-            f"{root / INFO}: dataset format version {info.get('format_version')!r} "
-            f"(this qrkit reads version {DATASET_FORMAT_VERSION})"
-        )
+    check_format(info, root / INFO, "dataset info file", DATASET_FORMAT, DATASET_FORMAT_VERSION, DatasetError)
     return info
 
 

@@ -24,6 +24,11 @@ TOPIC_TYPES = {
     CMD_VEL: "geometry_msgs/msg/TwistStamped",
     STEP: "qrkit_msgs/msg/Step",
 }
+"""The topics of every episode file, in the order they are registered."""
+QUANTILES = "/qrkit/quantiles"
+OPTIONAL_TOPIC_TYPES = {QUANTILES: "qrkit_msgs/msg/ActionQuantiles"}
+"""Topics only some files have: the agent's return distributions, when an evaluation records them."""
+ALL_TOPIC_TYPES = TOPIC_TYPES | OPTIONAL_TOPIC_TYPES
 ODOM_FRAME, BASE_FRAME, CAMERA_FRAME = "odom", "base_link", "camera_link"
 _ZERO_COVARIANCE = np.zeros(36)
 _NO_INTENSITIES = np.zeros(0, np.float32)
@@ -65,7 +70,21 @@ FIELDS: dict[str, tuple[Field, ...]] = {
         ("terminated", "?"), ("truncated", "?"), ("outcome", "string"),
         ("goal_distance", "<f4"), ("goal_angle", "<f4"), ("path_length", "<f8"),
     ),
+    "qrkit_msgs/msg/ActionQuantiles": HEADER + (
+        ("step", "<u4"), ("actions", "<u4"), ("quantiles", "<u4"), ("taus", "seq:<f4"), ("values", "seq:<f4"),
+        ("chosen", "<i4"),
+    ),
 }
+
+
+def topic_types(quantiles: bool = False) -> dict[str, str]:
+    """The topics of an episode file written with or without the quantile topic, in registration order."""
+    return TOPIC_TYPES | ({QUANTILES: OPTIONAL_TOPIC_TYPES[QUANTILES]} if quantiles else {})
+
+
+def quantile_midpoints(count: int) -> np.ndarray:
+    """τ̂_i = (2i + 1) / (2 count), i = 0 … count-1, as float32: the levels a quantile head estimates."""
+    return ((2 * np.arange(count) + 1) / (2 * count)).astype(np.float32)
 
 
 def _stamp(time_ns: int) -> list[int]:
@@ -116,9 +135,36 @@ def encode_step(time_ns: int, episode: int, record: StepRecord) -> bytes:
     ])
 
 
+def encode_quantiles(time_ns: int, step: int, values: np.ndarray, chosen: int) -> bytes:
+    """Z(s, ·, τ̂) at state `step`: `values` is (actions, quantiles)."""
+    actions, quantiles = np.shape(values)
+    return encode(FIELDS["qrkit_msgs/msg/ActionQuantiles"], [
+        *_stamp(time_ns), BASE_FRAME, step, actions, quantiles, quantile_midpoints(quantiles), np.ravel(values),
+        chosen,
+    ])
+
+
+def quantile_layout_problems(columns: dict[str, np.ndarray]) -> list[str]:
+    """What keeps decoded ActionQuantiles columns from being one (T, actions, quantiles) array with τ̂ as taus."""
+    actions, quantiles = set(columns["actions"].tolist()), set(columns["quantiles"].tolist())
+    if len(actions) > 1 or len(quantiles) > 1:
+        return [f"{QUANTILES}: messages of {sorted(actions)} actions and {sorted(quantiles)} quantiles"]
+    if not actions:
+        return []
+    (a,), (n,) = actions, quantiles
+    problems = []
+    if columns["values"].shape[1] != a * n:
+        problems.append(f"{QUANTILES}: {columns['values'].shape[1]} values for {a} actions × {n} quantiles")
+    if columns["taus"].shape[1] != n:
+        problems.append(f"{QUANTILES}: {columns['taus'].shape[1]} taus for {n} quantiles")
+    elif not (columns["taus"] == quantile_midpoints(n)).all():
+        problems.append(f"{QUANTILES}: taus are not the quantile midpoints (2i+1)/2N for N = {n}")
+    return problems
+
+
 def decode(topic: str, payloads: list[bytes]) -> dict[str, np.ndarray | list[str]]:
     """All messages of one qrkit topic as columns, plus `time_ns` from the header stamps."""
-    type_name = TOPIC_TYPES[topic]
+    type_name = ALL_TOPIC_TYPES[topic]
     columns = decode_columns(FIELDS[type_name], payloads)
     if type_name == "tf2_msgs/msg/TFMessage" and not (columns["transforms"] == 1).all():
         raise ValueError(f"{topic}: expected one transform per message")

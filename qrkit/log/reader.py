@@ -27,6 +27,17 @@ class LogError(QrkitError):
     """A log file cannot be read as a qrkit episode; the message names the file."""
 
 
+@dataclass(frozen=True)
+class ActionQuantileLog:
+    """The agent's return distributions from /qrkit/quantiles: row k is for the state of step `step[k]`."""
+
+    step: np.ndarray  # (T,) int64
+    time_ns: np.ndarray  # (T,) int64, the sim time of that state
+    taus: np.ndarray  # (N,) float32 quantile midpoints τ̂
+    values: np.ndarray  # (T, A, N) float32 Z(s, a, τ̂)
+    chosen: np.ndarray  # (T,) int32, the action taken
+
+
 @dataclass
 class EpisodeLog:
     """One episode's recorded data; arrays are indexed by step (row 0 = the state after reset).
@@ -51,6 +62,7 @@ class EpisodeLog:
     scans: np.ndarray | None = None  # (T, beams) float32, from /scan
     poses: np.ndarray | None = None  # (T, 7) float64 x, y, z, qx, qy, qz, qw, from /odom
     twists: np.ndarray | None = None  # (T, 2) float64 v, ω, from /odom
+    quantiles: ActionQuantileLog | None = None  # from /qrkit/quantiles; also None in files without it
 
     @property
     def config(self) -> SimConfig:
@@ -117,10 +129,10 @@ def read_episode(
 ) -> EpisodeLog:
     """Read one episode file; `topics` and the [start_ns, end_ns) window filter what is decoded."""
     path = Path(path)
-    wanted = set(msg.TOPIC_TYPES if topics is None else topics)
-    unknown = wanted - set(msg.TOPIC_TYPES)
+    wanted = set(msg.ALL_TOPIC_TYPES if topics is None else topics)
+    unknown = wanted - set(msg.ALL_TOPIC_TYPES)
     if unknown:
-        raise LogError(f"unknown topic {sorted(unknown)[0]!r} (known: {', '.join(msg.TOPIC_TYPES)})")
+        raise LogError(f"unknown topic {sorted(unknown)[0]!r} (known: {', '.join(msg.ALL_TOPIC_TYPES)})")
     try:
         with path.open("rb") as stream:
             reader = make_reader(stream)
@@ -177,3 +189,19 @@ def _decode_columns(log: EpisodeLog, payloads: dict[str, list[bytes]]) -> None:
         odom = msg.decode(msg.ODOM, payloads[msg.ODOM])
         log.poses = odom["pose"]
         log.twists = odom["twist"][:, [0, 5]]  # linear.x, angular.z
+    if payloads.get(msg.QUANTILES):
+        log.quantiles = _quantile_log(msg.decode(msg.QUANTILES, payloads[msg.QUANTILES]))
+
+
+def _quantile_log(columns: dict) -> ActionQuantileLog:
+    problems = msg.quantile_layout_problems(columns)
+    if problems:
+        raise ValueError(problems[0])
+    actions, quantiles = int(columns["actions"][0]), int(columns["quantiles"][0])
+    return ActionQuantileLog(
+        step=columns["step"].astype(np.int64),
+        time_ns=columns["time_ns"],
+        taus=columns["taus"][0],
+        values=columns["values"].reshape(-1, actions, quantiles),
+        chosen=columns["chosen"],
+    )

@@ -9,9 +9,11 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from qrkit.config import SimConfig
 from qrkit.log import dataset as ds
-from qrkit.log.messages import TOPIC_TYPES
+from qrkit.log.messages import topic_types
 from qrkit.log.writer import FORMAT_VERSION, EpisodeWriter
 from qrkit.sim import OUTCOMES
 from qrkit.sim.records import StepRecord
@@ -19,16 +21,19 @@ from qrkit.sim.world import World
 
 
 class EpisodeFile:
-    """One episode's MCAP under a temporary name, renamed into place by `close` once complete."""
+    """One episode's MCAP under a temporary name, renamed into place by `close` once complete.
+
+    With `quantiles`, the file has the /qrkit/quantiles topic (see `EpisodeWriter.write_quantiles`).
+    """
 
     def __init__(self, root: str | Path, index: int, seed: int, config: SimConfig, world: World,
-                 stamp: dict[str, str]):
-        self.index, self.seed, self.world = index, seed, world
+                 stamp: dict[str, str], quantiles: bool = False):
+        self.index, self.seed, self.world, self.quantiles = index, seed, world, quantiles
         self._relative = ds.episode_file(index)
         self._final = Path(root) / self._relative
         self._temp = self._final.with_name(self._final.name + ds.TEMP_SUFFIX)
         self._stream = self._temp.open("wb")
-        self._writer = EpisodeWriter(self._stream, config, index, seed, world, stamp)
+        self._writer = EpisodeWriter(self._stream, config, index, seed, world, stamp, quantiles)
         self._return = 0.0
         self._last: StepRecord | None = None
 
@@ -36,6 +41,9 @@ class EpisodeFile:
         self._writer.write(record)
         self._return += record.reward
         self._last = record
+
+    def write_quantiles(self, step: int, time_ns: int, values: np.ndarray, chosen: int) -> None:
+        self._writer.write_quantiles(step, time_ns, values, chosen)
 
     def discard(self) -> None:
         """Drop an episode that will not be finished (a training budget ran out in the middle of it)."""
@@ -70,16 +78,18 @@ class DatasetAppender:
     """The dataset folder's index: rows of complete episodes, and info.json kept in step with them.
 
     Opening with `resume` keeps the first `keep_rows` complete episodes (all by default) and removes
-    everything else, so a resumed producer rewrites exactly what comes next.
+    everything else, so a resumed producer rewrites exactly what comes next. `quantiles` says whether
+    the episodes have the /qrkit/quantiles topic, for info.json's topic list.
     """
 
     def __init__(self, root: str | Path, config: SimConfig, recording: dict[str, Any], stamp: dict[str, str], *,
-                 resume: bool, overwrite: bool, keep_rows: int | None = None):
+                 resume: bool, overwrite: bool, keep_rows: int | None = None, quantiles: bool = False):
         self.root, self._config, self._recording, self._stamp = Path(root), config, recording, stamp
+        self._topics = topic_types(quantiles)
         ds.prepare(self.root, resume=resume, overwrite=overwrite)
         self.rows: list[dict[str, Any]] = []
         if (self.root / ds.INFO).exists():
-            _check_resumable(self.root, config, recording)
+            _check_resumable(self.root, config, recording, self._topics)
             self.rows = ds.read_rows(self.root)[:keep_rows]
             if [row["episode"] for row in self.rows] != list(range(len(self.rows))):
                 raise ds.DatasetError(f"{self.root / ds.EPISODES}: episodes are not numbered 0, 1, 2, …")
@@ -94,13 +104,17 @@ class DatasetAppender:
         self._write_info()
 
     def _write_info(self) -> None:
-        ds.write_atomically(self.root / ds.INFO, _info(self._config, self._recording, self._stamp, self.rows))
+        info = _info(self._config, self._recording, self._stamp, self._topics, self.rows)
+        ds.write_atomically(self.root / ds.INFO, info)
 
 
-def _check_resumable(root: Path, config: SimConfig, recording: dict[str, Any]) -> None:
+def _check_resumable(root: Path, config: SimConfig, recording: dict[str, Any], topics: dict[str, str]) -> None:
     info = ds.read_info(root)
     if info.get("config") != config.to_dict():
         raise ds.DatasetError(f"{root}: recorded with a different config; resume with the same preset or file")
+    if info.get("topics") != topics:
+        raise ds.DatasetError(f"{root}: recorded with the topics {sorted(info.get('topics') or {})}, "
+                              f"not {sorted(topics)}; resume with the same options")
     for key, value in recording.items():
         if info.get("recording", {}).get(key) != value:
             raise ds.DatasetError(
@@ -109,7 +123,8 @@ def _check_resumable(root: Path, config: SimConfig, recording: dict[str, Any]) -
             )
 
 
-def _info(config: SimConfig, recording: dict[str, Any], stamp: dict[str, str], rows: list[dict]) -> bytes:
+def _info(config: SimConfig, recording: dict[str, Any], stamp: dict[str, str], topics: dict[str, str],
+          rows: list[dict]) -> bytes:
     outcomes = {name: sum(row["outcome"] == name for row in rows) for name in OUTCOMES}
     info = {
         "format": ds.DATASET_FORMAT,
@@ -131,7 +146,7 @@ def _info(config: SimConfig, recording: dict[str, Any], stamp: dict[str, str], r
                       "angle_max": math.radians(config.lidar.angle_max_deg),
                       "range_min": config.lidar.range_min, "range_max": config.lidar.range_max},
         },
-        "topics": TOPIC_TYPES,
+        "topics": topics,
         "totals": {
             "episodes": len(rows),
             "steps": sum(row["steps"] for row in rows),

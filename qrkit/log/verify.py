@@ -31,7 +31,7 @@ class Divergence:
 
 def verify_episode(path: str | Path) -> Divergence | None:
     """Replay the recorded actions from the recorded config and seed; None when identical."""
-    log = read_episode(path)
+    log = read_episode(path, topics=msg.TOPIC_TYPES)  # /qrkit/quantiles is the agent's, nothing to re-simulate
     env = NavEnv(log.config)
     try:
         env.reset(seed=log.episode_seed)

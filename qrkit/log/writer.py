@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from typing import IO
 
+import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 
 import qrkit
@@ -22,25 +23,28 @@ WORLD_ATTACHMENT = "world.json"
 class EpisodeWriter:
     """Writes the step records of one episode; use as a context manager.
 
-    Every timestamp is sim time, so one config, seed and action sequence give the same bytes.
+    Every timestamp is sim time, so one config, seed and action sequence give the same bytes. With
+    `quantiles`, the file also has the /qrkit/quantiles topic, for `write_quantiles`; without, it is
+    what it was before that topic existed, to the byte.
     """
 
     def __init__(self, stream: IO[bytes], config: SimConfig, episode: int, episode_seed: int, world: World,
-                 provenance: dict[str, str]):
+                 provenance: dict[str, str], quantiles: bool = False):
         self._config = config
         self._episode = episode
         self._previous_time = 0
         # The data-section CRC lets a lone file show any flipped bit, metadata included.
         self._writer = Writer(stream, compression=CompressionType.ZSTD, index_types=IndexType.ALL, enable_data_crcs=True)
         self._writer.start(profile="ros2", library=f"qrkit {qrkit.__version__}")
+        topics = msg.topic_types(quantiles)
         schema_ids = {}
-        for type_name in dict.fromkeys(msg.TOPIC_TYPES.values()):  # named pkg/msg/Type, as rosbag2 does
+        for type_name in dict.fromkeys(topics.values()):  # named pkg/msg/Type, as rosbag2 does
             schema_ids[type_name] = self._writer.register_schema(
                 name=type_name, encoding="ros2msg", data=schema_text(type_name).encode()
             )
         self._channels = {
             topic: self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=schema_ids[type_name])
-            for topic, type_name in msg.TOPIC_TYPES.items()
+            for topic, type_name in topics.items()
         }
         self._sequence = dict.fromkeys(self._channels, 0)
         self._writer.add_metadata(METADATA_NAME, {
@@ -70,6 +74,13 @@ class EpisodeWriter:
         ))
         self._add(msg.STEP, t, msg.encode_step(t, self._episode, record))
         self._previous_time = t
+
+    def write_quantiles(self, step: int, time_ns: int, values: np.ndarray, chosen: int) -> None:
+        """The agent's Z(s, ·, τ̂) (actions, quantiles) at state `step`, stamped `time_ns` (that state's sim time).
+
+        Written after that state's `write` and before the next one's, so log times stay in order.
+        """
+        self._add(msg.QUANTILES, time_ns, msg.encode_quantiles(time_ns, step, values, chosen))
 
     def _add(self, topic: str, time_ns: int, data: bytes) -> None:
         self._writer.add_message(self._channels[topic], log_time=time_ns, data=data, publish_time=time_ns,

@@ -148,3 +148,11 @@ def _draw_obstacles(
         f"could not place {n} non-overlapping {side:g} m cubes clear of start and goal in a "
         f"{config.size:g} m map after {n * _DRAWS_PER_OBJECT} draws; use fewer cubes"
     )
+
+
+def seeded_world(config: WorldConfig, seed: int) -> World:
+    """The world `NavEnv.reset(seed=seed)` draws, without a simulator (tests hold the two equal)."""
+    from gymnasium.utils.seeding import np_random
+
+    rng, _ = np_random(seed)
+    return generate_world(config, rng)

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 import qrkit
-from qrkit.errors import QrkitError
+from qrkit.errors import QrkitError, check_format
 from qrkit.log.dataset import fsync_directory
 
 CHECKPOINT_FORMAT = "qrkit-checkpoint"
@@ -53,11 +53,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: no such checkpoint") from None
     except Exception as exc:  # torch raises many types for damaged or foreign files
         raise CheckpointError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:120]})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not a qrkit checkpoint")
-    if payload.get("format_version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint format {payload.get('format_version')!r}, "
-                              f"this qrkit reads {CHECKPOINT_VERSION}")
+    check_format(payload, path, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION, CheckpointError)
     return payload
 
 

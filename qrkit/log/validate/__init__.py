@@ -13,10 +13,10 @@ per-message decoding, everything that lets a damaged file be told apart from a g
 * the indexes against what they index: message indexes against their chunk's messages, chunk,
   attachment and metadata indexes against those records, summary offsets against the summary,
   and the statistics (message counts per channel and in total, times, record counts);
-* qrkit's own layout: exactly the topics and schemas of `messages.TOPIC_TYPES` with qrkit's schema
-  text, CDR messages, the 'qrkit' metadata record and the world.json attachment, every message
-  decoding with qrkit's decoder, header stamps equal to log times, log times non-decreasing per
-  channel, and one message per step on each per-step topic.
+* qrkit's own layout: exactly the topics and schemas of `messages.TOPIC_TYPES` (and maybe the
+  optional /qrkit/quantiles) with qrkit's schema text, CDR messages, the 'qrkit' metadata record and
+  the world.json attachment, every message decoding with qrkit's decoder, header stamps equal to log
+  times, log times non-decreasing per channel, and one message per step on each per-step topic.
 
 Problems are strings that name the file; damaged input never raises. `inspect_dataset` adds the
 dataset folder's checks: info.json and episodes.jsonl, each row's file (size, sha256, contents

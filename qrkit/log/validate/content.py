@@ -1,9 +1,10 @@
 """qrkit's own layout in a scanned episode file: what makes it a qrkit episode, not just an MCAP file.
 
-Exactly the topics and schemas of `messages.TOPIC_TYPES` with qrkit's schema text, CDR messages,
-the 'qrkit' metadata record and the world.json attachment, every message decoding with qrkit's
-decoder, header stamps equal to log times, and one message per step on each per-step topic, with
-steps, stamps, image sizes and scan beams as the recorded config says.
+Exactly the topics and schemas of `messages.TOPIC_TYPES` (and maybe those of `OPTIONAL_TOPIC_TYPES`)
+with qrkit's schema text, CDR messages, the 'qrkit' metadata record and the world.json attachment,
+every message decoding with qrkit's decoder, header stamps equal to log times, and one message per
+step on each per-step topic, with steps, stamps, image sizes and scan beams as the recorded config
+says; /qrkit/quantiles, when there, holds one estimate per state that has an action, naming that action.
 """
 
 from __future__ import annotations
@@ -36,9 +37,9 @@ _TF_FRAMES = {msg.TF: (msg.ODOM_FRAME, msg.BASE_FRAME), msg.TF_STATIC: (msg.BASE
 def decodable(channel: rec.Channel, schema: rec.Schema | None) -> bool:
     """A qrkit topic with qrkit's schema and encoding: one whose messages qrkit's decoder reads."""
     return (
-        channel.topic in msg.TOPIC_TYPES and channel.message_encoding == MESSAGE_ENCODING
+        channel.topic in msg.ALL_TOPIC_TYPES and channel.message_encoding == MESSAGE_ENCODING
         and schema is not None and schema.encoding == SCHEMA_ENCODING
-        and schema.name == msg.TOPIC_TYPES[channel.topic]
+        and schema.name == msg.ALL_TOPIC_TYPES[channel.topic]
     )
 
 
@@ -59,8 +60,8 @@ class ContentCheck:
         for channel in self.scan.channels.values():
             topic = channel.topic
             topics[topic] += 1
-            if topic not in msg.TOPIC_TYPES:
-                self.problem(f"unknown topic {topic!r} (qrkit writes {', '.join(msg.TOPIC_TYPES)})")
+            if topic not in msg.ALL_TOPIC_TYPES:
+                self.problem(f"unknown topic {topic!r} (qrkit writes {', '.join(msg.ALL_TOPIC_TYPES)})")
             if channel.message_encoding != MESSAGE_ENCODING:
                 self.problem(f"{topic}: message encoding is {channel.message_encoding!r}, not {MESSAGE_ENCODING!r}")
             schema = self.scan.schemas.get(channel.schema_id)
@@ -70,7 +71,7 @@ class ContentCheck:
                 continue
             if schema.encoding != SCHEMA_ENCODING:
                 self.problem(f"{topic}: schema encoding is {schema.encoding!r}, not {SCHEMA_ENCODING!r}")
-            expected = msg.TOPIC_TYPES.get(topic)
+            expected = msg.ALL_TOPIC_TYPES.get(topic)
             if expected is not None and schema.name != expected:
                 self.problem(f"{topic}: foreign schema {schema.name!r} (qrkit's is {expected!r})")
             elif expected is not None and schema.data != schema_text(expected).encode():
@@ -191,11 +192,14 @@ class ContentCheck:
                 self.problem(f"{msg.STEP}: the last step does not end the episode (outcome {step['outcome'][-1]!r})")
             if ended[:-1].any() or any(step["outcome"][:-1]):
                 self.problem(f"{msg.STEP}: the episode ends before its last step")
-            expected = dict.fromkeys(PER_STEP_TOPICS, count) | {msg.CMD_VEL: count - 1, msg.TF_STATIC: 1}
+            expected = dict.fromkeys(PER_STEP_TOPICS, count) | {
+                msg.CMD_VEL: count - 1, msg.TF_STATIC: 1, msg.QUANTILES: count - 1,
+            }
             for state in self.scan.states.values():
                 if state.decodable and state.count != expected[state.topic]:
                     self.problem(f"{state.topic}: {state.count} messages, expected {expected[state.topic]} "
                                  f"for {count - 1} steps")
+            self._check_quantiles(step)
         elif any(state.decodable and state.topic == msg.STEP and not state.count
                  for state in self.scan.states.values()):
             self.problem(f"no {msg.STEP} messages")
@@ -221,3 +225,31 @@ class ContentCheck:
             beams = {len(row) for row in lidar["ranges"]}
             if beams != {self.config.lidar.beams}:
                 self.problem(f"{msg.SCAN}: scans of {sorted(beams)} beams, the config says {self.config.lidar.beams}")
+
+    def _check_quantiles(self, step: dict[str, Any]) -> None:
+        """An estimate for each state before the last, in order, over the config's actions, naming the action
+        that the next /qrkit/step message took."""
+        quantiles = self.columns.get(msg.QUANTILES)
+        if quantiles is None:
+            return
+        for text in msg.quantile_layout_problems(quantiles):
+            self.problem(text)
+        states = len(step["step"]) - 1
+        if [int(n) for n in quantiles["step"]] != list(range(states)):
+            self.problem(f"{msg.QUANTILES}: steps are not numbered 0, 1, 2, …, {states - 1} "
+                         f"(one estimate per state before the last)")
+            return
+        if [int(t) for t in quantiles["time_ns"]] != [int(t) for t in step["time_ns"][:-1]]:
+            self.problem(f"{msg.QUANTILES}: stamps are not those of the {msg.STEP} messages of the same steps")
+        taken = step["action"][1:]
+        wrong = np.flatnonzero(quantiles["chosen"] != taken)
+        if len(wrong):
+            k = int(wrong[0])
+            self.problem(f"{msg.QUANTILES}: {len(wrong)} of {states} chosen actions are not the action taken "
+                         f"(first: step {k} chose {int(quantiles['chosen'][k])}, {msg.STEP} step {k + 1} "
+                         f"has action {int(taken[k])})")
+        if self.config is not None:
+            actions = sorted(set(quantiles["actions"].tolist()))
+            if actions != [len(self.config.robot.actions)]:
+                self.problem(f"{msg.QUANTILES}: estimates for {actions} actions, "
+                             f"the config has {len(self.config.robot.actions)}")

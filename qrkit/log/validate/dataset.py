@@ -1,8 +1,8 @@
 """A dataset folder: meta/info.json, meta/episodes.jsonl, each row's file against its row, strays.
 
 Each row's file is checked for size and sha256 against its row, then as an episode, whose episode,
-seed, steps, outcome and config must be what the row and info.json say; the totals in info.json
-must be the rows' sums.
+seed, steps, outcome and config must be what the row and info.json say, and which has the optional
+/qrkit/quantiles topic exactly when info.json lists it; the totals in info.json must be the rows' sums.
 """
 
 from __future__ import annotations
@@ -131,6 +131,11 @@ def _check_row_file(root: Path, row: dict[str, Any], report: DatasetReport) -> N
             same = True  # already reported by the episode check
         if not same:
             mine.append(f"{path}: recorded with a different config than {ds.INFO} describes")
+    if report.info is not None and isinstance(report.info.get("topics"), dict) and episode.topics:
+        listed = msg.QUANTILES in report.info["topics"]
+        if listed != (msg.QUANTILES in episode.topics):
+            mine.append(f"{path}: has {'no' if listed else 'a'} {msg.QUANTILES} topic, {ds.INFO} "
+                        f"{'lists' if listed else 'does not list'} it")
     episode.problems = mine
     report.episode_reports.append(episode)
     report.problems.extend(mine)
@@ -170,7 +175,7 @@ def _check_info(root: Path, report: DatasetReport) -> None:
     if info.get("episode_format_version") != FORMAT_VERSION:
         problems.append(f"{where}: episode format version {info.get('episode_format_version')!r} "
                         f"(this qrkit reads {FORMAT_VERSION})")
-    if info.get("topics") != msg.TOPIC_TYPES:
+    if info.get("topics") not in (msg.topic_types(quantiles=False), msg.topic_types(quantiles=True)):
         problems.append(f"{where}: 'topics' is not qrkit's topic list")
     totals = info.get("totals")
     if not isinstance(totals, dict):

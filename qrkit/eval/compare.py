@@ -1,0 +1,167 @@
+"""Paired comparisons of two policies on the same worlds, with bootstrap confidence intervals.
+
+Resampling picks worlds (with replacement) and takes both policies' episodes on each picked
+world together, so how hard a world is cancels out of the difference. docs/eval-report.md lists
+the metrics and which episodes each uses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from qrkit.eval.metrics import EpisodeResult
+
+RESAMPLES = 10_000
+CONFIDENCE = 0.95
+MIN_PAIRED = 5
+"""Fewer paired worlds than this give no interval: a bootstrap of 1-4 values says nothing."""
+_CHUNK = 1_000_000  # resampled values per batch, to bound memory for many worlds
+
+
+@dataclass(frozen=True)
+class Metric:
+    name: str
+    label: str
+    statistic: str
+    """"relative" (policy / baseline − 1) or "difference" (policy − baseline): what the CI bounds."""
+    lower: str
+    higher: str
+    """Words for a policy value below / above the baseline's."""
+
+
+METRICS = (
+    Metric("route_length", "route length", "relative", "shorter", "longer"),
+    Metric("avoidance_path", "obstacle-avoidance path", "relative", "shorter", "longer"),
+    Metric("success_rate", "success rate", "difference", "lower", "higher"),
+    Metric("spl", "SPL", "difference", "lower", "higher"),
+    Metric("rounds", "rounds", "relative", "fewer", "more"),
+    Metric("goals", "goals reached", "relative", "fewer", "more"),
+)
+
+
+def paired_bootstrap(
+    statistic: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    baseline: np.ndarray,
+    policy: np.ndarray,
+    *,
+    resamples: int = RESAMPLES,
+    seed: int = 0,
+    confidence: float = CONFIDENCE,
+) -> tuple[float, tuple[float, float] | None]:
+    """`statistic` on the paired samples, and its percentile interval over world resamples.
+
+    baseline, policy: (worlds, ...) arrays, row i from world i. `statistic(b, p)` maps (R, worlds,
+    ...) resamples to (R,) values. Resamples where the statistic is undefined (a mean of zero in a
+    ratio) are dropped; with more than half of them undefined, or fewer than MIN_PAIRED worlds, there
+    is no interval.
+    """
+    if len(baseline) != len(policy):
+        raise ValueError("paired samples must have the same length")
+    n = len(baseline)
+    if n == 0:
+        return float("nan"), None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        point = float(statistic(baseline[None], policy[None])[0])
+    if n < MIN_PAIRED or not np.isfinite(point):
+        return point, None
+    rng = np.random.default_rng(seed)
+    per_chunk = max(1, _CHUNK // n)
+    values = []
+    for start in range(0, resamples, per_chunk):
+        picks = rng.integers(0, n, size=(min(per_chunk, resamples - start), n))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values.append(statistic(baseline[picks], policy[picks]))
+    values = np.concatenate(values)
+    values = values[np.isfinite(values)]
+    if len(values) * 2 < resamples:
+        return point, None
+    tail = (1 - confidence) / 2 * 100
+    low, high = np.percentile(values, [tail, 100 - tail])
+    return point, (float(low), float(high))
+
+
+def _relative_means(b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p.mean(axis=-1) / b.mean(axis=-1) - 1
+
+
+def _difference_of_means(b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p.mean(axis=-1) - b.mean(axis=-1)
+
+
+def _relative_rounds(b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Rounds in a budget ∝ 1 / mean steps per round."""
+    return b.mean(axis=-1) / p.mean(axis=-1) - 1
+
+
+def _relative_goal_rate(b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Goals in a budget ∝ successes / steps; columns are (steps, success)."""
+    return (p[..., 1].sum(-1) / p[..., 0].sum(-1)) / (b[..., 1].sum(-1) / b[..., 0].sum(-1)) - 1
+
+
+def compare(baseline: list[EpisodeResult], policy: list[EpisodeResult], *, step_budget: int | None = None,
+            baseline_rounds: list[EpisodeResult] | None = None, policy_rounds: list[EpisodeResult] | None = None,
+            resamples: int = RESAMPLES, seed: int = 0) -> dict[str, dict]:
+    """Every metric of `METRICS` (rounds and goals only with a step budget), paired by episode index."""
+    if [r.episode for r in baseline] != [r.episode for r in policy]:
+        raise ValueError("compare needs both policies' results on the same episodes")
+    both = [(b, p) for b, p in zip(baseline, policy) if b.success and p.success]
+    samples = {
+        "route_length": (both, lambda r: r.path_length, _relative_means),
+        "avoidance_path": (both, lambda r: r.avoidance_path, _relative_means),
+        "success_rate": (list(zip(baseline, policy)), lambda r: float(r.success), _difference_of_means),
+        "spl": (list(zip(baseline, policy)), lambda r: r.spl, _difference_of_means),
+    }
+    if step_budget is not None:
+        rounds = list(zip(baseline_rounds, policy_rounds))  # zip stops at the shorter: the shared worlds
+        samples["rounds"] = (rounds, lambda r: r.steps, _relative_rounds)
+        samples["goals"] = (rounds, lambda r: (r.steps, float(r.success)), _relative_goal_rate)
+    report = {}
+    for metric in METRICS:
+        if metric.name not in samples:
+            continue
+        pairs, value, statistic = samples[metric.name]
+        b = np.array([value(x) for x, _ in pairs], dtype=np.float64)
+        p = np.array([value(y) for _, y in pairs], dtype=np.float64)
+        report[metric.name] = _entry(metric, b, p, statistic, step_budget, resamples, seed)
+    return report
+
+
+def _entry(metric: Metric, b: np.ndarray, p: np.ndarray, statistic, step_budget, resamples, seed) -> dict:
+    n = len(b)
+    if n == 0:
+        return {"statistic": metric.statistic, "baseline": None, "policy": None, "difference": None,
+                "relative": None, "ci95": None, "paired": 0,
+                "verdict": f"{metric.label}: not comparable, no world where both policies qualify"}
+    if metric.name == "rounds":
+        values = step_budget / b.mean(), step_budget / p.mean()
+    elif metric.name == "goals":
+        values = step_budget * b[:, 1].sum() / b[:, 0].sum(), step_budget * p[:, 1].sum() / p[:, 0].sum()
+    else:
+        values = b.mean(), p.mean()
+    base, pol = (float(v) for v in values)
+    relative = pol / base - 1 if base != 0 else None
+    point, interval = paired_bootstrap(statistic, b, p, resamples=resamples, seed=seed)
+    return {
+        "statistic": metric.statistic, "baseline": base, "policy": pol, "difference": pol - base,
+        "relative": relative, "ci95": None if interval is None else list(interval), "paired": n,
+        "verdict": verdict(metric, None if not np.isfinite(point) else point, interval),
+    }
+
+
+def verdict(metric: Metric, point: float | None, interval: tuple[float, float] | None) -> str:
+    """A plain sentence: the direction when the interval excludes 0, else 'no clear difference'."""
+    show = (lambda x: f"{x:+.1%}") if metric.statistic == "relative" else (
+        (lambda x: f"{x * 100:+.1f} points") if metric.name == "success_rate" else (lambda x: f"{x:+.3f}"))
+    if point is None:
+        return f"{metric.label}: not comparable (the baseline's value is 0)"
+    if interval is None:
+        return f"{metric.label} {show(point)}: too few worlds for an interval"
+    low, high = interval
+    ci = f"95% CI {show(low)} to {show(high)}"
+    if low > 0 or high < 0:
+        word = metric.higher if low > 0 else metric.lower
+        return f"{metric.label} {word}: {show(point)} ({ci})"
+    return f"{metric.label}: no clear difference, {show(point)} ({ci})"

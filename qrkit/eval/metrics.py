@@ -1,0 +1,111 @@
+"""The paper's path metrics per episode, and their aggregates over a policy's episodes.
+
+Reference length ℓ: an episode succeeds once the robot is within `reward.goal_distance` of the goal
+centre, so the shortest drive is ℓ = max(straight line − goal_distance, 0). The obstacle-avoidance
+path is path − ℓ (0 for a straight drive), and SPL is S · ℓ / max(path, ℓ). docs/eval-report.md
+defines every field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def shortest_path_length(straight_line_distance: float, goal_distance: float) -> float:
+    return max(straight_line_distance - goal_distance, 0.0)
+
+
+def avoidance_path(path_length: float, shortest: float) -> float:
+    """The paper's obstacle-avoidance path: metres driven beyond the shortest drive."""
+    return path_length - shortest
+
+
+def spl(success: bool, path_length: float, shortest: float) -> float:
+    """Success weighted by path length (Anderson et al. 2018)."""
+    if not success:
+        return 0.0
+    longest = max(path_length, shortest)
+    return 1.0 if longest == 0 else shortest / longest
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    episode: int
+    seed: int
+    outcome: str
+    steps: int
+    episode_return: float
+    path_length: float
+    straight_line_distance: float
+    shortest_path_length: float
+    path: np.ndarray
+    """Poses (x, y, yaw) after reset and after each step, (steps + 1, 3)."""
+
+    @property
+    def success(self) -> bool:
+        return self.outcome == "success"
+
+    @property
+    def avoidance_path(self) -> float:
+        return avoidance_path(self.path_length, self.shortest_path_length)
+
+    @property
+    def spl(self) -> float:
+        return spl(self.success, self.path_length, self.shortest_path_length)
+
+    def to_dict(self) -> dict:
+        return {
+            "episode": self.episode, "seed": self.seed, "outcome": self.outcome, "success": self.success,
+            "steps": self.steps, "return": self.episode_return, "path_length": self.path_length,
+            "straight_line_distance": self.straight_line_distance,
+            "shortest_path_length": self.shortest_path_length, "avoidance_path": self.avoidance_path,
+            "spl": self.spl, "path": np.round(self.path, 4).tolist(),
+        }
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def summarize(results: list[EpisodeResult]) -> dict[str, float | int | None]:
+    """Rates, SPL and means over all episodes; route and avoidance path over successes (None without)."""
+    if not results:
+        raise ValueError("no episodes to summarise")
+    outcomes = [r.outcome for r in results]
+    successes = [r for r in results if r.success]
+    return {
+        "episodes": len(results),
+        "successes": len(successes),
+        "success_rate": outcomes.count("success") / len(results),
+        "collision_rate": outcomes.count("collision") / len(results),
+        "timeout_rate": outcomes.count("timeout") / len(results),
+        "mean_steps": _mean([r.steps for r in results]),
+        "mean_return": _mean([r.episode_return for r in results]),
+        "spl": _mean([r.spl for r in results]),
+        "mean_straight_line_distance": _mean([r.straight_line_distance for r in results]),
+        "mean_path_length": _mean([r.path_length for r in successes]),
+        "mean_avoidance_path": _mean([r.avoidance_path for r in successes]),
+    }
+
+
+def rounds_within(results: list[EpisodeResult], step_budget: int) -> dict[str, int]:
+    """The paper's rounds metric: rounds (episodes 0, 1, …, driven back to back) that end within
+    `step_budget` steps, and how they ended. `results` must reach the budget."""
+    if sum(r.steps for r in results) < step_budget:
+        raise ValueError(f"{len(results)} episodes cover fewer than {step_budget} steps")
+    counted, used = [], 0
+    for result in results:
+        if used + result.steps > step_budget:
+            break
+        counted.append(result.outcome)
+        used += result.steps
+    return {
+        "step_budget": step_budget,
+        "rounds": len(counted),
+        "goals": counted.count("success"),
+        "collisions": counted.count("collision"),
+        "timeouts": counted.count("timeout"),
+        "steps": used,
+    }

@@ -1,0 +1,81 @@
+"""The evaluation report: per-episode results, aggregates, comparisons and provenance as JSON.
+
+docs/eval-report.md is the format's reference; `REPORT_FORMAT` marks the file so that `qrkit view`
+and other tools can tell it from other JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from qrkit.config import SimConfig
+from qrkit.errors import QrkitError, check_format
+from qrkit.eval.compare import CONFIDENCE, RESAMPLES, compare
+from qrkit.eval.metrics import summarize
+from qrkit.eval.rollout import PolicyEvaluation
+from qrkit.provenance import provenance
+from qrkit.seeding import episode_seed
+from qrkit.sim.world import seeded_world
+
+REPORT_FORMAT = "qrkit-eval-report"
+REPORT_VERSION = 1
+
+
+class ReportError(QrkitError):
+    """An eval report cannot be read."""
+
+
+def build_report(config: SimConfig, evaluations: list[PolicyEvaluation], *, seed: int,
+                 step_budget: int | None, resamples: int = RESAMPLES) -> dict[str, Any]:
+    baseline = evaluations[0]
+    worlds = max(len(e.results) for e in evaluations)
+    return {
+        "format": REPORT_FORMAT,
+        "format_version": REPORT_VERSION,
+        "provenance": provenance(),
+        "config": config.to_dict(),
+        "seed": seed,
+        "episodes": baseline.episodes,
+        "step_budget": step_budget,
+        "bootstrap": {"resamples": resamples, "seed": seed, "confidence": CONFIDENCE},
+        "policies": [{"name": e.spec, **e.description} for e in evaluations],
+        "worlds": [{"episode": k, "seed": episode_seed(seed, k),
+                    "world": seeded_world(config.world, episode_seed(seed, k)).to_dict()} for k in range(worlds)],
+        "per_episode": {e.spec: [r.to_dict() for r in e.evaluated] for e in evaluations},
+        "aggregate": {e.spec: {**summarize(e.evaluated), "rounds": e.rounds} for e in evaluations},
+        "comparison": [
+            {"baseline": baseline.spec, "policy": other.spec, "metrics": compare(
+                baseline.evaluated, other.evaluated, step_budget=step_budget, baseline_rounds=baseline.results,
+                policy_rounds=other.results, resamples=resamples, seed=seed)}
+            for other in evaluations[1:]
+        ],
+    }
+
+
+def write_report(path: str | Path, report: dict[str, Any]) -> None:
+    text = json.dumps(_finite(report), indent=2, sort_keys=True, allow_nan=False)
+    Path(path).write_text(text + "\n")
+
+
+def read_report(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ReportError(f"{path}: not a readable eval report ({exc})") from None
+    check_format(report, path, "eval report", REPORT_FORMAT, REPORT_VERSION, ReportError)
+    return report
+
+
+def _finite(value: Any) -> Any:
+    """NaN and infinities → None: JSON has no such numbers."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _finite(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(item) for item in value]
+    return value

@@ -1,0 +1,158 @@
+"""`qrkit eval` end to end: the JSON report, paired worlds, workers, rounds, --record, --plot, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from qrkit.config import preset
+from qrkit.eval import evaluate
+from qrkit.eval.report import ReportError, build_report, read_report, write_report
+from qrkit.log.dataset import read_rows
+from qrkit.log.reader import read_episode
+from qrkit.log.validate import inspect_dataset
+from qrkit.log.verify import verify_episode
+from qrkit.seeding import episode_seed
+from qrkit.sim import NavEnv
+from qrkit.sim.world import World, seeded_world
+from qrkit.train.config import train_preset
+from qrkit.train.loop import train
+from qrkit_cli.main import cli
+
+
+@pytest.fixture(scope="module")
+def agent(tmp_path_factory) -> Path:
+    """An untrained fast-preset agent (50 steps, no updates): a real checkpoint, quickly."""
+    config = train_preset("fast")
+    config.steps = config.checkpoint_every = 50
+    root = tmp_path_factory.mktemp("eval") / "agent"
+    train(root, config, seed=0)
+    return root
+
+
+@pytest.fixture(scope="module")
+def report(agent) -> dict:
+    evaluations = evaluate(preset("small"), ["random", "scripted", str(agent)], 4, 2, step_budget=150)
+    return build_report(preset("small"), evaluations, seed=2, step_budget=150, resamples=500)
+
+
+def run(*args: str):
+    return CliRunner().invoke(cli, list(args), catch_exceptions=False)
+
+
+def test_the_report_holds_what_docs_eval_report_md_lists(report, agent, tmp_path):
+    assert set(report) == {"format", "format_version", "provenance", "config", "seed", "episodes", "step_budget",
+                           "bootstrap", "policies", "worlds", "per_episode", "aggregate", "comparison"}
+    assert [p["name"] for p in report["policies"]] == ["random", "scripted", str(agent)]
+    checkpoint = report["policies"][2]
+    assert checkpoint["kind"] == "checkpoint" and len(checkpoint["sha256"]) == 64 and checkpoint["step"] == 50
+    for name, episodes in report["per_episode"].items():
+        assert [e["episode"] for e in episodes] == [0, 1, 2, 3]
+        for e in episodes:
+            assert len(e["path"]) == e["steps"] + 1
+            assert e["avoidance_path"] == pytest.approx(e["path_length"] - e["shortest_path_length"])
+        rounds = report["aggregate"][name]["rounds"]
+        assert rounds["steps"] <= 150 and rounds["rounds"] == rounds["goals"] + rounds["collisions"] + rounds["timeouts"]
+    assert [c["policy"] for c in report["comparison"]] == ["scripted", str(agent)]
+    assert {c["baseline"] for c in report["comparison"]} == {"random"}
+    assert set(report["comparison"][0]["metrics"]) == {"route_length", "avoidance_path", "success_rate", "spl",
+                                                      "rounds", "goals"}
+    path = tmp_path / "report.json"
+    write_report(path, report)
+    assert read_report(path) == json.loads(path.read_text())
+    assert "NaN" not in path.read_text()
+
+
+def test_every_policy_drives_the_worlds_the_report_lists(report):
+    config = preset("small")
+    env = NavEnv(config)
+    try:
+        for entry in report["worlds"][:3]:
+            assert entry["seed"] == episode_seed(2, entry["episode"])
+            env.reset(seed=entry["seed"])
+            assert World.from_dict(entry["world"]).to_dict() == env.world.to_dict()
+            assert seeded_world(config.world, entry["seed"]).to_dict() == env.world.to_dict()
+    finally:
+        env.close()
+    for episodes in report["per_episode"].values():
+        for e in episodes:
+            start = report["worlds"][e["episode"]]["world"]["start"]
+            assert e["path"][0] == pytest.approx(start, abs=1e-4)
+
+
+def test_rounds_continue_past_the_evaluation_episodes_until_the_budget(agent):
+    [scripted] = evaluate(preset("small"), ["scripted"], 1, 2, step_budget=300)
+    assert len(scripted.evaluated) == 1
+    assert scripted.steps_run >= 300 and len(scripted.results) > 1
+    assert sum(r.steps for r in scripted.results[:scripted.rounds["rounds"]]) == scripted.rounds["steps"]
+
+
+def test_two_workers_give_the_same_report_as_one(agent):
+    specs = ["random", str(agent)]
+    one = evaluate(preset("small"), specs, 3, 4, step_budget=100, workers=1)
+    two = evaluate(preset("small"), specs, 3, 4, step_budget=100, workers=2)
+    for a, b in zip(one, two):
+        assert [r.to_dict() for r in a.results] == [r.to_dict() for r in b.results]
+        assert a.rounds == b.rounds
+
+
+def test_eval_cli_prints_the_comparison_and_writes_report_and_plot(tmp_path):
+    out, plot = tmp_path / "r.json", tmp_path / "paths.png"
+    result = run("eval", "random", "scripted", "--preset", "small", "--episodes", "6", "--seed", "1",
+                 "--step-budget", "200", "--out", str(out), "--plot", str(plot))
+    assert result.exit_code == 0, result.output
+    assert "scripted vs random (paired by world; 95% bootstrap CI):" in result.stdout
+    assert "success rate" in result.stdout and "rounds" in result.stdout
+    report = read_report(out)
+    assert report["aggregate"]["scripted"]["rounds"]["step_budget"] == 200
+    image = cv2.imread(str(plot))
+    assert image is not None and image.shape[0] > 400 and image.shape[1] > 400
+    colours = {tuple(c) for c in image.reshape(-1, 3)[::7]}
+    assert (178, 114, 0) in colours and (0, 94, 213) in colours  # both policies' path colours
+    first = plot.read_bytes()
+    run("eval", "random", "scripted", "--preset", "small", "--episodes", "6", "--seed", "1", "--plot", str(plot))
+    assert plot.read_bytes() == first
+
+
+def test_eval_record_writes_valid_datasets_with_the_agents_quantiles(agent, tmp_path):
+    result = run("eval", "scripted", str(agent), "--preset", "small", "--episodes", "2", "--record",
+                 str(tmp_path / "rec"))
+    assert result.exit_code == 0, result.output
+    scripted, trained = tmp_path / "rec" / "scripted", tmp_path / "rec" / agent.name
+    for root in (scripted, trained):
+        assert inspect_dataset(root).ok, inspect_dataset(root).problems
+    files = sorted((trained / "data").glob("*.mcap"))
+    log = read_episode(files[0])
+    assert log.quantiles is not None
+    steps = read_rows(trained)[0]["steps"]
+    assert log.quantiles.values.shape == (steps, 11, train_preset("fast").agent.quantiles)
+    assert np.array_equal(log.quantiles.values.mean(-1).argmax(-1), log.quantiles.chosen)
+    assert read_episode(sorted((scripted / "data").glob("*.mcap"))[0]).quantiles is None
+    assert verify_episode(files[0]) is None
+    again = run("eval", "scripted", "--preset", "small", "--episodes", "1", "--record", str(tmp_path / "rec"))
+    assert again.exit_code == 2 and "exists and is not empty" in again.output and "--overwrite" in again.output
+
+
+@pytest.mark.parametrize("args, message", [
+    (["eval", "random", "random", "--preset", "small"], "once"),
+    (["eval", "nonexistent-policy", "--preset", "small"], "unknown policy"),
+])
+def test_bad_policies_are_one_line_errors(args, message):
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
+
+
+def test_a_damaged_checkpoint_and_a_foreign_report_are_refused(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    result = CliRunner().invoke(cli, ["eval", str(bad), "--preset", "small", "--episodes", "1"])
+    assert result.exit_code == 2 and "not a loadable checkpoint" in result.output
+    other = tmp_path / "other.json"
+    other.write_text('{"format": "something else"}')
+    with pytest.raises(ReportError, match="not a qrkit eval report"):
+        read_report(other)
