@@ -55,7 +55,9 @@ def _legend(names: list[str], width: int) -> np.ndarray:
 
 
 def _panel(world: dict[str, Any], episode: int, rows: list[dict[str, Any]], size: int) -> np.ndarray:
-    margin, title = 12, 24
+    margin, line = 12, 18
+    # A title line, then each policy's length and outcome in its colour, two to a line.
+    title = line * (1 + (len(rows) + 1) // 2) + 6
     extent = world["size"] + 2 * world["wall_thickness"]
     scale = (size - 2 * margin) / extent
 
@@ -81,12 +83,15 @@ def _panel(world: dict[str, Any], episode: int, rows: list[dict[str, Any]], size
         cv2.polylines(image, [points.reshape(-1, 1, 2)], False, PALETTE[i], 2, cv2.LINE_AA, shift=4)
         if row["outcome"] == "collision":
             cv2.drawMarker(image, _point(points[-1] / 16), PALETTE[i], cv2.MARKER_TILTED_CROSS, 12, 2, cv2.LINE_AA)
-    x = margin
-    for i, text in enumerate([f"episode {episode}:"] + [f"{r['path_length']:.1f} m {r['outcome']}" for r in rows]):
-        colour = _TEXT if i == 0 else PALETTE[i - 1]
-        cv2.putText(image, text, (x, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
-        x += cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)[0][0] + 10
+    _text(image, f"episode {episode}", (margin, line - 2), _TEXT)
+    for i, row in enumerate(rows):
+        position = (margin + (i % 2) * (size // 2), line * (2 + i // 2) - 2)
+        _text(image, f"{row['path_length']:.1f} m, {row['outcome']}", position, PALETTE[i])
     return image
+
+
+def _text(image: np.ndarray, text: str, origin: tuple[int, int], colour) -> None:
+    cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
 
 
 def _point(xy) -> tuple[int, int]:
