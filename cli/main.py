@@ -304,6 +304,48 @@ def verify_command(path: str) -> None:
     click.echo(f"all {len(files)} episodes identical")
 
 
+@cli.command("view")
+@click.argument("paths", nargs=-1, required=True, metavar="PATH...")
+@click.option("--save", type=click.Path(dir_okay=False), default=None, metavar="FILE.rrd",
+              help="Write the recording to FILE.rrd (open it later with `rerun FILE.rrd`).")
+@click.option("--spawn/--no-spawn", default=None,
+              help="Open a Rerun viewer and stream to it. Default: when there is a display (DISPLAY or "
+                   "WAYLAND_DISPLAY) and no --save. Without a viewer and without --save the recording is "
+                   "written to qrkit-view.rrd in the current folder (replacing it).")
+def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None) -> None:
+    """Draw each PATH in Rerun: a dataset folder, an episode .mcap, an eval report .json (qrkit eval
+    --out) or a training run folder; several PATHs go into one recording.
+
+    Episodes: a top-down map (walls, cubes with the 1.5 m reach of the obstacle penalty, goal, start),
+    the trajectory growing step by step, robot pose, lidar hits, camera frames, each reward term,
+    return, goal distance, the return quantiles where they were logged, and the outcome. Runs that
+    drove the same world are overlaid in distinct colours; an eval report draws every policy's path
+    on each of its worlds. Training runs: return, success rate, loss and epsilon against steps (on the
+    train_step timeline).
+    """
+    from tqdm import tqdm
+
+    from qrkit.view import choose_outputs, view
+
+    outputs = choose_outputs(save, spawn)
+    with tqdm(desc="view", unit="ep", disable=None, leave=False) as bar:
+        def start(episodes):
+            bar.reset(total=episodes)
+
+        def advance(description):
+            bar.set_postfix_str(description)
+            bar.update()
+
+        summary = view(list(paths), outputs, on_start=start, on_episode=advance)
+    drawn = f"{summary.episodes} episodes on {summary.worlds} worlds"
+    if summary.training_runs:
+        drawn += f", {summary.training_runs} training runs"
+    if outputs.spawn:
+        click.echo(f"{drawn}: sent to the Rerun viewer")
+    if outputs.save is not None:
+        click.echo(f"{outputs.save}: {drawn}; open it with: rerun {outputs.save}")
+
+
 def _summary_table(report: dict) -> str:
     """One row per policy; route and avoidance path are over successful episodes."""
     names = [p["name"] for p in report["policies"]]

@@ -1,0 +1,91 @@
+"""What a PATH given to `qrkit view` is: episodes (a dataset folder or one .mcap), an eval report or a
+training run. Each is opened far enough to know it is one, before anything is drawn."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from qrkit.config import SimConfig
+from qrkit.errors import QrkitError
+from qrkit.log.dataset import INFO, read_info, read_rows
+from qrkit.view.report import ReportEpisode, report_episodes
+from qrkit.view.training import is_run_dir, read_metrics
+
+
+class ViewError(QrkitError):
+    """A PATH cannot be viewed; the message names it."""
+
+
+@dataclass
+class Episodes:
+    """Logged episodes: a dataset's files in index order, or one file."""
+
+    path: Path
+    files: list[Path]
+    label: str = ""
+
+
+@dataclass
+class Report:
+    path: Path
+    config: SimConfig
+    episodes: list[ReportEpisode]
+    label: str = ""
+
+    @property
+    def policies(self) -> list[str]:
+        return list(dict.fromkeys(e.policy for e in self.episodes))
+
+
+@dataclass
+class TrainingRun:
+    path: Path
+    rows: list[dict[str, Any]]
+    label: str = ""
+
+
+Source = Episodes | Report | TrainingRun
+
+
+def open_source(path: str | Path) -> Source:
+    path = Path(path)
+    if not path.exists():
+        raise ViewError(f"{path}: no such file or folder")
+    if path.is_dir():
+        if (path / INFO).is_file():
+            read_info(path)  # refuses a damaged or foreign info.json with its own message
+            files = [path / row["file"] for row in read_rows(path)]
+            if not files:
+                raise ViewError(f"{path}: dataset has no episodes")
+            return Episodes(path, files)
+        if is_run_dir(path):
+            return TrainingRun(path, read_metrics(path))
+        raise ViewError(f"{path}: not a qrkit dataset folder ({INFO}) or training run folder "
+                        "(config.json and metrics.jsonl)")
+    if path.suffix == ".mcap":
+        return Episodes(path, [path])
+    if path.suffix == ".json":
+        config, episodes = report_episodes(path)
+        return Report(path, config, episodes)
+    raise ViewError(f"{path}: not a dataset folder, episode .mcap, eval report .json or training run folder")
+
+
+def open_sources(paths: list[str | Path]) -> list[Source]:
+    """Every PATH opened and labelled: by its name, or by parent/name where names repeat."""
+    if not paths:
+        raise ViewError("nothing to view: give at least one PATH")
+    sources = [open_source(p) for p in paths]
+    names = [_name(s.path) for s in sources]
+    for source, name in zip(sources, names):
+        source.label = name if names.count(name) == 1 else f"{source.path.resolve().parent.name}/{name}"
+    labels = [s.label for s in sources]
+    for i, source in enumerate(sources):
+        if labels.count(source.label) > 1:  # the same path twice, or the same parent/name
+            source.label += f" #{labels[:i + 1].count(source.label)}"
+    return sources
+
+
+def _name(path: Path) -> str:
+    return path.stem if path.is_file() else path.resolve().name

@@ -1,0 +1,74 @@
+"""A training run's curves from its metrics.jsonl: return, success rate, loss and ε against env steps.
+
+They go on their own `train_step` timeline: a run's steps count the whole training (tens of
+thousands), an episode's `step` counts one episode, and one axis for both would squash the episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from qrkit.errors import QrkitError
+from qrkit.train.run import METRICS, RUN_CONFIG
+
+TIMELINE = "train_step"
+# metric entity name → (row kind, row key, title); `train` rows come every log_every steps.
+CURVES = {
+    "return": ("episode", "return", "episode return"),
+    "success_rate": ("train", "success_rate", "success rate (last 100 episodes)"),
+    "loss": ("train", "loss", "loss"),
+    "epsilon": ("train", "epsilon", "ε"),
+}
+
+
+def is_run_dir(path: Path) -> bool:
+    return (path / RUN_CONFIG).is_file() and (path / METRICS).is_file()
+
+
+def read_metrics(root: Path) -> list[dict[str, Any]]:
+    """The rows of `root`/metrics.jsonl; a torn last line (a run killed mid-write) is ignored."""
+    path = root / METRICS
+    try:
+        lines = path.read_text().split("\n")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise QrkitError(f"{path}: cannot read ({exc})") from None
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except ValueError:
+            if number == len(lines):
+                break
+            raise QrkitError(f"{path}: line {number} is not JSON") from None
+        if not isinstance(row, dict) or "step" not in row:
+            raise QrkitError(f"{path}: line {number} is not a metrics row (no step)")
+        rows.append(row)
+    return rows
+
+
+def curve(rows: list[dict[str, Any]], kind: str, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, values) of `key` in rows of `kind`, leaving out rows where it is absent, null or NaN
+    (loss before the first update, success rate before the first episode, ε when offline)."""
+    points = [(row["step"], float(row[key])) for row in rows
+              if row.get("kind") == kind and isinstance(row.get(key), (int, float)) and math.isfinite(row[key])]
+    steps = np.array([p[0] for p in points], np.int64)
+    return steps, np.array([p[1] for p in points], np.float64)
+
+
+def draw_training(rec: rr.RecordingStream, key: str, label: str, colour, rows: list[dict[str, Any]]) -> None:
+    for metric, (kind, field, _) in CURVES.items():
+        steps, values = curve(rows, kind, field)
+        if not len(steps):
+            continue
+        path = f"/training/{metric}/{key}"
+        rec.log(path, rr.SeriesLines(colors=[colour], names=[label]), static=True)
+        rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, sequence=steps)],
+                         columns=rr.Scalars.columns(scalars=values))
