@@ -15,15 +15,24 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
+# record -> train (live, prefilled from the recording) -> eval against the baselines -> view.
 demo: $(STAMP)
-	$(BIN)/qrkit eval random scripted --preset small --episodes 20 --seed 0
-	$(BIN)/qrkit eval random scripted --preset paper --episodes 10 --seed 0
 	$(BIN)/qrkit record --out runs/demo-dataset --preset small --policy scripted --episodes 8 --seed 0 --overwrite
 	$(BIN)/qrkit info runs/demo-dataset
 	$(BIN)/qrkit verify runs/demo-dataset
 	rm -rf runs/demo-train
 	$(BIN)/qrkit train --out runs/demo-train --preset fast --steps 15000 --dataset runs/demo-dataset
-	$(BIN)/qrkit eval runs/demo-train random scripted --preset small --episodes 20 --seed 0
+	$(BIN)/qrkit eval scripted runs/demo-train random --preset small --episodes 20 --seed 0 --step-budget 2000 \
+		--workers 2 --out runs/demo-eval.json --plot runs/demo-paths.png --record runs/demo-eval --overwrite
+	$(BIN)/qrkit view runs/demo-eval.json runs/demo-eval/demo-train runs/demo-train --save runs/demo.rrd --no-spawn
+	@echo
+	@echo "artifacts:"
+	@echo "  runs/demo-dataset     recorded scripted episodes (ROS 2 MCAP dataset)"
+	@echo "  runs/demo-train       the trained agent: config, metrics.jsonl, checkpoints"
+	@echo "  runs/demo-eval.json   eval report: per episode, aggregate, paired comparison"
+	@echo "  runs/demo-paths.png   every policy's path on the first 4 worlds"
+	@echo "  runs/demo-eval/       the evaluation episodes, one dataset per policy (agent with quantiles)"
+	@echo "  runs/demo.rrd         the Rerun recording: open with  .venv/bin/rerun runs/demo.rrd"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
@@ -38,6 +47,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_agent.py
 	$(BIN)/python bench/bench_replay_memory.py
 	$(BIN)/python bench/bench_learning.py
+	$(BIN)/python bench/bench_eval.py
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info runs
