@@ -48,7 +48,7 @@ def main() -> None:
         return summarize(evaluate(config.sim, [spec], args.episodes, EVAL_SEED)[0].evaluated)
 
     print(f"held-out evaluation: {args.episodes} episodes, eval seed {EVAL_SEED}")
-    print(f"{'policy':<22} {'success':>8} {'collision':>9} {'timeout':>8} {'path m':>7}")
+    print(f"{'policy':<22} {'success':>8} {'collision':>9} {'timeout':>8} {'route m':>7}")
     rows = [("random", success("random")), ("scripted", success("scripted"))]
     for checkpoint in sorted((out / "checkpoints").glob("step_*.pt")):
         rows.append((f"{config.agent.algo} @ {int(checkpoint.stem.split('_')[1])}", success(str(checkpoint))))
