@@ -8,12 +8,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from qrkit.config import SimConfig
 from qrkit.errors import QrkitError
 from qrkit.log import messages as msg
+from qrkit.log.chunks import channel_payloads
 from qrkit.log.writer import METADATA_NAME, WORLD_ATTACHMENT
 from qrkit.sim.reward import TERMS
 from qrkit.sim.world import World
@@ -137,14 +139,10 @@ def read_episode(
         with path.open("rb") as stream:
             reader = make_reader(stream)
             metadata, world = _read_context(reader, path)
-            payloads: dict[str, list[bytes]] = {topic: [] for topic in wanted}
-            for _, channel, message in reader.iter_messages(
-                topics=sorted(wanted), starting_at=start_ns, ending_before=end_ns, log_time_order=False
-            ):
-                payloads[channel.topic].append(message.data)
+            payloads = _payloads(reader, stream, wanted, start_ns, end_ns)
     except OSError as exc:
         raise LogError(f"{path}: cannot read ({exc.strerror})") from None
-    except (McapError, ValueError, EOFError) as exc:
+    except (McapError, ValueError, EOFError, zstandard.ZstdError, RuntimeError) as exc:
         raise LogError(f"{path}: not a readable MCAP file ({exc})") from None
     log = EpisodeLog(path=path, metadata=metadata, world=world)
     try:
@@ -152,6 +150,22 @@ def read_episode(
     except (QrkitError, ValueError) as exc:
         raise LogError(f"{path}: {exc}") from None
     return log
+
+
+def _payloads(reader, stream, wanted: set[str], start_ns: int | None, end_ns: int | None) -> dict[str, list[bytes]]:
+    """Each wanted topic's message payloads, in file order."""
+    payloads: dict[str, list[bytes]] = {topic: [] for topic in wanted}
+    summary = reader.get_summary()
+    if summary is not None and summary.chunk_indexes:  # every file qrkit writes: the fast path
+        topics = {channel.id: channel.topic for channel in summary.channels.values() if channel.topic in wanted}
+        for channel, items in channel_payloads(stream, summary.chunk_indexes, set(topics), start_ns, end_ns).items():
+            payloads[topics[channel]] += items
+        return payloads
+    for _, channel, message in reader.iter_messages(
+        topics=sorted(wanted), starting_at=start_ns, ending_before=end_ns, log_time_order=False
+    ):
+        payloads[channel.topic].append(message.data)
+    return payloads
 
 
 def _read_context(reader, path: Path) -> tuple[dict[str, str], World]:
