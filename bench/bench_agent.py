@@ -7,7 +7,8 @@
   learning_starts 100, buffer 10000, target copy every 800 steps, gradient clipping at 10, CPU,
   ε = 0.01 once learning starts; qrkit's net also runs its lidar LSTM and goal branch (on a
   constant scan and goal), as it always does. Timed: the learning phase only. qrkit with uniform
-  replay (as sb3's QRDQN) and with PER; goal >= 1.5x sb3. Also prints each part's median cost.
+  replay (as sb3's QRDQN) and with PER, each in float32 (the default) and in bfloat16 autocast
+  (agent.precision); goal >= 1.5x sb3. Also prints each part's median cost (float32, uniform).
 - update: updates/s (sample + update + priorities) of the paper agent (qr-d3qn, camera + lidar,
   30 quantiles, dueling, double, batch 32, PER) from a filled replay, against a naive update of
   the same network and loss (see `NaiveUpdate`); goal >= 20 updates/s.
@@ -190,7 +191,7 @@ def time_sb3(sim: SimConfig, steps: int, seed: int):
     return elapsed / steps, model
 
 
-def qrkit_train_config(per: bool):
+def qrkit_train_config(per: bool, precision: str = "float32"):
     from qrkit.train.config import train_preset
 
     config = train_preset("paper")
@@ -198,7 +199,7 @@ def qrkit_train_config(per: bool):
         algo="qr-dqn",  # distributional, no double, no dueling: what sb3's QRDQN is
         per=per, observation="camera+lidar", quantiles=30, hidden=512, batch_size=32, replay_size=10000,
         learning_starts=LEARNING_STARTS, train_freq=1, target_update=800, max_grad_norm=10.0,
-        epsilon_start=1.0, epsilon_final=0.01, epsilon_decay_steps=LEARNING_STARTS,
+        epsilon_start=1.0, epsilon_final=0.01, epsilon_decay_steps=LEARNING_STARTS, precision=precision,
     )
     config.log_every = LOG_EVERY
     config.checkpoint_every = 10**9  # only the final one, after the timed window
@@ -206,10 +207,10 @@ def qrkit_train_config(per: bool):
     return config
 
 
-def time_qrkit_loop(per: bool, steps: int, seed: int):
+def time_qrkit_loop(per: bool, steps: int, seed: int, precision: str = "float32"):
     """Seconds per env step of the real training loop between its rows at WARM_STEPS and the end;
     the trained agent and its replay."""
-    config = qrkit_train_config(per)
+    config = qrkit_train_config(per, precision)
     config.steps = WARM_STEPS + steps
     config.validate()
     stamps: dict[int, float] = {}
@@ -256,15 +257,19 @@ def bench_train(steps: int, repeats: int) -> None:
     except ImportError:
         raise SystemExit("bench_agent train needs sb3-contrib: pip install sb3-contrib -c constraints.txt") from None
     sim = preset("paper")
-    best = {"sb3": math.inf, "uniform": math.inf, "per": math.inf}
+    # (replay, precision): float32 is the default; bfloat16 the opt-in agent.precision.
+    variants = {"uniform replay          ": (False, "float32"), "PER                     ": (True, "float32"),
+                "uniform replay, bfloat16": (False, "bfloat16"), "PER, bfloat16           ": (True, "bfloat16")}
+    best = {"sb3": math.inf, **dict.fromkeys(variants, math.inf)}
     load = os.getloadavg()[0]
     for round_ in range(repeats):
         seconds, model = time_sb3(sim, steps, seed=round_)
         best["sb3"] = min(best["sb3"], seconds)
-        seconds, agent, replay = time_qrkit_loop(False, steps, seed=round_)
-        best["uniform"] = min(best["uniform"], seconds)
-        seconds, *_ = time_qrkit_loop(True, steps, seed=round_)
-        best["per"] = min(best["per"], seconds)
+        for name, (per, precision) in variants.items():
+            seconds, trained, trained_replay = time_qrkit_loop(per, steps, seed=round_, precision=precision)
+            best[name] = min(best[name], seconds)
+            if (per, precision) == (False, "float32"):
+                agent, replay = trained, trained_replay
     parts = step_parts(agent, replay, model, sim)
     qrkit_params = parameter_count(agent.online)
     sb3_params = sum(p.numel() for p in model.policy.quantile_net.parameters())
@@ -276,9 +281,9 @@ def bench_train(steps: int, repeats: int) -> None:
     print("  qrkit: qrkit.train.loop.train, algo qr-dqn (no dueling, no double), camera+lidar net, hidden 512 "
           f"(constant scan and goal), {qrkit_params} parameters; sb3: {sb3_params} parameters")
     print(f"  sb3-contrib QRDQN (CnnPolicy):  {1 / best['sb3']:7.1f} steps/s")
-    for key, name in (("uniform", "uniform replay"), ("per", "PER           ")):
-        ratio = best["sb3"] / best[key]
-        print(f"  qrkit loop, {name}:     {1 / best[key]:7.1f} steps/s   ratio qrkit / sb3: {ratio:.2f}  "
+    for name in variants:
+        ratio = best["sb3"] / best[name]
+        print(f"  qrkit loop, {name}: {1 / best[name]:7.1f} steps/s   ratio qrkit / sb3: {ratio:.2f}  "
               f"(goal >= 1.5: {verdict(ratio >= 1.5)})")
     print(parts)
 

@@ -7,7 +7,7 @@ import click
 import qrkit
 from qrkit_cli.common import QrkitGroup, config_options
 from qrkit.config import SimConfig, dump_config
-from qrkit.agents.config import ALGORITHMS
+from qrkit.agents.config import ALGORITHMS, PRECISIONS
 
 
 @click.group(cls=QrkitGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -212,6 +212,9 @@ def _topic_lines(topics) -> list[str]:
 @click.option("--algo", type=click.Choice(list(ALGORITHMS)), default=None,
               help="Override the algorithm (d3qn is the paper's comparison).")
 @click.option("--per/--no-per", default=None, help="Override prioritized replay.")
+@click.option("--precision", type=click.Choice(list(PRECISIONS)), default=None,
+              help="Override the network's arithmetic: bfloat16 trains about 1.3x faster on CPUs with AMX or "
+                   "AVX512-BF16 (and recent GPUs), with other numbers than float32 (the default).")
 @click.option("--steps", type=click.IntRange(min=1), default=None, help="Override the number of env steps "
               "(with --offline: gradient updates).")
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=None, help="Override the checkpoint interval.")
@@ -225,7 +228,7 @@ def _topic_lines(topics) -> list[str]:
 @click.option("--resume", is_flag=True, help="Continue the run in RUN_DIR from its last checkpoint, exactly.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
               help="auto: CUDA when available.")
-def train_command(out, preset_name, config_path, algo, per, steps, checkpoint_every, seed, datasets, offline,
+def train_command(out, preset_name, config_path, algo, per, precision, steps, checkpoint_every, seed, datasets, offline,
                   record_dir, resume, device) -> None:
     """Train a QR-D3QN-family agent, live in the sim or from recorded logs.
 
@@ -242,7 +245,7 @@ def train_command(out, preset_name, config_path, algo, per, steps, checkpoint_ev
     if preset_name is not None and config_path is not None:
         raise click.UsageError("give either --preset or --config, not both")
     config = load_train_config(config_path) if config_path else train_preset(preset_name or "paper")
-    for field, value in (("algo", algo), ("per", per)):
+    for field, value in (("algo", algo), ("per", per), ("precision", precision)):
         if value is not None:
             setattr(config.agent, field, value)
     for field, value in (("steps", steps), ("checkpoint_every", checkpoint_every)):

@@ -6,38 +6,49 @@ import hashlib
 
 import numpy as np
 import pytest
+import torch
 
 from qrkit.agents.agent import Agent, build_replay
 from qrkit.agents.config import ALGORITHMS
+from qrkit.errors import ConfigError
 from qrkit.train.config import train_preset
 
 BEST = 3  # the one rewarding action of the bandit below
 
 
-def bandit_agent(algo: str, per: bool, seed: int = 0):
+def bandit_agent(algo: str, per: bool, seed: int = 0, precision: str = "float32", observation: str = "lidar"):
     """A one-step task: from a fixed observation, action BEST pays 1, every other 0, then the episode ends."""
     config = train_preset("fast")
-    config.agent.algo, config.agent.per = algo, per
+    config.agent.algo, config.agent.per, config.agent.precision = algo, per, precision
+    config.agent.observation = observation
     config.agent.learning_rate = 3e-3
     agent = Agent(config.agent, config.sim, seed=seed)
     replay = build_replay(config.agent, config.sim, seed=seed)
     rng = np.random.default_rng(seed)
     scan, goal = np.full(180, 5.0, np.float32), np.array([3.0, 0.0], np.float32)
+    frame = image = None
+    if observation == "camera+lidar":
+        frame = np.random.default_rng(99).integers(0, 256, (80, 80), dtype=np.uint8)
+        image = np.repeat(frame[None], config.sim.camera.frame_stack, axis=0)
     for _ in range(300):
         action = int(rng.integers(11))
-        replay.start_episode(None, scan, goal)
-        replay.add(action, float(action == BEST), None, scan, goal, terminated=True)
-    return agent, replay, {"scan": scan, "goal": goal}, config.agent
+        replay.start_episode(frame, scan, goal)
+        replay.add(action, float(action == BEST), frame, scan, goal, terminated=True)
+    return agent, replay, {"image": image, "scan": scan, "goal": goal}, config.agent
+
+
+def learn(agent, replay, updates: int = 150) -> None:
+    for step in range(updates):
+        batch = replay.sample(32, beta=0.4 + 0.6 * step / updates)
+        _, priorities = agent.update(batch, gamma=0.99)
+        replay.update_priorities(batch.indices, priorities)
 
 
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
 @pytest.mark.parametrize("per", [True, False])
 def test_every_variant_learns_a_bandit(algo, per):
     agent, replay, observation, config = bandit_agent(algo, per)
-    for step in range(150):
-        batch = replay.sample(32, beta=0.4 + 0.6 * step / 150)
-        _, priorities = agent.update(batch, gamma=0.99)
-        replay.update_priorities(batch.indices, priorities)
+    learn(agent, replay)
     z = agent.quantiles(observation)
     assert z.shape == (11, config.effective_quantiles)
     assert agent.act(observation, epsilon=0.0, rng=np.random.default_rng(0)) == BEST
@@ -79,3 +90,24 @@ def test_epsilon_one_explores_uniformly():
     rng = np.random.default_rng(0)
     counts = np.bincount([agent.act(observation, 1.0, rng) for _ in range(2200)], minlength=11)
     assert counts.min() > 140  # ~200 each
+
+
+@pytest.mark.parametrize("observation", ["lidar", "camera+lidar"])
+def test_bfloat16_learns_the_bandit_and_is_deterministic(observation):
+    hashes = []
+    for _ in range(2):
+        agent, replay, seen, config = bandit_agent("qr-d3qn", True, precision="bfloat16", observation=observation)
+        learn(agent, replay, 100 if observation == "lidar" else 60)
+        hashes.append(weights_hash(agent))
+        z = agent.quantiles(seen)
+        assert z.dtype == np.float32 and z.shape == (11, config.quantiles)
+        assert agent.act(seen, epsilon=0.0, rng=np.random.default_rng(0)) == BEST
+    assert hashes[0] == hashes[1]
+    assert {t.dtype for t in agent.online.state_dict().values()} == {torch.float32}  # weights stay float32
+
+
+def test_an_unknown_precision_is_refused():
+    config = train_preset("fast")
+    config.agent.precision = "float16"
+    with pytest.raises(ConfigError, match="agent.precision"):
+        config.validate()

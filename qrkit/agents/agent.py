@@ -33,6 +33,11 @@ def build_network(agent: AgentConfig, sim: SimConfig) -> QNetwork:
     )
 
 
+def autocast(precision: str, device: torch.device):
+    """The context the network runs in: bfloat16 autocast, or a no-op for float32."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
+
+
 def build_replay(agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
     return ReplayBuffer(
         agent.replay_size,
@@ -67,7 +72,9 @@ class Agent:
         """Z(s, ·, τ) for one observation → (actions, quantiles)."""
         image = observation["image"][None] if self.uses_camera else None
         image, scan, goal = self._tensors(image, observation["scan"][None], observation["goal"][None])
-        return self.online(image, scan, goal)[0].cpu().numpy()
+        with autocast(self.config.precision, self.device):
+            z = self.online(image, scan, goal)
+        return z[0].float().cpu().numpy()
 
     def act(self, observation: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator) -> int:
         """ε-greedy on the mean of the quantiles."""
@@ -86,12 +93,14 @@ class Agent:
         terminated = torch.from_numpy(batch.terminated).to(self.device)
         weights = torch.from_numpy(batch.weights).to(self.device)
         switches = self.config.switches
-        with torch.no_grad():
-            target_next = self.target(next_image, next_scan, next_goal)  # (B, A, N)
-            online_next = self.online(next_image, next_scan, next_goal) if switches["double"] else target_next
-            next_action = select_next_actions(online_next, target_next, double=switches["double"])  # eq. 5
-            target = distributional_target(reward, terminated, gamma, target_next, next_action)  # (B, N)
-        current = chosen(self.online(image, scan, goal), action)  # (B, N)
+        with torch.no_grad(), autocast(self.config.precision, self.device):
+            target_next = self.target(next_image, next_scan, next_goal).float()  # (B, A, N)
+            online_next = self.online(next_image, next_scan, next_goal).float() if switches["double"] else target_next
+        next_action = select_next_actions(online_next, target_next, double=switches["double"])  # eq. 5
+        target = distributional_target(reward, terminated, gamma, target_next, next_action)  # (B, N)
+        with autocast(self.config.precision, self.device):
+            z = self.online(image, scan, goal)
+        current = chosen(z.float(), action)  # (B, N); the loss is always float32
         if switches["distributional"]:
             per_sample = quantile_huber_loss(current, target, self.config.kappa)  # eq. 7-8, (B,)
         else:

@@ -16,6 +16,7 @@ ALGORITHMS: dict[str, dict[str, bool]] = {
     "qr-d3qn": {"distributional": True, "double": True, "dueling": True},  # the paper's method
 }
 OBSERVATIONS = ("camera+lidar", "lidar")
+PRECISIONS = ("float32", "bfloat16")
 
 
 @dataclass
@@ -63,6 +64,10 @@ class AgentConfig:
     hidden: int = 256
     scan_chunk: int = 10
     """The scan enters the LSTM as beams/scan_chunk steps of scan_chunk beams."""
+    precision: str = "float32"
+    """'bfloat16' runs convolutions and matrix products in bfloat16 (torch autocast; weights, optimizer
+    and loss stay float32): about 1.3x faster training on CPUs with AMX or AVX512-BF16 and on recent
+    GPUs, slower where the CPU has neither, and not the same numbers as float32."""
 
     @property
     def switches(self) -> dict[str, bool]:
@@ -75,6 +80,8 @@ class AgentConfig:
     def validate(self) -> AgentConfig:
         if self.algo not in ALGORITHMS:
             raise ConfigError(f"agent.algo: unknown algorithm {self.algo!r} (choose from: {', '.join(ALGORITHMS)})")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"agent.precision: must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if self.observation not in OBSERVATIONS:
             raise ConfigError(f"agent.observation: must be one of {', '.join(OBSERVATIONS)}, got {self.observation!r}")
         checks = [

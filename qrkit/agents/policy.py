@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qrkit.agents.agent import build_network
+from qrkit.agents.agent import autocast, build_network
 from qrkit.config import SimConfig
 from qrkit.train.checkpoint import checkpoint_config, load_checkpoint
 from qrkit.train.prefill import check_compatible
@@ -33,6 +33,7 @@ class CheckpointPolicy:
         self.sha256 = hashlib.sha256(path.read_bytes()).hexdigest()
         self.algo, self.step = trained.agent.algo, int(payload["step"])
         self._uses_camera = trained.agent.observation == "camera+lidar"
+        self._precision = trained.agent.precision  # act as the agent acted in training
         self._network = build_network(trained.agent, trained.sim)
         self._network.load_state_dict(payload["agent"]["online"])
         self._network.eval()
@@ -44,8 +45,10 @@ class CheckpointPolicy:
     def quantiles(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         """Z(s, ·, τ) → (actions, quantiles)."""
         image = torch.from_numpy(observation["image"][None]) if self._uses_camera else None
-        z = self._network(image, torch.from_numpy(observation["scan"][None]), torch.from_numpy(observation["goal"][None]))
-        return z[0].numpy()
+        with autocast(self._precision, torch.device("cpu")):
+            z = self._network(image, torch.from_numpy(observation["scan"][None]),
+                              torch.from_numpy(observation["goal"][None]))
+        return z[0].float().numpy()
 
     def decide(self, observation: dict[str, np.ndarray]) -> tuple[int, np.ndarray]:
         """The greedy action and the quantiles it was chosen from, for logs that show both."""
