@@ -164,3 +164,15 @@ def test_real_env_observation(paper_env):
     z = net(tensors["image"], tensors["scan"], tensors["goal"])
     assert z.shape == (1, paper_env.action_space.n, 30)
     assert torch.isfinite(z).all()
+
+
+def test_the_output_is_the_same_with_and_without_gradients():
+    # The camera input takes another memory layout without gradients (see _camera_features);
+    # acting and the target pass must see the very numbers the gradient pass sees.
+    torch.manual_seed(0)
+    net = QNetwork()
+    image = torch.randint(0, 256, (8, 4, 80, 80), dtype=torch.uint8)
+    scan, goal = torch.rand(8, 180) * 10, torch.rand(8, 2)
+    with torch.no_grad():
+        without = net(image, scan, goal)
+    assert torch.equal(without, net(image, scan, goal).detach())

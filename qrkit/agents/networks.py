@@ -138,9 +138,14 @@ class QNetwork(nn.Module):
             # The scaling below assumes raw pixels; a pre-normalised float image would silently
             # be divided again, so refuse anything else.
             raise TypeError(f"image must be uint8 (raw pixels), got {image.dtype}")
-        pixels = image.to(torch.float32) / 255.0  # (B, C, H, W) in [0, 1]
-        # channels_last: oneDNN's convolutions run about twice as fast in it on a CPU (bench/).
-        return self.camera(pixels.contiguous(memory_format=torch.channels_last))  # (B, C3 * h * w)
+        pixels = image.to(torch.float32).div_(255.0)  # (B, C, H, W) in [0, 1]
+        # The conv weights are channels_last: oneDNN's convolutions run about twice as fast so on a
+        # CPU (bench/). With gradients the input goes channels_last too (the backward pass is faster);
+        # without, oneDNN takes the NCHW input as it is faster than a transposing copy would be, and
+        # gives the same numbers.
+        if torch.is_grad_enabled():
+            pixels = pixels.contiguous(memory_format=torch.channels_last)
+        return self.camera(pixels)  # (B, C3 * h * w)
 
     def _scan_features(self, scan: Tensor) -> Tensor:
         batch = scan.shape[0]
