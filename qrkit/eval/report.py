@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,7 @@ def build_report(config: SimConfig, evaluations: list[PolicyEvaluation], *, seed
     return {
         "format": REPORT_FORMAT,
         "format_version": REPORT_VERSION,
-        "provenance": provenance(),
+        "provenance": {**provenance(), "torch_version": metadata.version("torch")},  # checkpoints run on torch
         "config": config.to_dict(),
         "seed": seed,
         "episodes": baseline.episodes,
