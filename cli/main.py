@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 import qrkit
 from qrkit_cli.common import QrkitGroup, config_options
 from qrkit.config import SimConfig, dump_config
 from qrkit.agents.config import ALGORITHMS, PRECISIONS
+from qrkit.policies import BUILTIN_POLICIES
 
 
 @click.group(cls=QrkitGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -55,7 +58,8 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
                  out: str | None, plot: str | None, record_dir: str | None, overwrite: bool, workers: int) -> None:
     """Run each POLICY (random, scripted, or a checkpoint / run folder, greedy) on the same seeded worlds.
 
-    Prints success, collision and timeout rates, steps, route length and obstacle-avoidance path
+    Without --preset or --config the task is the one the first checkpoint was trained on (the
+    paper's when every POLICY is built in). Prints success, collision and timeout rates, steps, route length and obstacle-avoidance path
     (over successes), SPL and return per policy. With two or more policies, every policy is compared
     with the first, paired by world: relative route length, avoidance path and rounds as the paper
     states them, with bootstrap 95% confidence intervals and a plain verdict.
@@ -67,6 +71,13 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
 
     if len(set(policies)) != len(policies):
         raise click.UsageError("each POLICY may be given once")
+    if _task_not_chosen():
+        trained = next((spec for spec in policies if spec not in BUILTIN_POLICIES), None)
+        if trained is not None and Path(trained).exists():  # else make_policy says what is wrong
+            from qrkit.agents.policy import trained_sim_config
+
+            config = trained_sim_config(trained)
+            click.echo(f"task: the one {trained} was trained on (choose another with --preset or --config)")
     with tqdm(total=episodes * len(policies), desc="eval", unit="ep", leave=False, disable=None) as bar:
         def advance(name, result):
             if bar.n >= bar.total:  # the rounds run goes on past the evaluation episodes
@@ -278,7 +289,6 @@ def verify_command(path: str) -> None:
     reward and pose; prints 'identical' or the first divergence (topic, step, field). Exits 1 when
     any episode differs or cannot be read.
     """
-    from pathlib import Path
 
     from tqdm import tqdm
 
@@ -347,6 +357,13 @@ def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None) -
         click.echo(f"{drawn}: sent to the Rerun viewer")
     if outputs.save is not None:
         click.echo(f"{outputs.save}: {drawn}; open it with: rerun {outputs.save}")
+
+
+def _task_not_chosen() -> bool:
+    """Neither --preset nor --config was given."""
+    context = click.get_current_context()
+    return all(context.get_parameter_source(name) is click.core.ParameterSource.DEFAULT
+               for name in ("preset_name", "config_path"))
 
 
 def _summary_table(report: dict) -> str:

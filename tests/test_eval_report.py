@@ -138,6 +138,14 @@ def test_eval_record_writes_valid_datasets_with_the_agents_quantiles(agent, tmp_
     assert again.exit_code == 2 and "exists and is not empty" in again.output and "--overwrite" in again.output
 
 
+def test_without_a_task_option_a_checkpoint_is_evaluated_on_its_own_task(agent, tmp_path):
+    result = run("eval", str(agent), "random", "--episodes", "1", "--out", str(tmp_path / "r.json"))
+    assert result.exit_code == 0, result.output
+    assert f"task: the one {agent} was trained on" in result.stdout
+    assert read_report(tmp_path / "r.json")["config"] == train_preset("fast").sim.to_dict()
+    assert "task:" not in run("eval", "random", "--episodes", "1").stdout  # built-ins only: the paper's
+
+
 @pytest.mark.parametrize("args, message", [
     (["eval", "random", "random", "--preset", "small"], "once"),
     (["eval", "nonexistent-policy", "--preset", "small"], "unknown policy"),

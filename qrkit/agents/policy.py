@@ -23,6 +23,11 @@ def resolve_checkpoint(path: str | Path) -> Path:
     return path
 
 
+def trained_sim_config(path: str | Path) -> SimConfig:
+    """The task a checkpoint (or a run folder's last one) was trained on."""
+    return checkpoint_config(load_checkpoint(resolve_checkpoint(path))).sim
+
+
 class CheckpointPolicy:
     def __init__(self, path: str | Path, config: SimConfig):
         path = resolve_checkpoint(path)
