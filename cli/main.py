@@ -69,8 +69,6 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     from qrkit.eval import evaluate
     from qrkit.eval.report import build_report, write_report
 
-    if len(set(policies)) != len(policies):
-        raise click.UsageError("each POLICY may be given once")
     if _task_not_chosen():
         trained = next((spec for spec in policies if spec not in BUILTIN_POLICIES), None)
         if trained is not None and Path(trained).exists():  # else make_policy says what is wrong

@@ -12,8 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.config import SimConfig
-from qrkit.eval.rollout import drive, start_episode
-from qrkit.log.recorder import DatasetAppender, EpisodeFile
+from qrkit.eval.rollout import drive, open_recording, records_quantiles, start_episode
+from qrkit.log.recorder import EpisodeFile
 from qrkit.parallel import ordered_map
 from qrkit.policies import make_policy
 from qrkit.provenance import provenance
@@ -35,13 +35,10 @@ def record_dataset(
 ) -> list[dict[str, Any]]:
     """Record until the dataset holds `episodes` episodes; returns all rows, old and new."""
     probe = make_policy(policy, config)  # fails early on a bad name or checkpoint
-    recording = {"seed": seed, "policy": policy}
-    if hasattr(probe, "sha256"):
-        recording["policy_sha256"] = probe.sha256
     stamp = provenance()
-    quantiles = hasattr(probe, "decide")  # agents log the distributions behind their actions
-    index = DatasetAppender(root, config, recording, stamp, resume=resume, overwrite=overwrite, quantiles=quantiles)
-    job = (config, policy, seed, str(index.root), stamp, quantiles)
+    index = open_recording(root, config, probe, {"seed": seed, "policy": policy}, stamp, resume=resume,
+                           overwrite=overwrite)
+    job = (config, policy, seed, str(index.root), stamp, records_quantiles(probe))
     for row in ordered_map(_record_one, range(len(index.rows), episodes), workers=workers,
                            initializer=_init_worker, initargs=(job,), cleanup=_close_worker):
         index.append(row)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from qrkit.config import SimConfig
+from qrkit.errors import QrkitError
 from qrkit.eval.metrics import EpisodeResult, rounds_within, shortest_path_length
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.parallel import ordered_map
@@ -38,7 +39,7 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
     when the policy has them) to `log` if given."""
     record = env.last_record
     poses, episode_return = [record.pose], 0.0
-    quantiles = log is not None and log.quantiles and hasattr(policy, "decide")
+    quantiles = log is not None and log.quantiles and records_quantiles(policy)
     if log is not None:
         log.write(record)
     while not (record.terminated or record.truncated):
@@ -65,6 +66,20 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
         shortest_path_length=shortest_path_length(straight, env.config.reward.goal_distance),
         path=np.stack(poses),
     )
+
+
+def open_recording(root: str | Path, config: SimConfig, policy: Policy, recording: dict[str, Any],
+                   stamp: dict[str, str], *, resume: bool, overwrite: bool) -> DatasetAppender:
+    """The dataset a policy's episodes are recorded into; agents' datasets carry /qrkit/quantiles,
+    the distributions behind their actions."""
+    if hasattr(policy, "sha256"):
+        recording = {**recording, "policy_sha256": policy.sha256}
+    return DatasetAppender(root, config, recording, stamp, resume=resume, overwrite=overwrite,
+                           quantiles=records_quantiles(policy))
+
+
+def records_quantiles(policy: Policy) -> bool:
+    return hasattr(policy, "decide")
 
 
 def run_episode(env: NavEnv, policy: Policy, seed: int, episode: int = 0) -> EpisodeResult:
@@ -111,7 +126,7 @@ def evaluate(
     replaces datasets already there.
     """
     if len(set(policies)) != len(policies):
-        raise ValueError("each policy may be given once")
+        raise QrkitError("each policy may be given once")
     probes = [make_policy(spec, config) for spec in policies]  # bad names and checkpoints fail here
     evaluations = [PolicyEvaluation(spec, probe.describe(), episodes) for spec, probe in zip(policies, probes)]
     job = _Job(config, tuple(policies), seed, episodes)
@@ -119,14 +134,11 @@ def evaluate(
     if record_dir is not None:
         job.stamp = provenance()
         for label, spec, probe in zip(recording_labels(policies), policies, probes):
-            recording = {"seed": seed, "policy": spec, "source": "qrkit eval"}
-            if hasattr(probe, "sha256"):
-                recording["policy_sha256"] = probe.sha256
-            quantiles = hasattr(probe, "decide")
-            datasets.append(DatasetAppender(Path(record_dir) / label, config, recording, job.stamp, resume=False,
-                                            overwrite=overwrite, quantiles=quantiles))
+            datasets.append(open_recording(Path(record_dir) / label, config, probe,
+                                           {"seed": seed, "policy": spec, "source": "qrkit eval"}, job.stamp,
+                                           resume=False, overwrite=overwrite))
             job.record_roots.append(str(datasets[-1].root))
-            job.record_quantiles.append(quantiles)
+            job.record_quantiles.append(records_quantiles(probe))
 
     def run(items):
         for (index, _), (result, row) in zip(items, ordered_map(
