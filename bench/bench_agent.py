@@ -5,13 +5,16 @@
   Discrete(11), random rewards, 200-step episodes, next to no env cost. Both: 30 quantiles, a
   Nature-CNN trunk with one 512-unit hidden layer, no dueling, no double, batch 32, train_freq 1,
   learning_starts 100, buffer 10000, target copy every 800 steps, gradient clipping at 10, CPU,
-  ε = 0.01 once learning starts; qrkit's net also runs its lidar LSTM and goal branch (on a
-  constant scan and goal), as it always does. Timed: the learning phase only. qrkit with uniform
-  replay (as sb3's QRDQN) and with PER, each in float32 (the default) and in bfloat16 autocast
-  (agent.precision); goal >= 1.5x sb3. Also prints each part's median cost (float32, uniform).
+  ε = 0.01 once learning starts. qrkit's net sees the frames and the goal state (observation
+  'camera'; the goal is constant). Timed: the learning phase only, each run in a fresh interpreter
+  (each tool as it is used: qrkit's loop tunes glibc malloc, `qrkit.malloc`, sb3 does not). Goal:
+  qrkit with uniform replay (as sb3's QRDQN) in float32 >= 1.5x sb3. Further rows: PER, bfloat16
+  autocast (agent.precision), the paper's camera+lidar net, and glibc's malloc left as it comes;
+  then each part's median cost.
 - update: updates/s (sample + update + priorities) of the paper agent (qr-d3qn, camera + lidar,
   30 quantiles, dueling, double, batch 32, PER) from a filled replay, against a naive update of
-  the same network and loss (see `NaiveUpdate`); goal >= 20 updates/s.
+  the same network and loss (see `NaiveUpdate`), both with a target pass over every s′ (no target
+  cache); goal >= 20 updates/s.
 - prefill: transitions/s of `qrkit.train.prefill.prefill` into a fresh replay (camera + lidar with
   frames, and lidar only) against plain `mcap` iteration over every message of the same files;
   goal >= 0.7.
@@ -41,6 +44,7 @@ import sys
 import tempfile
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +56,7 @@ from qrkit.agents.config import AgentConfig
 from qrkit.agents.losses import quantile_midpoints
 from qrkit.agents.networks import parameter_count, q_values
 from qrkit.agents.replay import Batch, ReplayBuffer
+from qrkit.agents.target_cache import TargetCache
 from qrkit.config import SimConfig, preset
 
 BENCHES = ("train", "update", "prefill", "memory")
@@ -191,13 +196,13 @@ def time_sb3(sim: SimConfig, steps: int, seed: int):
     return elapsed / steps, model
 
 
-def qrkit_train_config(per: bool, precision: str = "float32"):
+def qrkit_train_config(per: bool, precision: str = "float32", observation: str = "camera"):
     from qrkit.train.config import train_preset
 
     config = train_preset("paper")
     config.agent = AgentConfig(
         algo="qr-dqn",  # distributional, no double, no dueling: what sb3's QRDQN is
-        per=per, observation="camera+lidar", quantiles=30, hidden=512, batch_size=32, replay_size=10000,
+        per=per, observation=observation, quantiles=30, hidden=512, batch_size=32, replay_size=10000,
         learning_starts=LEARNING_STARTS, train_freq=1, target_update=800, max_grad_norm=10.0,
         epsilon_start=1.0, epsilon_final=0.01, epsilon_decay_steps=LEARNING_STARTS, precision=precision,
     )
@@ -207,10 +212,10 @@ def qrkit_train_config(per: bool, precision: str = "float32"):
     return config
 
 
-def time_qrkit_loop(per: bool, steps: int, seed: int, precision: str = "float32"):
+def time_qrkit_loop(per: bool, steps: int, seed: int, precision: str = "float32", observation: str = "camera"):
     """Seconds per env step of the real training loop between its rows at WARM_STEPS and the end;
     the trained agent and its replay."""
-    config = qrkit_train_config(per, precision)
+    config = qrkit_train_config(per, precision, observation)
     config.steps = WARM_STEPS + steps
     config.validate()
     stamps: dict[int, float] = {}
@@ -231,24 +236,83 @@ def median_ms(call, calls: int = 20) -> float:
     return 1e3 * float(np.median(times))
 
 
-def step_parts(agent: Agent, replay: ReplayBuffer, model, sim: SimConfig) -> str:
-    """Median cost of each learning-phase part, for reading the ratio (not part of it)."""
+@dataclass(frozen=True)
+class Variant:
+    per: bool = False
+    precision: str = "float32"
+    observation: str = "camera"
+    malloc_defaults: bool = False  # glibc malloc as it comes (qrkit.malloc not applied)
+    target_cache: bool = True  # False: a target pass over every s′ (qrkit.agents.target_cache off)
+
+
+# The first row is the comparison with sb3 (the same problem: frames alone); the rest show what each
+# choice costs or gains.
+TRAIN_VARIANTS = {
+    "uniform replay": Variant(),
+    "PER": Variant(per=True),
+    "uniform replay, bfloat16": Variant(precision="bfloat16"),
+    "PER, bfloat16": Variant(per=True, precision="bfloat16"),
+    "uniform, camera+lidar net": Variant(observation="camera+lidar"),
+    "uniform, no target cache": Variant(target_cache=False),
+    "uniform, glibc malloc defaults": Variant(malloc_defaults=True),
+}
+
+
+def time_variant(name: str, steps: int, seed: int, threads: int | None) -> tuple[float, float | None]:
+    """Seconds per env step of one variant ('sb3' or a TRAIN_VARIANTS key), in this (fresh) process,
+    and the fraction of s′ rows the target cache served."""
+    if threads:
+        torch.set_num_threads(threads)
+    if name == "sb3":
+        return time_sb3(preset("paper"), steps, seed)[0], None
+    variant = TRAIN_VARIANTS[name]
+    if variant.malloc_defaults:
+        import qrkit.train.loop as loop
+
+        loop.keep_freed_memory = lambda: False
+    if not variant.target_cache:
+        import qrkit.agents.agent as agent_module
+
+        agent_module.TargetCache = lambda limit: TargetCache(limit=0)  # every lookup misses
+    seconds, agent, _ = time_qrkit_loop(variant.per, steps, seed, variant.precision, variant.observation)
+    return seconds, agent.target_cache.hits / max(agent.target_cache.lookups, 1)
+
+
+def step_parts(steps: int, threads: int | None) -> str:
+    """Median cost of each learning-phase part, for reading the ratio (not part of it). sb3 runs first:
+    qrkit's training loop tunes this process's malloc (qrkit.malloc)."""
+    if threads:
+        torch.set_num_threads(threads)
+    sim = preset("paper")
     frames = DummyFrames(sim.camera.frame_stack, sim.camera.width, EPISODE_STEPS, seed=0)
-    nav = DummyNavEnv(sim, seed=0)
-    observation = nav._observation(frames.reset())
+    observation = DummyNavEnv(sim, seed=0)._observation(frames.reset())
+    _, model = time_sb3(sim, steps, seed=0)
+    image = observation["image"][None]
+    sb3 = {"predict": median_ms(lambda: model.predict(image, deterministic=True)),
+           "train (sample + update)": median_ms(lambda: model.train(gradient_steps=1, batch_size=32))}
+    _, agent, replay = time_qrkit_loop(False, steps, seed=0)
     rng = np.random.default_rng(0)
     batch = replay.sample(32, beta=0.4)
     qrkit = {"act": median_ms(lambda: agent.act(observation, 0.0, rng)),
              "sample": median_ms(lambda: replay.sample(32, beta=0.4)),
-             "update": median_ms(lambda: agent.update(batch, 0.99))}
-    image = observation["image"][None]
-    sb3 = {"predict": median_ms(lambda: model.predict(image, deterministic=True)),
-           "train (sample + update)": median_ms(lambda: model.train(gradient_steps=1, batch_size=32))}
+             "update with every s′ cached": median_ms(lambda: agent.update(batch, 0.99))}
+    agent.target_cache = TargetCache(limit=0)
+    qrkit["update with none cached"] = median_ms(lambda: agent.update(batch, 0.99))
+    sizes = (parameter_count(agent.online), sum(p.numel() for p in model.policy.quantile_net.parameters()))
     return ("  per-step parts, median of 20 calls (ms): qrkit " + ", ".join(f"{k} {v:.1f}" for k, v in qrkit.items())
-            + "; sb3 " + ", ".join(f"{k} {v:.1f}" for k, v in sb3.items()))
+            + "; sb3 " + ", ".join(f"{k} {v:.1f}" for k, v in sb3.items())
+            + f"\n  parameters: qrkit {sizes[0]}, sb3 {sizes[1]}")
 
 
-def bench_train(steps: int, repeats: int) -> None:
+def in_fresh_process(function, *args):
+    """`function(*args)` in a new interpreter: no allocator, thread-pool or cache state carries over."""
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(function, args)
+
+
+def bench_train(steps: int, repeats: int, threads: int | None) -> None:
     if steps % LOG_EVERY:
         raise SystemExit(f"--train-steps must be a multiple of {LOG_EVERY}")
     try:
@@ -256,35 +320,28 @@ def bench_train(steps: int, repeats: int) -> None:
         import stable_baselines3
     except ImportError:
         raise SystemExit("bench_agent train needs sb3-contrib: pip install sb3-contrib -c constraints.txt") from None
-    sim = preset("paper")
-    # (replay, precision): float32 is the default; bfloat16 the opt-in agent.precision.
-    variants = {"uniform replay          ": (False, "float32"), "PER                     ": (True, "float32"),
-                "uniform replay, bfloat16": (False, "bfloat16"), "PER, bfloat16           ": (True, "bfloat16")}
-    best = {"sb3": math.inf, **dict.fromkeys(variants, math.inf)}
+    names = ["sb3", *TRAIN_VARIANTS]
+    best = dict.fromkeys(names, math.inf)
+    hits = {}
     load = os.getloadavg()[0]
     for round_ in range(repeats):
-        seconds, model = time_sb3(sim, steps, seed=round_)
-        best["sb3"] = min(best["sb3"], seconds)
-        for name, (per, precision) in variants.items():
-            seconds, trained, trained_replay = time_qrkit_loop(per, steps, seed=round_, precision=precision)
+        for name in names:
+            seconds, hits[name] = in_fresh_process(time_variant, name, steps, round_, threads)
             best[name] = min(best[name], seconds)
-            if (per, precision) == (False, "float32"):
-                agent, replay = trained, trained_replay
-    parts = step_parts(agent, replay, model, sim)
-    qrkit_params = parameter_count(agent.online)
-    sb3_params = sum(p.numel() for p in model.policy.quantile_net.parameters())
-    del model, agent, replay
+    parts = in_fresh_process(step_parts, steps, threads)
     print(f"train: dummy (4, 80, 80) uint8 env, Discrete(11), {EPISODE_STEPS}-step episodes; {steps} timed "
-          f"steps after {WARM_STEPS} ({LEARNING_STARTS} before learning); best of {repeats} rounds; "
-          f"torch {torch.__version__}, {torch.get_num_threads()} threads; sb3-contrib {sb3_contrib.__version__}, "
-          f"stable-baselines3 {stable_baselines3.__version__}; {machine_load(load)}")
-    print("  qrkit: qrkit.train.loop.train, algo qr-dqn (no dueling, no double), camera+lidar net, hidden 512 "
-          f"(constant scan and goal), {qrkit_params} parameters; sb3: {sb3_params} parameters")
-    print(f"  sb3-contrib QRDQN (CnnPolicy):  {1 / best['sb3']:7.1f} steps/s")
-    for name in variants:
+          f"steps after {WARM_STEPS} ({LEARNING_STARTS} before learning); best of {repeats} rounds, each run in "
+          f"a fresh interpreter; torch {torch.__version__}, {threads or torch.get_num_threads()} threads; "
+          f"sb3-contrib {sb3_contrib.__version__}, stable-baselines3 {stable_baselines3.__version__}; "
+          f"{machine_load(load)}")
+    print("  qrkit: qrkit.train.loop.train, algo qr-dqn (no dueling, no double), observation 'camera' (frames and "
+          "goal; the goal is constant), hidden 512, unless the row says otherwise")
+    print(f"  sb3-contrib QRDQN (CnnPolicy): {1 / best['sb3']:7.1f} steps/s")
+    for name in TRAIN_VARIANTS:
         ratio = best["sb3"] / best[name]
-        print(f"  qrkit loop, {name}: {1 / best[name]:7.1f} steps/s   ratio qrkit / sb3: {ratio:.2f}  "
-              f"(goal >= 1.5: {verdict(ratio >= 1.5)})")
+        goal = f"  (goal >= 1.5: {verdict(ratio >= 1.5)})" if name == "uniform replay" else ""
+        print(f"  qrkit loop, {name:<30} {1 / best[name]:7.1f} steps/s   ratio qrkit / sb3: {ratio:.2f}   "
+              f"target cache hits {hits[name]:4.0%}{goal}")
     print(parts)
 
 
@@ -367,6 +424,7 @@ def agent_loss(agent: Agent, batch: Batch, gamma: float) -> torch.Tensor:
     probe = copy.copy(agent)
     probe.online, probe.target = copy.deepcopy(agent.online), copy.deepcopy(agent.target)
     probe.optimizer = torch.optim.SGD(probe.online.parameters(), lr=0.0)
+    probe.target_cache = TargetCache(limit=0)  # computes every row, and leaves the agent's cache alone
     loss, _ = probe.update(batch, gamma)
     return loss
 
@@ -387,6 +445,9 @@ def bench_update(updates: int, repeats: int, transitions: int) -> None:
     sim, agent_cfg = config.sim, config.agent  # qr-d3qn, camera+lidar, 30 quantiles, PER, batch 32
     agent_cfg.replay_size = transitions
     agent = Agent(agent_cfg, sim, seed=0)
+    # Every s′ through the target network, as the naive update does: the draws of a small replay repeat
+    # far more often than Table III's 40000 transitions would, which the cache would turn into speed.
+    agent.target_cache = TargetCache(limit=0)
     naive = NaiveUpdate(agent)
     replays = {}
     for name in ("qrkit", "naive"):  # one replay each (same data and seed): priorities evolve apart
@@ -406,7 +467,8 @@ def bench_update(updates: int, repeats: int, transitions: int) -> None:
           f"transitions; {updates} updates (sample + update + priorities) per round, best of {repeats} rounds; "
           f"{torch.get_num_threads()} torch threads; {machine_load(load)}")
     print(f"  naive loss == qrkit loss on one batch: |difference| = {difference:.2e}")
-    print("  naive: Adam(foreach=False), clip foreach=False, Python loop over the batch for target and loss")
+    print("  naive: Adam(foreach=False), clip foreach=False, Python loop over the batch for target and loss; "
+          "qrkit without its target cache")
     print(f"  naive update:      {1 / best['naive']:6.1f} updates/s")
     print(f"  qrkit Agent.update: {1 / best['qrkit']:6.1f} updates/s   (goal >= 20: "
           f"{verdict(1 / best['qrkit'] >= 20)})")
@@ -505,7 +567,7 @@ def main() -> None:
         args.train_steps, args.updates, args.replay_transitions, args.episodes = 50, 5, 500, 2
     repeats = args.repeats or (1 if args.quick else 2)
     if "train" in chosen:
-        bench_train(args.train_steps, repeats)
+        bench_train(args.train_steps, repeats, args.threads)
     if "update" in chosen:
         bench_update(args.updates, repeats, args.replay_transitions)
     if "prefill" in chosen:

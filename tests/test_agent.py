@@ -27,7 +27,7 @@ def bandit_agent(algo: str, per: bool, seed: int = 0, precision: str = "float32"
     rng = np.random.default_rng(seed)
     scan, goal = np.full(180, 5.0, np.float32), np.array([3.0, 0.0], np.float32)
     frame = image = None
-    if observation == "camera+lidar":
+    if config.agent.uses_camera:
         frame = np.random.default_rng(99).integers(0, 256, (80, 80), dtype=np.uint8)
         image = np.repeat(frame[None], config.sim.camera.frame_stack, axis=0)
     for _ in range(300):
@@ -90,6 +90,26 @@ def test_epsilon_one_explores_uniformly():
     rng = np.random.default_rng(0)
     counts = np.bincount([agent.act(observation, 1.0, rng) for _ in range(2200)], minlength=11)
     assert counts.min() > 140  # ~200 each
+
+
+def test_camera_only_agent_tells_scenes_apart_by_the_camera_alone():
+    # Two scenes that differ only in the camera frame, each with its own rewarding action: a camera-only
+    # agent can learn both only through its conv branch (the scan and goal are the same in both).
+    config = train_preset("fast")
+    config.agent.algo, config.agent.observation, config.agent.learning_rate = "qr-d3qn", "camera", 1e-3
+    agent, replay = Agent(config.agent, config.sim, seed=0), build_replay(config.agent, config.sim, seed=0)
+    assert agent.online.lidar is None and agent.online.camera is not None and replay.use_frames
+    frames = np.random.default_rng(5).integers(0, 256, (2, 80, 80), dtype=np.uint8)
+    best = (3, 7)
+    scan, goal, rng = np.full(180, 5.0, np.float32), np.array([3.0, 0.0], np.float32), np.random.default_rng(0)
+    for episode in range(400):
+        scene, action = episode % 2, int(rng.integers(11))
+        replay.start_episode(frames[scene], scan, goal)
+        replay.add(action, float(action == best[scene]), frames[scene], scan, goal, terminated=True)
+    learn(agent, replay, 120)
+    for scene in (0, 1):
+        seen = {"image": np.repeat(frames[scene][None], 4, axis=0), "scan": scan, "goal": goal}
+        assert agent.act(seen, epsilon=0.0, rng=rng) == best[scene]
 
 
 @pytest.mark.parametrize("observation", ["lidar", "camera+lidar"])

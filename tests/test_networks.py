@@ -30,18 +30,20 @@ def test_conv_geometry():
     print(f"paper net: {parameter_count(net)} parameters")
 
 
-@pytest.mark.parametrize("camera", [True, False], ids=["camera+lidar", "lidar"])
+@pytest.mark.parametrize(("camera", "lidar"), [(True, True), (True, False), (False, True)],
+                         ids=["camera+lidar", "camera", "lidar"])
 @pytest.mark.parametrize("dueling", [True, False], ids=["dueling", "single"])
 @pytest.mark.parametrize("quantiles", [30, 1])
-def test_output_shape(camera, dueling, quantiles):
-    net = QNetwork(use_camera=camera, dueling=dueling, quantiles=quantiles)
+def test_output_shape(camera, lidar, dueling, quantiles):
+    net = QNetwork(use_camera=camera, use_lidar=lidar, dueling=dueling, quantiles=quantiles)
     image, scan, goal = batch(3, camera=camera)
-    z = net(image, scan, goal)
+    z = net(image, scan if lidar else None, goal)
     assert z.shape == (3, 11, quantiles) and z.dtype == torch.float32
     assert torch.isfinite(z).all()
     assert q_values(z).shape == (3, 11)
     torch.testing.assert_close(q_values(z), z.mean(-1))
-    assert (net.camera is not None) == camera
+    assert (net.camera is not None) == camera and (net.lidar is not None) == lidar
+    assert net.feature_dim == camera * 64 * 6 * 6 + lidar * 64 + 3
     assert (net.value_head is not None) == dueling == (net.advantage_head is not None)
     assert (net.q_head is not None) == (not dueling)
 
@@ -61,6 +63,15 @@ def test_image_handling():
     # Lidar-only ignores whatever image it is given.
     lidar = QNetwork(use_camera=False)
     torch.testing.assert_close(lidar(None, scan, goal), lidar(image, scan, goal))
+    # Camera-only ignores the scan, and needs the image.
+    camera = QNetwork(use_lidar=False)
+    torch.testing.assert_close(camera(image, None, goal), camera(image, scan, goal))
+    with pytest.raises(ValueError, match="image"):
+        camera(None, scan, goal)
+    with pytest.raises(ValueError, match="scan"):
+        net(image, None, goal)
+    with pytest.raises(ValueError, match="sensor"):
+        QNetwork(use_camera=False, use_lidar=False)
 
 
 def test_scan_enters_the_lstm_as_scaled_chunks():

@@ -123,6 +123,7 @@ def check_batch(batch: Batch, ref: Reference, use_frames: bool = True) -> np.nda
     np.testing.assert_array_equal(batch.action, ref.action[ids])
     np.testing.assert_array_equal(batch.reward, ref.reward[ids])
     np.testing.assert_array_equal(batch.terminated, ref.terminated[ids].astype(np.float32))
+    np.testing.assert_array_equal(batch.next_serial, ids)  # the buffer's write number of o_{t+1}: its id here
     if use_frames:
         np.testing.assert_array_equal(batch.image, ref.stack[ids - 1])
         np.testing.assert_array_equal(batch.next_image, ref.stack[ids])
@@ -130,7 +131,7 @@ def check_batch(batch: Batch, ref: Reference, use_frames: bool = True) -> np.nda
             np.testing.assert_array_equal(ref.episode[ids_of(stacks)], np.repeat(ref.episode[ids][:, None], STACK, 1))
     else:
         assert batch.image is None and batch.next_image is None
-    assert batch.indices.dtype == np.int64 and batch.action.dtype == np.int64
+    assert batch.indices.dtype == batch.next_serial.dtype == batch.action.dtype == np.int64
     assert batch.reward.dtype == batch.terminated.dtype == batch.weights.dtype == np.float32
     return ids
 

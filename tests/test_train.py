@@ -21,8 +21,9 @@ from qrkit.train.checkpoint import CheckpointError, load_checkpoint
 from qrkit_cli.main import cli
 
 QRKIT = Path(sys.executable).parent / "qrkit"
-# A short fast-preset run: 1200 steps, learning from step 1000 (the preset's learning_starts).
-RUN = ["--preset", "fast", "--steps", "1200", "--checkpoint-every", "200", "--seed", "3"]
+# A short fast-preset run: 1200 steps, learning from step 1000 (the preset's learning_starts), the
+# target synced at 1000 (every 500 steps): the checkpoint at 1100 holds a target cache mid-period.
+RUN = ["--preset", "fast", "--steps", "1200", "--checkpoint-every", "100", "--seed", "3"]
 
 
 def weights_digest(run_dir: Path) -> str:
@@ -68,11 +69,11 @@ def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path):
     deadline = time.monotonic() + 120
     try:
         # Kill once learning has started and a checkpoint past it exists, mid-way to the next one.
-        while not (root / "last").exists() or "step_000001000" not in (root / "last").read_text():
+        while not (root / "last").exists() or "step_000001100" not in (root / "last").read_text():
             assert process.poll() is None, "training ended before it could be killed"
             assert time.monotonic() < deadline
             time.sleep(0.01)
-        time.sleep(0.2)
+        time.sleep(0.05)  # a few steps past it: 100 steps take about half a second here
         os.kill(process.pid, signal.SIGKILL)
     finally:
         process.wait()

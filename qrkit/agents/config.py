@@ -15,7 +15,7 @@ ALGORITHMS: dict[str, dict[str, bool]] = {
     "qr-dqn": {"distributional": True, "double": False, "dueling": False},
     "qr-d3qn": {"distributional": True, "double": True, "dueling": True},  # the paper's method
 }
-OBSERVATIONS = ("camera+lidar", "lidar")
+OBSERVATIONS = ("camera+lidar", "camera", "lidar")
 PRECISIONS = ("float32", "bfloat16")
 
 
@@ -26,7 +26,8 @@ class AgentConfig:
     per: bool = True
     """Prioritized experience replay (eq. 9)."""
     observation: str = "camera+lidar"
-    """What the network sees besides the goal state: 'camera+lidar' (paper) or 'lidar'."""
+    """What the network sees besides the goal state: 'camera+lidar' (paper), or one sensor alone,
+    'camera' or 'lidar' (ablations; 'lidar' is the fast preset's)."""
     quantiles: int = 30
     """Quantiles of the return distribution (Table III: 30); non-distributional algorithms use 1."""
     gamma: float = 0.99
@@ -72,6 +73,14 @@ class AgentConfig:
     @property
     def switches(self) -> dict[str, bool]:
         return ALGORITHMS[self.algo]
+
+    @property
+    def uses_camera(self) -> bool:
+        return self.observation in ("camera+lidar", "camera")
+
+    @property
+    def uses_lidar(self) -> bool:
+        return self.observation in ("camera+lidar", "lidar")
 
     @property
     def effective_quantiles(self) -> int:

@@ -1,7 +1,7 @@
 """QR-D3QN network of Sec. III.B (Fig. 4): camera CNN + lidar LSTM + goal state → Z(s, ·, τ).
 
 One class covers every variant the agent switches between: dueling or a single stream (D3QN vs DQN),
-N quantiles or one (QR-* vs the expectation-only baselines), camera + lidar or lidar only.
+N quantiles or one (QR-* vs the expectation-only baselines), camera + lidar or either sensor alone.
 
 The output is always `[B, actions, quantiles]`; `q_values(z)` turns it into expectations `[B, actions]`.
 """
@@ -46,6 +46,8 @@ class QNetwork(nn.Module):
         quantiles: number of quantiles N (Table III: 30); 1 gives an expectation-only network.
         dueling: value + advantage streams (eq. 6, per quantile); False gives one stream.
         use_camera: build the conv branch; False ignores the image (it may be None).
+        use_lidar: build the LSTM branch; False ignores the scan (it may be None). At least one of
+            the two sensors must be used.
         frame_stack: stacked grayscale frames, the conv input channels (Sec. III.A: 4).
         image_size: side of the square frames (Sec. III.A: 80).
         scan_beams: lidar beams per scan (180 over [-90°, 90°]).
@@ -64,6 +66,7 @@ class QNetwork(nn.Module):
         quantiles: int = 30,
         dueling: bool = True,
         use_camera: bool = True,
+        use_lidar: bool = True,
         frame_stack: int = 4,
         image_size: int = 80,
         scan_beams: int = 180,
@@ -77,6 +80,8 @@ class QNetwork(nn.Module):
         super().__init__()
         if actions < 1 or quantiles < 1:
             raise ValueError("actions and quantiles must be at least 1")
+        if not (use_camera or use_lidar):
+            raise ValueError("the network needs a sensor: use_camera, use_lidar or both")
         if scan_chunk < 1 or scan_beams % scan_chunk:
             raise ValueError(f"scan_chunk={scan_chunk} must divide scan_beams={scan_beams}")
         if len(conv_channels) != len(_CONV_GEOMETRY):
@@ -87,6 +92,7 @@ class QNetwork(nn.Module):
         self.quantiles = quantiles
         self.dueling = dueling
         self.use_camera = use_camera
+        self.use_lidar = use_lidar
         self.scan_beams = scan_beams
         self.scan_chunk = scan_chunk
         self.scan_range_max = float(scan_range_max)
@@ -108,14 +114,18 @@ class QNetwork(nn.Module):
         # -- lidar: an LSTM over the scan (Sec. III.A) ------------------------------------------
         # Fed as beams/chunk steps of `chunk` neighbouring beams: 18 steps of 10 instead of 180
         # scalar steps keeps the sequential part short (the recurrence is what costs on CPU).
-        self.lidar = nn.LSTM(input_size=scan_chunk, hidden_size=lstm_hidden, batch_first=True)
+        self.lidar: nn.LSTM | None = None
+        lidar_features = 0
+        if use_lidar:
+            self.lidar = nn.LSTM(input_size=scan_chunk, hidden_size=lstm_hidden, batch_first=True)
+            lidar_features = lstm_hidden
 
         # -- goal state: (distance / scale, sin bearing, cos bearing) ----------------------------
         # The bearing wraps at ±π: fed raw, two nearly equal directions just either side of
         # "behind" would look maximally different; (sin, cos) is continuous across the wrap.
         goal_features = 3
 
-        self.feature_dim = camera_features + lstm_hidden + goal_features
+        self.feature_dim = camera_features + lidar_features + goal_features
         outputs = actions * quantiles
         if dueling:
             # DEVIATION from the paper (Sec. III.B gives the value stream the shape [batch, 1]).
@@ -161,16 +171,22 @@ class QNetwork(nn.Module):
 
     # -- forward -------------------------------------------------------------------------------
 
-    def forward(self, image: Tensor | None, scan: Tensor, goal: Tensor) -> Tensor:
-        """Z(s, ·, ·): image uint8 (B, C, H, W) or None without camera, scan (B, beams), goal (B, 2).
+    def forward(self, image: Tensor | None, scan: Tensor | None, goal: Tensor) -> Tensor:
+        """Z(s, ·, ·): image uint8 (B, C, H, W) or None without camera, scan (B, beams) or None without
+        lidar, goal (B, 2).
 
         Returns quantile values (B, actions, quantiles) at the midpoints τ̂_i = (2i + 1) / (2N).
         """
-        parts = [self._scan_features(scan), self._goal_features(goal)]
+        parts = []
         if self.camera is not None:
             if image is None:
                 raise ValueError("this network uses the camera: image must not be None")
-            parts.insert(0, self._camera_features(image))
+            parts.append(self._camera_features(image))
+        if self.lidar is not None:
+            if scan is None:
+                raise ValueError("this network uses the lidar: scan must not be None")
+            parts.append(self._scan_features(scan))
+        parts.append(self._goal_features(goal))
         features = torch.cat(parts, dim=1)  # (B, F): the "splice" of Fig. 4
         batch = features.shape[0]
         if self.q_head is not None:

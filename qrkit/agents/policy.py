@@ -37,7 +37,7 @@ class CheckpointPolicy:
         self.name = str(path)
         self.sha256 = hashlib.sha256(path.read_bytes()).hexdigest()
         self.algo, self.step = trained.agent.algo, int(payload["step"])
-        self._uses_camera = trained.agent.observation == "camera+lidar"
+        self._uses_camera = trained.agent.uses_camera
         self._precision = trained.agent.precision  # act as the agent acted in training
         self._network = build_network(trained.agent, trained.sim)
         self._network.load_state_dict(payload["agent"]["online"])

@@ -48,6 +48,7 @@ class Batch:
     """A sampled batch; all arrays are fresh copies (not views of the buffer)."""
 
     indices: np.ndarray  # (B,) int64, transition slots for update_priorities
+    next_serial: np.ndarray  # (B,) int64, the write number of o_{t+1}: unique over the buffer's life, it names s′
     image: np.ndarray | None  # (B, S, H, W) uint8, oldest frame first; None without frames
     scan: np.ndarray  # (B, beams) float32
     goal: np.ndarray  # (B, goal_dim) float32
@@ -235,6 +236,7 @@ class ReplayBuffer:
             next_image = self._frames[self._stack_slots(indices, steps)]
         return Batch(
             indices=indices,
+            next_serial=self._serials(indices),
             image=image,
             scan=self._scans[previous],
             goal=self._goals[previous],
@@ -281,6 +283,10 @@ class ReplayBuffer:
     def max_priority(self) -> float:
         """The p^α that new transitions get: the largest so far, initially 1."""
         return self._max_priority
+
+    def _serials(self, indices: np.ndarray) -> np.ndarray:
+        """The write number n of the observation now in each slot (slot = n mod M)."""
+        return self._count - 1 - (self._count - 1 - indices) % self.slots
 
     def _sampleable(self, indices: np.ndarray) -> np.ndarray:
         if indices.size and (indices.min() < 0 or indices.max() >= self.slots):

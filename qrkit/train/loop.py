@@ -15,6 +15,7 @@ import torch
 from qrkit.agents.agent import Agent, build_replay
 from qrkit.errors import QrkitError
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
+from qrkit.malloc import keep_freed_memory
 from qrkit.provenance import provenance
 from qrkit.seeding import pack_generator, train_episode_seed, unpack_generator
 from qrkit.sim import NavEnv
@@ -56,6 +57,7 @@ def train(
     checkpoint = run.load_last() if resume else None
 
     # ---- set-up: agent, replay, exploration RNG -----------------------------------------------
+    keep_freed_memory()  # each update's tensors reuse the last one's memory instead of faulting in anew
     agent = Agent(agent_cfg, cfg.sim, device=device, seed=seed)
     replay = build_replay(agent_cfg, cfg.sim, seed=seed)
     explore = np.random.default_rng([seed, 1])
