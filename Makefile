@@ -46,7 +46,6 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_log.py
 	$(BIN)/python bench/bench_agent.py
 	$(BIN)/python bench/bench_target_cache.py
-	$(BIN)/python bench/bench_replay_memory.py
 	$(BIN)/python bench/bench_learning.py
 	$(BIN)/python bench/bench_eval.py
 

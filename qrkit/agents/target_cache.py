@@ -3,10 +3,11 @@
 The target network changes only when it is synced, and a transition's s′ never changes while the
 transition is in the replay, so a transition drawn again within one target period needs no second
 target pass: its row is looked up by the write number of its s′ (`Batch.next_serial`, unique over
-the replay's life). Exact: a cached row is the row the pass gave. How often it pays depends on how
-often draws repeat within a period: 32 × 800 draws over Table III's 40000 transitions repeat about a
-quarter of the time under uniform sampling, more with prioritized replay, and most of the time while
-the replay is still small.
+the replay's life). Exact: a cached row is the row the pass gave. It pays where draws repeat within
+a period: while the replay is still small (the start of a run, small replays, offline training from
+a small dataset) most of them do. Over Table III's full pool of 40000, 32 × 800 draws repeat only
+26 % (uniform) to 38 % (PER) of the time, and a pass over the rest of a batch costs about as much as
+a full one on a CPU: no measurable gain there, and no loss (bench/bench_target_cache.py).
 
 The cache is part of the agent's state (checkpoints carry it), so a resumed run looks up the same rows
 as one that never stopped.
