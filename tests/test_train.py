@@ -151,3 +151,19 @@ def test_offline_without_a_dataset_and_resume_without_a_run(tmp_path):
     assert result.exit_code == 2 and "--dataset" in result.output
     result = runner.invoke(cli, ["train", "--out", str(tmp_path / "b"), "--preset", "fast", "--resume"])
     assert result.exit_code == 2 and "no run to resume" in result.output
+
+
+def test_a_camera_only_run_trains_and_its_checkpoint_drives(tmp_path):
+    config = tmp_path / "camera.yaml"
+    config.write_text("sim: {world: {size: 10.0, num_obstacles: 5, min_start_goal_distance: 5.0}, episode: {max_steps: 40}}\n"
+                      "agent: {observation: camera, learning_starts: 32, replay_size: 200, hidden: 32, quantiles: 4}\n"
+                      "steps: 60\ncheckpoint_every: 60\nlog_every: 30\n")
+    runner, run = CliRunner(), tmp_path / "run"
+    result = runner.invoke(cli, ["train", "--out", str(run), "--config", str(config)], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    payload = load_checkpoint(run / (run / "last").read_text().strip())
+    assert payload["updates"] == 60 - 32 + 1
+    online = payload["agent"]["online"]
+    assert any(name.startswith("camera.") for name in online) and not any(name.startswith("lidar.") for name in online)
+    result = runner.invoke(cli, ["eval", str(run), "--episodes", "1"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
