@@ -1,8 +1,9 @@
-"""Shared fixtures for the simulator tests: envs that are always closed, hand-built worlds."""
+"""Shared fixtures: envs that are always closed, hand-built worlds, a digest of network weights."""
 
 from __future__ import annotations
 
 import copy
+import hashlib
 
 import numpy as np
 import pytest
@@ -78,3 +79,16 @@ def world_factory():
 @pytest.fixture
 def config_factory():
     return make_config
+
+
+def state_digest(state_dict) -> str:
+    """sha256 of a network's weights (a state dict), name by name: equal only for bit-identical weights."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(state_dict.items()):
+        digest.update(name.encode() + tensor.cpu().numpy().tobytes())
+    return digest.hexdigest()
+
+
+@pytest.fixture
+def weights_digest():
+    return state_digest

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 import pytest
 import torch
@@ -55,14 +53,7 @@ def test_every_variant_learns_a_bandit(algo, per):
     assert z.mean(-1)[BEST] == pytest.approx(1.0, abs=0.25)
 
 
-def weights_hash(agent: Agent) -> str:
-    digest = hashlib.sha256()
-    for name, tensor in sorted(agent.online.state_dict().items()):
-        digest.update(name.encode() + tensor.numpy().tobytes())
-    return digest.hexdigest()
-
-
-def test_same_seed_same_weights_other_seed_other_weights():
+def test_same_seed_same_weights_other_seed_other_weights(weights_digest):
     hashes = []
     for seed in (5, 5, 6):
         agent, replay, _, _ = bandit_agent("qr-d3qn", True, seed=seed)
@@ -70,15 +61,15 @@ def test_same_seed_same_weights_other_seed_other_weights():
             batch = replay.sample(32, beta=0.4)
             _, priorities = agent.update(batch, gamma=0.99)
             replay.update_priorities(batch.indices, priorities)
-        hashes.append(weights_hash(agent))
+        hashes.append(weights_digest(agent.online.state_dict()))
     assert hashes[0] == hashes[1] != hashes[2]
 
 
-def test_target_network_follows_only_on_sync():
+def test_target_network_follows_only_on_sync(weights_digest):
     agent, replay, _, _ = bandit_agent("qr-d3qn", False)
-    before = weights_hash(agent)
+    before = weights_digest(agent.online.state_dict())
     agent.update(replay.sample(32, beta=1.0), gamma=0.99)
-    assert weights_hash(agent) != before
+    assert weights_digest(agent.online.state_dict()) != before
     target = {k: v.clone() for k, v in agent.target.state_dict().items()}
     assert any((target[k] != v).any() for k, v in agent.online.state_dict().items())
     agent.sync_target()
@@ -113,12 +104,12 @@ def test_camera_only_agent_tells_scenes_apart_by_the_camera_alone():
 
 
 @pytest.mark.parametrize("observation", ["lidar", "camera+lidar"])
-def test_bfloat16_learns_the_bandit_and_is_deterministic(observation):
+def test_bfloat16_learns_the_bandit_and_is_deterministic(observation, weights_digest):
     hashes = []
     for _ in range(2):
         agent, replay, seen, config = bandit_agent("qr-d3qn", True, precision="bfloat16", observation=observation)
         learn(agent, replay, 100 if observation == "lidar" else 60)
-        hashes.append(weights_hash(agent))
+        hashes.append(weights_digest(agent.online.state_dict()))
         z = agent.quantiles(seen)
         assert z.dtype == np.float32 and z.shape == (11, config.quantiles)
         assert agent.act(seen, epsilon=0.0, rng=np.random.default_rng(0)) == BEST

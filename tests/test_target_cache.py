@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import hashlib
 
 import numpy as np
 import pytest
@@ -75,13 +74,6 @@ def learn(agent, replay, updates: int, seed: int) -> None:
         replay.update_priorities(batch.indices, priorities)
 
 
-def weights_hash(agent: Agent) -> str:
-    digest = hashlib.sha256()
-    for name, tensor in sorted(agent.online.state_dict().items()):
-        digest.update(name.encode() + tensor.numpy().tobytes())
-    return digest.hexdigest()
-
-
 def test_cached_rows_are_what_the_target_network_gives_and_sync_clears_them():
     agent, replay = camera_agent()
     learn(agent, replay, 6, seed=1)  # the online net moves on; the target net and its rows do not
@@ -96,7 +88,7 @@ def test_cached_rows_are_what_the_target_network_gives_and_sync_clears_them():
     assert len(agent.target_cache) == 0
 
 
-def test_the_cache_travels_with_the_agent_state():
+def test_the_cache_travels_with_the_agent_state(weights_digest):
     agent, replay = camera_agent()
     learn(agent, replay, 4, seed=1)
     assert len(agent.target_cache) > 0
@@ -107,4 +99,4 @@ def test_the_cache_travels_with_the_agent_state():
     assert len(resumed.target_cache) == len(agent.target_cache)
     learn(agent, replay, 4, seed=7)
     learn(resumed, resumed_replay, 4, seed=7)
-    assert weights_hash(resumed) == weights_hash(agent)
+    assert weights_digest(resumed.online.state_dict()) == weights_digest(agent.online.state_dict())

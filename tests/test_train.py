@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import signal
@@ -26,12 +25,8 @@ QRKIT = Path(sys.executable).parent / "qrkit"
 RUN = ["--preset", "fast", "--steps", "1200", "--checkpoint-every", "100", "--seed", "3"]
 
 
-def weights_digest(run_dir: Path) -> str:
-    payload = load_checkpoint(run_dir / (run_dir / "last").read_text().strip())
-    digest = hashlib.sha256()
-    for name, tensor in sorted(payload["agent"]["online"].items()):
-        digest.update(name.encode() + tensor.numpy().tobytes())
-    return digest.hexdigest()
+def last_weights(run_dir: Path) -> dict:
+    return load_checkpoint(run_dir / (run_dir / "last").read_text().strip())["agent"]["online"]
 
 
 def without_timing(path: Path) -> list[dict]:
@@ -61,7 +56,7 @@ def test_a_run_writes_config_metrics_and_checkpoints(uninterrupted):
     assert len(list((uninterrupted / "checkpoints").glob("*.pt"))) == 2  # older ones are dropped
 
 
-def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path):
+def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path, weights_digest):
     root = tmp_path / "killed"
     record = ["--record", str(root / "episodes")]
     process = subprocess.Popen([str(QRKIT), "train", "--out", str(root), *RUN, *record],
@@ -81,7 +76,7 @@ def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path):
     result = subprocess.run([str(QRKIT), "train", "--out", str(root), *RUN, *record, "--resume"],
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    assert weights_digest(root) == weights_digest(uninterrupted)
+    assert weights_digest(last_weights(root)) == weights_digest(last_weights(uninterrupted))
     assert without_timing(root / "metrics.jsonl") == without_timing(uninterrupted / "metrics.jsonl")
     # The episodes logged with --record are the same files, none lost or doubled by the kill.
     assert read_rows(root / "episodes") == read_rows(uninterrupted / "episodes")

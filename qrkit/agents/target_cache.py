@@ -49,15 +49,10 @@ class TargetCache:
         if not missing:
             return torch.stack(found)
         computed = compute(torch.tensor(missing, dtype=torch.long))  # (M, A, N)
-        if len(missing) == len(keys):
-            found = list(computed)
-        else:
-            for i, row in zip(missing, computed):
-                found[i] = row
-        for i in missing:
-            if len(self._rows) >= self.limit:
-                break
-            self._rows.setdefault(keys[i], found[i])
+        for i, row in zip(missing, computed):
+            found[i] = row
+            if len(self._rows) < self.limit:
+                self._rows.setdefault(keys[i], row)
         return computed if len(missing) == len(keys) else torch.stack(found)
 
     # -- checkpoints -------------------------------------------------------------------------------
