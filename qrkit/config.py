@@ -25,6 +25,9 @@ PAPER_ACTIONS: tuple[tuple[float, float], ...] = (
     (0.0, -1.0), (0.0, 0.0), (0.0, 1.0),
 )
 
+# When the obstacle term of Table II is charged (see RewardConfig.obstacle_mode).
+OBSTACLE_MODES = ("on_entry", "per_step")
+
 
 @dataclass
 class WorldConfig:
@@ -105,9 +108,13 @@ class RewardConfig:
     obstacle_distance: float = 1.5
     """The obstacle term applies while the robot centre is within this distance of a surface."""
     obstacle_penalty: float = -1.0
-    """Reward per step spent within `obstacle_distance` of an obstacle (paper: -1)."""
-    walls_are_obstacles: bool = True
-    """Whether walls count for the obstacle term (the paper does not say)."""
+    """The obstacle term's reward (paper: -1), charged as `obstacle_mode` says."""
+    obstacle_mode: str = "on_entry"
+    """When the obstacle penalty is charged: 'on_entry', on the step that enters the
+    `obstacle_distance` zone from outside it (the paper's "enter within 1.5 m"), or 'per_step', on
+    every step spent inside it."""
+    walls_are_obstacles: bool = False
+    """Whether walls count for the obstacle term (the paper's obstacles are the cubes)."""
     progress_scale: float = 0.1
     """Progress term: scale × (d_{t-1} - d_t) (paper: 0.1, covering "closer" and "away")."""
     smoothness_scale: float = 0.01
@@ -182,6 +189,7 @@ class SimConfig(ConfigData):
             ("lidar.mount_height", 0 < l.mount_height < min(w.obstacle_size, w.wall_height, w.goal_height),
              "must be > 0 and below the tops of cubes, walls and goal"),
             ("reward.obstacle_distance", rw.obstacle_distance >= 0, "must be >= 0"),
+            ("reward.obstacle_mode", rw.obstacle_mode in OBSTACLE_MODES, f"must be one of {', '.join(OBSTACLE_MODES)}"),
             ("reward.goal_distance", rw.goal_distance > 0, "must be > 0"),
             ("episode.max_steps", self.episode.max_steps >= 1, "must be >= 1"),
         ]

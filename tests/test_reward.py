@@ -13,8 +13,9 @@ from qrkit.sim.reward import TERMS, reward_terms, total_reward
 CFG = RewardConfig()
 
 
-def terms(**overrides):
+def terms(config=CFG, **overrides):
     kwargs = dict(
+        previous_obstacle_clearance=5.0,
         obstacle_clearance=5.0,
         previous_goal_distance=10.0,
         goal_distance=10.0,
@@ -24,7 +25,7 @@ def terms(**overrides):
         collision=False,
     )
     kwargs.update(overrides)
-    return reward_terms(CFG, **kwargs)
+    return reward_terms(config, **kwargs)
 
 
 def test_terms_order_and_neutral_step():
@@ -34,9 +35,28 @@ def test_terms_order_and_neutral_step():
     assert total_reward(t) == 0.0
 
 
+PER_STEP = RewardConfig(obstacle_mode="per_step")
+
+
+def test_the_paper_reading_is_the_default():
+    assert CFG.obstacle_mode == "on_entry" and not CFG.walls_are_obstacles
+
+
 @pytest.mark.parametrize("clearance,expected", [(0.0, -1.0), (1.0, -1.0), (1.49, -1.0), (1.5, 0.0), (1.6, 0.0), (7.0, 0.0)])
-def test_obstacle_term(clearance, expected):
-    assert terms(obstacle_clearance=clearance)["obstacle"] == expected
+def test_obstacle_term_on_entry_from_outside(clearance, expected):
+    assert terms(previous_obstacle_clearance=1.5, obstacle_clearance=clearance)["obstacle"] == expected
+
+
+@pytest.mark.parametrize("previous", [0.0, 1.0, 1.49])
+def test_obstacle_term_on_entry_is_not_charged_again_inside(previous):
+    assert terms(previous_obstacle_clearance=previous, obstacle_clearance=1.2)["obstacle"] == 0.0
+    assert terms(previous_obstacle_clearance=previous, obstacle_clearance=2.0)["obstacle"] == 0.0  # leaving
+
+
+@pytest.mark.parametrize("previous", [0.0, 1.2, 1.5, 5.0])
+@pytest.mark.parametrize("clearance,expected", [(0.0, -1.0), (1.49, -1.0), (1.5, 0.0), (7.0, 0.0)])
+def test_obstacle_term_per_step_is_charged_on_every_step_inside(previous, clearance, expected):
+    assert terms(PER_STEP, previous_obstacle_clearance=previous, obstacle_clearance=clearance)["obstacle"] == expected
 
 
 def test_progress_term_closer_and_away():
@@ -71,10 +91,12 @@ def test_goal_and_collision_terms():
 def test_terms_follow_the_config():
     config = RewardConfig(obstacle_distance=0.5, obstacle_penalty=-2.0, progress_scale=1.0, smoothness_scale=0.5,
                           goal_reward=7.0, collision_penalty=-3.0)
-    t = reward_terms(config, obstacle_clearance=0.4, previous_goal_distance=2.0, goal_distance=1.5,
+    t = reward_terms(config, previous_obstacle_clearance=0.6, obstacle_clearance=0.4, previous_goal_distance=2.0,
+                     goal_distance=1.5,
                      previous_twist=(0.0, 0.0), twist=(1.0, -1.0), success=True, collision=True)
     assert t == {"obstacle": -2.0, "progress": 0.5, "smoothness": -1.0, "goal": 7.0, "collision": -3.0}
-    assert reward_terms(config, obstacle_clearance=0.5, previous_goal_distance=1.0, goal_distance=1.0,
+    assert reward_terms(config, previous_obstacle_clearance=0.6, obstacle_clearance=0.5, previous_goal_distance=1.0,
+                        goal_distance=1.0,
                         previous_twist=(0.0, 0.0), twist=(0.0, 0.0), success=False, collision=False)["obstacle"] == 0.0
 
 
@@ -147,7 +169,8 @@ def test_drive_into_a_cube(small_env, world_factory):
     assert 1.5 < front <= 1.5 + small_env.config.robot.collision_step + 1e-9
     np.testing.assert_allclose(info["pose"], [1.3, 0.0, 0.0], atol=1e-12)
     assert info["path_length"] == pytest.approx(1.3, abs=1e-12)
-    assert info["reward_terms"]["obstacle"] == -1.0  # 0.2 m from the cube
+    # The zone (1.5 m from the face) was entered on the first step, from a start 1.5 m away.
+    assert [s[3]["reward_terms"]["obstacle"] for s in steps] == [-1.0, 0.0, 0.0]
     assert reward == total_reward(info["reward_terms"])
 
 
@@ -174,29 +197,43 @@ def test_turning_in_place_next_to_a_cube_collides(small_env, world_factory):
     assert steps[-1][3]["path_length"] == 0.0
 
 
-def test_standing_next_to_a_cube_costs_the_obstacle_term(small_env, world_factory):
+PER_STEP_REWARD = {"obstacle_mode": "per_step"}
+
+
+def test_standing_next_to_a_cube_costs_the_obstacle_term_per_step(make_env, config_factory, world_factory):
     # Cube [0.5, 1.5]^2: 0.71 m from the centre, not touching the body.
-    steps = run(small_env, world_factory(goal=(-3.0, 3.0), obstacles=[(1.0, 1.0)]), [STAND] * 3)
-    assert len(steps) == 3
-    for reward, terminated, truncated, info in steps:
-        assert not terminated and not truncated
-        assert info["reward_terms"]["obstacle"] == -1.0
-        assert info["reward_terms"]["collision"] == 0.0
+    world = world_factory(goal=(-3.0, 3.0), obstacles=[(1.0, 1.0)])
+    per_step = make_env(config=config_factory("small", reward=PER_STEP_REWARD))
+    on_entry = make_env(preset_name="small")
+    for env, expected in ((per_step, -1.0), (on_entry, 0.0)):  # on entry: it started inside, never entered
+        steps = run(env, world, [STAND] * 3)
+        assert len(steps) == 3
+        for reward, terminated, truncated, info in steps:
+            assert not terminated and not truncated
+            assert info["reward_terms"]["obstacle"] == expected
+            assert info["reward_terms"]["collision"] == 0.0
 
 
-def test_obstacle_term_threshold_in_the_env(small_env, world_factory):
+def test_obstacle_term_threshold_in_the_env(make_env, config_factory, world_factory):
+    env = make_env(config=config_factory("small", reward=PER_STEP_REWARD))
     # Cube face 1.6 m ahead: no penalty; 1.4 m: penalty.
-    far = run(small_env, world_factory(goal=(-3.0, 3.0), obstacles=[(2.1, 0.0)]), [STAND])
+    far = run(env, world_factory(goal=(-3.0, 3.0), obstacles=[(2.1, 0.0)]), [STAND])
     assert far[0][3]["reward_terms"]["obstacle"] == 0.0
-    near = run(small_env, world_factory(goal=(-3.0, 3.0), obstacles=[(1.9, 0.0)]), [STAND])
+    near = run(env, world_factory(goal=(-3.0, 3.0), obstacles=[(1.9, 0.0)]), [STAND])
     assert near[0][3]["reward_terms"]["obstacle"] == -1.0
+
+
+def test_driving_into_the_zone_is_charged_once_on_entry(small_env, world_factory):
+    # Cube face at x = 3.5; 0.5 m per step: clearance 3.0, 2.5, 2.0, 1.5 (outside), 1.0 (entered), then still.
+    steps = run(small_env, world_factory(goal=(-3.0, 3.0), obstacles=[(4.0, 0.0)]), [DRIVE] * 5 + [STAND] * 2)
+    assert [info["reward_terms"]["obstacle"] for *_, info in steps] == [0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0]
 
 
 def test_walls_count_as_obstacles_only_when_configured(make_env, config_factory, world_factory):
     world = world_factory(start=(4.0, 0.0, math.pi), goal=(-3.0, 0.0))  # 1 m from the east wall
-    with_walls = make_env(preset_name="small")
+    with_walls = make_env(config=config_factory("small", reward={**PER_STEP_REWARD, "walls_are_obstacles": True}))
     assert run(with_walls, world, [STAND])[0][3]["reward_terms"]["obstacle"] == -1.0
-    without = make_env(config=config_factory("small", reward={"walls_are_obstacles": False}))
+    without = make_env(config=config_factory("small", reward=PER_STEP_REWARD))
     assert run(without, world, [STAND])[0][3]["reward_terms"]["obstacle"] == 0.0
 
 

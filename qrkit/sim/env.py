@@ -34,9 +34,9 @@ class NavEnv(gym.Env):
       direction (rad, counter-clockwise positive, in [-pi, pi]).
 
     ## Rewards
-    Table II, term by term in `info["reward_terms"]` (see `qrkit.sim.reward`): -1 per step within
-    1.5 m of an obstacle, 0.1 × progress to the goal, -0.01 × change of (v, ω), +20 on success,
-    and a collision penalty.
+    Table II, term by term in `info["reward_terms"]` (see `qrkit.sim.reward`): -1 on entering the
+    1.5 m zone of a cube (or on every step in it, `reward.obstacle_mode`), 0.1 × progress to the
+    goal, -0.01 × change of (v, ω), +20 on success, and a collision penalty.
 
     ## Episode end
     Terminated on success (centre within 1 m of the goal) or collision (the body touches a cube or
@@ -101,6 +101,7 @@ class NavEnv(gym.Env):
         poses = arc_poses(self._pose, v, omega, times)
         end, outcome = self._first_event(poses)
         previous_distance = self._goal_distance(self._pose)  # float64: the observation's is float32
+        previous_clearance = self._obstacle_clearance()
         self._pose = poses[end]
         self._path_length += abs(v) * float(times[end])
         self._step += 1
@@ -109,7 +110,8 @@ class NavEnv(gym.Env):
             outcome = "timeout"
         terms = reward_terms(
             cfg.reward,
-            obstacle_clearance=float(distance_to_boxes(self._pose[None, :2], self._reward_boxes)[0]),
+            previous_obstacle_clearance=previous_clearance,
+            obstacle_clearance=self._obstacle_clearance(),
             previous_goal_distance=previous_distance,
             goal_distance=self._goal_distance(self._pose),
             previous_twist=previous_twist,
@@ -136,6 +138,10 @@ class NavEnv(gym.Env):
         if success_at is not None:
             return success_at, "success"
         return len(poses) - 1, None
+
+    def _obstacle_clearance(self) -> float:
+        """Distance from the robot centre to the nearest obstacle the reward counts."""
+        return float(distance_to_boxes(self._pose[None, :2], self._reward_boxes)[0])
 
     def _goal_distance(self, pose: np.ndarray) -> float:
         return float(math.hypot(self.world.goal[0] - pose[0], self.world.goal[1] - pose[1]))

@@ -14,6 +14,7 @@ TERMS = ("obstacle", "progress", "smoothness", "goal", "collision")
 def reward_terms(
     config: RewardConfig,
     *,
+    previous_obstacle_clearance: float,
     obstacle_clearance: float,
     previous_goal_distance: float,
     goal_distance: float,
@@ -24,9 +25,13 @@ def reward_terms(
 ) -> dict[str, float]:
     """Each term of Table II for one step; `sum(terms.values())` is the step reward."""
     (v0, w0), (v1, w1) = previous_twist, twist
+    inside = obstacle_clearance < config.obstacle_distance
+    if config.obstacle_mode == "on_entry":
+        inside = inside and previous_obstacle_clearance >= config.obstacle_distance
     return {
-        # "Enter within 1.5 m of obstacles: -1", charged on every step spent there.
-        "obstacle": config.obstacle_penalty if obstacle_clearance < config.obstacle_distance else 0.0,
+        # "Enter within 1.5 m of obstacles: -1": on the step that enters the zone, or on every step
+        # spent in it (reward.obstacle_mode; docs/paper-mapping.md says why on_entry is the paper's).
+        "obstacle": config.obstacle_penalty if inside else 0.0,
         # "Close to the target: 0.1 (d_{t-1} - d_t)"; "away" is the same expression, negative.
         "progress": config.progress_scale * (previous_goal_distance - goal_distance),
         # "Linear or angular velocity changes: -0.01 (ω_t - ω_{t-1} + v_t - v_{t-1})", taken in

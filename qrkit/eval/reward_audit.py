@@ -1,0 +1,252 @@
+"""Does a task's reward pay for reaching the goal? Returns of reference drivers on held-out worlds.
+
+A reward reading is learnable only if the behaviour it is meant to teach earns more than doing
+nothing. For a task config this module drives the same seeded worlds with:
+
+- `still`: the robot never moves (Table I's v = ω = 0) from its start, which may lie inside a
+  penalty zone; an agent that gives up in open space earns 0;
+- `scripted`: the lidar go-to-goal baseline (`qrkit.policies.ScriptedPolicy`), an ordinary route;
+- `oracle-direct`: a grid planner that sees the whole world and takes the shortest route on which
+  the body keeps clear of every box;
+- `oracle-clear`: the same planner charging each metre inside an obstacle's penalty zone as
+  `_CLEAR_WEIGHT` metres, so it detours around the zones wherever a detour exists;
+
+and reports each driver's discounted and undiscounted return, its steps per success, and the
+share of the floor that lies under the obstacle penalty.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from qrkit.config import SimConfig
+from qrkit.policies import ScriptedPolicy
+from qrkit.seeding import episode_seed
+from qrkit.sim.geometry import distance_to_boxes, wrap_angle
+from qrkit.sim.kinematics import arc_poses
+from qrkit.sim.world import World
+
+DRIVERS = ("still", "scripted", "oracle-direct", "oracle-clear")
+_CELL = 0.25
+"""Planner grid cell side (m)."""
+_BODY_MARGIN = 0.1
+"""The planner keeps the body's reach plus this (m) from every box; the follower half of it."""
+_CLEAR_WEIGHT = 20.0
+"""`oracle-clear` counts a metre inside a penalty zone as this many metres."""
+_LOOKAHEAD = 1.5
+"""The follower steers for the route point this far (m) ahead of the nearest one."""
+
+
+@dataclass
+class DriverSummary:
+    driver: str
+    episodes: int
+    success_rate: float
+    collision_rate: float
+    discounted_return: float
+    """Mean over all episodes of sum_t gamma^t r_t."""
+    undiscounted_return: float
+    success_discounted_return: float
+    """Mean discounted return of the successful episodes (nan without any)."""
+    success_undiscounted_return: float
+    negative_share: float
+    """Share of successful episodes whose discounted return is below 0, what standing still in open
+    space earns: a success that pays less teaches an agent to stop."""
+    steps_per_success: float
+    obstacle_charges_per_success: float
+    """Mean number of steps on which the obstacle term was charged, over successes."""
+
+
+@dataclass
+class AuditResult:
+    config: SimConfig
+    gamma: float
+    episodes: int
+    seed: int
+    penalised_floor: dict[str, float]
+    """Share of the floor within `reward.obstacle_distance` of cubes, of walls, and of either."""
+    drivers: list[DriverSummary]
+
+
+def audit_reward(config: SimConfig, episodes: int, seed: int, gamma: float = 0.99,
+                 on_episode=None) -> AuditResult:
+    """Drive every driver of `DRIVERS` on the worlds of `episode_seed(seed, k)`, k < episodes."""
+    from qrkit.sim import NavEnv  # pybullet, only when an audit runs
+
+    env = NavEnv(config)
+    still_action = _still_action(config)
+    scripted = ScriptedPolicy(config)
+    runs: dict[str, list[tuple[str, float, float, int, int]]] = {name: [] for name in DRIVERS}
+    shares = []
+    try:
+        for k in range(episodes):
+            world_seed = episode_seed(seed, k)
+            for name in DRIVERS:
+                observation, _ = env.reset(seed=world_seed)
+                if name == "still":
+                    act = lambda _obs: still_action  # noqa: E731
+                elif name == "scripted":
+                    act = scripted.act
+                else:
+                    weight = 0.0 if name == "oracle-direct" else _CLEAR_WEIGHT
+                    follower = RouteFollower(config, env.world, weight)
+                    act = lambda _obs, f=follower: f.act(env.last_record.pose)  # noqa: E731
+                runs[name].append(_drive(env, act, observation, gamma))
+                if on_episode is not None:
+                    on_episode(name, k)
+            shares.append(penalised_floor(config, env.world))
+    finally:
+        env.close()
+    return AuditResult(
+        config=config, gamma=gamma, episodes=episodes, seed=seed,
+        penalised_floor={key: float(np.mean([s[key] for s in shares])) for key in shares[0]},
+        drivers=[_summarise(name, runs[name]) for name in DRIVERS],
+    )
+
+
+def penalised_floor(config: SimConfig, world: World) -> dict[str, float]:
+    """Share of the floor (sampled on the planner grid) within the obstacle zone of cubes, walls, either."""
+    points = _grid_points(world.size)
+    reach = config.reward.obstacle_distance
+    cubes = distance_to_boxes(points, world.obstacle_boxes) < reach
+    walls = distance_to_boxes(points, world.wall_boxes) < reach
+    counted = cubes | walls if config.reward.walls_are_obstacles else cubes
+    return {"cubes": float(cubes.mean()), "walls": float(walls.mean()), "counted": float(counted.mean())}
+
+
+class RouteFollower:
+    """Plans a grid route from the start to the goal over the whole world, then follows it with
+    the task's actions, each step taking the action whose two-period arc ends nearest a point
+    `_LOOKAHEAD` ahead on the route while the body keeps clear of every box."""
+
+    def __init__(self, config: SimConfig, world: World, zone_weight: float):
+        self._actions = np.asarray(config.robot.actions, dtype=np.float64)
+        self._period = config.robot.control_period
+        self._reach = 0.5 * math.hypot(config.robot.length, config.robot.width)
+        self._boxes = np.concatenate([world.obstacle_boxes, world.wall_boxes])
+        reward_boxes = self._boxes if config.reward.walls_are_obstacles else world.obstacle_boxes
+        self.route = plan_route(world, self._boxes, reward_boxes, self._reach + _BODY_MARGIN,
+                                config.reward.obstacle_distance, zone_weight)
+        self._index = 0
+
+    def act(self, pose: np.ndarray) -> int:
+        position = pose[:2]
+        window = self.route[self._index:self._index + 40]
+        self._index += int(np.argmin(np.hypot(*(window - position).T)))
+        along = np.cumsum(np.r_[0.0, np.hypot(*np.diff(self.route[self._index:], axis=0).T)])
+        target = self.route[self._index + int(np.searchsorted(along, _LOOKAHEAD).clip(max=len(along) - 1))]
+        times = np.linspace(0.0, 2 * self._period, 9)[1:]
+        best, best_score = None, math.inf
+        for action, (v, omega) in enumerate(self._actions):
+            arc = arc_poses(pose, v, omega, times)
+            if distance_to_boxes(arc[:, :2], self._boxes).min() <= self._reach + _BODY_MARGIN / 2:
+                continue
+            score = math.hypot(*(arc[-1, :2] - target))
+            if score < best_score - 1e-9:
+                best, best_score = action, score
+        if best is not None:
+            return best
+        bearing = wrap_angle(math.atan2(target[1] - pose[1], target[0] - pose[0]) - pose[2])
+        spins = [i for i, (v, w) in enumerate(self._actions) if v == 0 and w != 0] or [0]
+        return max(spins, key=lambda i: self._actions[i, 1] * bearing)
+
+
+def plan_route(world: World, blocking_boxes: np.ndarray, zone_boxes: np.ndarray, body_clearance: float,
+               zone_distance: float, zone_weight: float) -> np.ndarray:
+    """Cheapest 8-connected grid route (cell centres, (K, 2)) from the start to the goal cell.
+
+    Cells whose centre is within `body_clearance` of a blocking box are impassable; a move into a
+    cell within `zone_distance` of a zone box costs (1 + zone_weight) × its length.
+    """
+    n = int(round(world.size / _CELL))
+    points = _grid_points(world.size)
+    free = (distance_to_boxes(points, blocking_boxes) >= body_clearance).reshape(n, n)
+    cost = 1.0 + zone_weight * (distance_to_boxes(points, zone_boxes) < zone_distance).reshape(n, n)
+    start, goal = (_cell_of(xy, world.size, n) for xy in (world.start[:2], world.goal))
+    free[start] = free[goal] = True
+    best = np.full((n, n), np.inf)
+    parent = np.full((n, n, 2), -1, dtype=np.int64)
+    best[start] = 0.0
+    queue = [(0.0, start)]
+    moves = [(di, dj, math.hypot(di, dj)) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
+    while queue:
+        total, (i, j) = heapq.heappop(queue)
+        if (i, j) == goal:
+            break
+        if total > best[i, j]:
+            continue
+        for di, dj, length in moves:
+            a, b = i + di, j + dj
+            if 0 <= a < n and 0 <= b < n and free[a, b] and free[i, b] and free[a, j]:
+                candidate = total + length * cost[a, b]
+                if candidate < best[a, b]:
+                    best[a, b] = candidate
+                    parent[a, b] = (i, j)
+                    heapq.heappush(queue, (candidate, (a, b)))
+    if not math.isfinite(best[goal]):  # walled in: the follower heads straight for the goal
+        return np.stack([world.start[:2], world.goal])
+    cells = [goal]
+    while cells[-1] != start:
+        cells.append(tuple(parent[cells[-1]]))
+    centres = (np.array(cells[::-1], dtype=np.float64) + 0.5) * _CELL - world.size / 2
+    return np.concatenate([centres, world.goal[None]])
+
+
+def _grid_points(size: float) -> np.ndarray:
+    """Centres of the planner grid's cells, row i along x, column j along y → (n * n, 2)."""
+    n = int(round(size / _CELL))
+    axis = (np.arange(n) + 0.5) * _CELL - size / 2
+    xs, ys = np.meshgrid(axis, axis, indexing="ij")
+    return np.stack([xs.ravel(), ys.ravel()], axis=1)
+
+
+def _cell_of(xy: np.ndarray, size: float, n: int) -> tuple[int, int]:
+    i, j = (int(np.clip((c + size / 2) // _CELL, 0, n - 1)) for c in xy)
+    return i, j
+
+
+def _still_action(config: SimConfig) -> int:
+    for action, (v, omega) in enumerate(config.robot.actions):
+        if v == 0 and omega == 0:
+            return action
+    raise ValueError("the action table has no (0, 0) action to stand still with")
+
+
+def _drive(env, act, observation, gamma: float) -> tuple[str, float, float, int, int]:
+    """(outcome, discounted return, undiscounted return, steps, obstacle charges) of one episode."""
+    discounted = undiscounted = 0.0
+    charges = 0
+    record = env.last_record
+    while not (record.terminated or record.truncated):
+        observation, reward, *_ = env.step(act(observation))
+        record = env.last_record
+        discounted += gamma ** (record.step - 1) * reward
+        undiscounted += reward
+        charges += record.reward_terms["obstacle"] != 0.0
+    return record.outcome, discounted, undiscounted, record.step, charges
+
+
+def _summarise(name: str, runs: list[tuple[str, float, float, int, int]]) -> DriverSummary:
+    successes = [run for run in runs if run[0] == "success"]
+
+    def mean(values) -> float:
+        values = list(values)
+        return float(np.mean(values)) if values else math.nan
+
+    return DriverSummary(
+        driver=name,
+        episodes=len(runs),
+        success_rate=mean(run[0] == "success" for run in runs),
+        collision_rate=mean(run[0] == "collision" for run in runs),
+        discounted_return=mean(run[1] for run in runs),
+        undiscounted_return=mean(run[2] for run in runs),
+        success_discounted_return=mean(run[1] for run in successes),
+        success_undiscounted_return=mean(run[2] for run in successes),
+        negative_share=mean(run[1] < 0 for run in successes),
+        steps_per_success=mean(run[3] for run in successes),
+        obstacle_charges_per_success=mean(run[4] for run in successes),
+    )

@@ -1,0 +1,2 @@
+# The paper preset: -1 on each step that enters the 1.5 m zone of a cube.
+reward: {obstacle_mode: on_entry, walls_are_obstacles: false}
