@@ -10,6 +10,7 @@ import qrkit
 from qrkit_cli.common import QrkitGroup, config_options
 from qrkit.config import SimConfig, dump_config
 from qrkit.agents.config import ALGORITHMS, PRECISIONS
+from qrkit.train.config import TRAIN_PRESETS
 from qrkit.policies import BUILTIN_POLICIES
 
 
@@ -213,9 +214,10 @@ def _topic_lines(topics) -> list[str]:
 @cli.command("train")
 @click.option("--out", required=True, type=click.Path(file_okay=False), metavar="RUN_DIR",
               help="Run folder: config.json, metrics.jsonl, checkpoints/ and a `last` pointer.")
-@click.option("--preset", "preset_name", type=click.Choice(["paper", "fast"]), default=None,
+@click.option("--preset", "preset_name", type=click.Choice(list(TRAIN_PRESETS)), default=None,
               help="paper: Table III on the paper's task, camera + lidar (hours on a CPU). "
-                   "fast: the small world, lidar + goal, a small net (minutes). Default: paper.")
+                   "paper-lidar: the paper's task and Table III from lidar + goal with a small net (under an "
+                   "hour on a CPU). fast: the small world, lidar + goal, a small net (minutes). Default: paper.")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), metavar="FILE", default=None,
               help="YAML or JSON training config (sim, agent, steps, …); keys left out keep the paper values.")
 @click.option("--algo", type=click.Choice(list(ALGORITHMS)), default=None,
@@ -237,8 +239,11 @@ def _topic_lines(topics) -> list[str]:
 @click.option("--resume", is_flag=True, help="Continue the run in RUN_DIR from its last checkpoint, exactly.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
               help="auto: CUDA when available.")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
+              help="torch CPU threads. One per process is fastest where runs share the cores (two runs on "
+                   "two cores); more only pay on an otherwise idle machine.")
 def train_command(out, preset_name, config_path, algo, per, precision, steps, checkpoint_every, seed, datasets, offline,
-                  record_dir, resume, device) -> None:
+                  record_dir, resume, device, threads) -> None:
     """Train a QR-D3QN-family agent, live in the sim or from recorded logs.
 
     Live training is ε-greedy in the sim; --dataset prefills the replay from logs recorded with
@@ -261,6 +266,7 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
         if value is not None:
             setattr(config, field, value)
     config.validate()
+    torch.set_num_threads(threads)
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     elif device == "cuda" and not torch.cuda.is_available():
@@ -276,6 +282,95 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
                        record_dir=record_dir, device=device, on_progress=progress)
     click.echo(f"{out}: {result['step']} steps, {result['updates']} updates, {result['episodes']} episodes; "
                f"last checkpoint in {out}/last")
+
+
+@cli.command("reward-audit")
+@config_options
+@click.option("--episodes", type=click.IntRange(min=1), default=30, show_default=True,
+              help="Held-out worlds to drive.")
+@click.option("--seed", type=click.IntRange(min=0), default=1000, show_default=True,
+              help="Base seed of the worlds (as qrkit eval's: episode k is the world of (seed, k)).")
+@click.option("--gamma", type=click.FloatRange(0, 1), default=0.99, show_default=True,
+              help="Discount of the discounted return (Table III: 0.99).")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
+              help="Also write the result, with the resolved config, as JSON.")
+def reward_audit_command(config: SimConfig, episodes: int, seed: int, gamma: float, out: str | None) -> None:
+    """Does the task's reward pay for reaching the goal? Drive reference drivers on held-out worlds.
+
+    Drivers: still (never moves), scripted (the lidar go-to-goal baseline), oracle-direct (a grid
+    planner that sees the whole world and takes the shortest route keeping the body clear) and
+    oracle-clear (the same planner detouring around the obstacle penalty zones). Prints each one's
+    success rate, discounted and undiscounted return (over all episodes and over successes), the
+    share of successes that earn less than standing still in open space (0), steps per success and
+    obstacle charges per success, and the share of the floor under the obstacle penalty. A reward an
+    agent can learn pays the scripted and oracle successes more than standing still.
+    """
+    import dataclasses
+    import json
+
+    from tqdm import tqdm
+
+    from qrkit.eval.reward_audit import DRIVERS, audit_reward
+
+    with tqdm(total=episodes * len(DRIVERS), desc="reward-audit", unit="ep", leave=False, disable=None) as bar:
+        result = audit_reward(config, episodes, seed, gamma, on_episode=lambda name, k: bar.update())
+    click.echo(_audit_table(result))
+    if out is not None:
+        data = {"config": config.to_dict(), "gamma": gamma, "episodes": episodes, "seed": seed,
+                "penalised_floor": result.penalised_floor,
+                "drivers": [{key: None if value != value else value  # NaN (no successes) is not JSON
+                             for key, value in dataclasses.asdict(summary).items()} for summary in result.drivers]}
+        Path(out).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+        click.echo(f"\nresult: {out}")
+
+
+def _audit_table(result) -> str:
+    reward, world = result.config.reward, result.config.world
+    floor = result.penalised_floor
+    lines = [
+        f"reward audit: {result.episodes} held-out worlds (seed {result.seed}), gamma {result.gamma:g}",
+        f"obstacle term {reward.obstacle_penalty:g} {reward.obstacle_mode} within {reward.obstacle_distance:g} m of "
+        f"{'cubes and walls' if reward.walls_are_obstacles else 'cubes'}; {world.num_obstacles} cubes in "
+        f"{world.size:g} m x {world.size:g} m",
+        f"floor under the obstacle penalty: {floor['counted']:.0%} (cubes' zones {floor['cubes']:.0%}, "
+        f"walls' {floor['walls']:.0%})",
+        "",
+    ]
+    header = (f"{'driver':<14} {'success':>7} {'collision':>9} {'G':>7} {'R':>7} {'G | success':>11} "
+              f"{'R | success':>11} {'G<0 | success':>13} {'steps':>6} {'charges':>7}")
+    lines += [header, "-" * len(header)]
+    for d in result.drivers:
+        lines.append(
+            f"{d.driver:<14} {d.success_rate:>7.0%} {d.collision_rate:>9.0%} {d.discounted_return:>7.2f} "
+            f"{d.undiscounted_return:>7.2f} {_number(d.success_discounted_return, 11)} "
+            f"{_number(d.success_undiscounted_return, 11)} {_percent(d.negative_share, 13)} "
+            f"{_number(d.steps_per_success, 6)} {_number(d.obstacle_charges_per_success, 7)}")
+    lines.append("(G: discounted return, R: undiscounted; '| success': over successful episodes; G<0: share of "
+                 "successes that earn less than standing still in open space; steps and obstacle charges: per success)")
+    return "\n".join(lines)
+
+
+def _percent(value: float, width: int) -> str:
+    return f"{'-':>{width}}" if value != value else f"{value:>{width}.0%}"
+
+
+@cli.command("export-weights")
+@click.argument("source", type=click.Path(exists=True), metavar="CHECKPOINT")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False), metavar="FILE.pt",
+              help="Where to write the weights file.")
+@click.option("--overwrite", is_flag=True, help="Replace FILE.pt if it exists.")
+def export_weights_command(source: str, out: str, overwrite: bool) -> None:
+    """Write a trained agent's weights alone (a checkpoint file, or a run folder's last checkpoint).
+
+    The file keeps the network, the training config, seed and step: qrkit eval, record and view take
+    it wherever they take a checkpoint. It leaves out the replay, optimizer and RNG states, so it is
+    small enough to share or commit, and a run cannot resume from it.
+    """
+    from qrkit.agents.policy import resolve_checkpoint
+    from qrkit.train.checkpoint import save_weights
+
+    path = save_weights(resolve_checkpoint(source), out, overwrite=overwrite)
+    click.echo(f"{path}: weights of {resolve_checkpoint(source)}, {path.stat().st_size / 1e6:.2f} MB")
 
 
 @cli.command("verify")
@@ -388,7 +483,7 @@ def _summary_table(report: dict) -> str:
 
 
 def _number(value: float | None, width: int) -> str:
-    return f"{'-':>{width}}" if value is None else f"{value:>{width}.2f}"
+    return f"{'-':>{width}}" if value is None or value != value else f"{value:>{width}.2f}"
 
 
 def main() -> None:

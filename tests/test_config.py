@@ -269,3 +269,16 @@ def test_validate_returns_self_and_to_dict_is_json():
     config = preset("small")
     assert config.validate() is config
     assert SimConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def test_paper_lidar_is_table_iii_on_the_paper_task_from_lidar():
+    from qrkit.train.config import train_preset
+
+    lidar, paper = train_preset("paper-lidar"), train_preset("paper")
+    assert lidar.sim == paper.sim == preset("paper")
+    table_iii = ("algo", "per", "gamma", "learning_rate", "epsilon_final", "replay_size", "quantiles",
+                 "target_update", "batch_size")
+    assert {name: getattr(lidar.agent, name) for name in table_iii} == {
+        "algo": "qr-d3qn", "per": True, "gamma": 0.99, "learning_rate": 1e-4, "epsilon_final": 0.1,
+        "replay_size": 40000, "quantiles": 30, "target_update": 800, "batch_size": 32}
+    assert lidar.agent.observation == "lidar" and lidar.steps <= paper.steps == 435000

@@ -162,3 +162,73 @@ def test_a_camera_only_run_trains_and_its_checkpoint_drives(tmp_path):
     assert any(name.startswith("camera.") for name in online) and not any(name.startswith("lidar.") for name in online)
     result = runner.invoke(cli, ["eval", str(run), "--episodes", "1"], catch_exceptions=False)
     assert result.exit_code == 0, result.output
+
+
+def test_the_logged_loss_is_the_mean_over_the_interval(tmp_path, monkeypatch):
+    from qrkit.agents.agent import Agent
+    from qrkit.train.config import train_preset
+    from qrkit.train.loop import train
+
+    losses = []
+    update = Agent.update
+
+    def recording_update(self, batch, gamma):
+        loss, priorities = update(self, batch, gamma)
+        losses.append(loss)
+        return loss, priorities
+
+    monkeypatch.setattr(Agent, "update", recording_update)
+    config = train_preset("fast")
+    config.steps, config.checkpoint_every, config.log_every = 1200, 1200, 100
+    train(tmp_path / "run", config, seed=0)
+    rows = [row for row in without_timing(tmp_path / "run" / "metrics.jsonl") if row["kind"] == "train"]
+    # Updates run from step 1000 (learning_starts), one per step: the row at 1000 has one, then 100 each.
+    assert [row["step"] for row in rows] == list(range(100, 1300, 100))
+    assert all(row["loss"] != row["loss"] for row in rows[:9])  # NaN: no update yet
+    assert rows[9]["loss"] == losses[0]
+    for k, row in enumerate(rows[10:]):
+        interval = losses[1 + 100 * k:1 + 100 * (k + 1)]
+        assert len(interval) == 100 and row["loss"] == pytest.approx(sum(interval) / 100, rel=1e-12)
+        assert row["loss"] != interval[-1]  # not the last batch's
+
+
+def test_threads_sets_torch_threads(tmp_path):
+    before = torch.get_num_threads()
+    try:
+        for threads in (2, 1):
+            result = CliRunner().invoke(cli, ["train", "--out", str(tmp_path / f"t{threads}"), "--preset", "fast",
+                                              "--steps", "5", "--threads", str(threads)], catch_exceptions=False)
+            assert result.exit_code == 0, result.output
+            assert torch.get_num_threads() == threads
+    finally:
+        torch.set_num_threads(before)
+    assert "--threads" in CliRunner().invoke(cli, ["train", "--help"]).output
+
+
+def test_exported_weights_act_as_the_checkpoint_does(uninterrupted, tmp_path):
+    import numpy as np
+
+    from qrkit.agents.policy import CheckpointPolicy
+    from qrkit.config import preset
+
+    out = tmp_path / "weights.pt"
+    result = CliRunner().invoke(cli, ["export-weights", str(uninterrupted), "--out", str(out)], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    full = uninterrupted / (uninterrupted / "last").read_text().strip()
+    assert out.stat().st_size < full.stat().st_size / 20  # no replay, optimizer or RNG states
+    payload = load_checkpoint(out)
+    assert payload["weights_only"] and "replay" not in payload and "optimizer" not in payload["agent"]
+    config = preset("small")
+    rng = np.random.default_rng(0)
+    observation = {"image": np.zeros((4, 80, 80), np.uint8),
+                   "scan": rng.uniform(0.1, 10, 180).astype(np.float32), "goal": np.array([4.0, 0.3], np.float32)}
+    a, b = CheckpointPolicy(full, config), CheckpointPolicy(out, config)
+    np.testing.assert_array_equal(a.quantiles(observation), b.quantiles(observation))
+    assert b.step == a.step == 1200
+    result = CliRunner().invoke(cli, ["eval", str(out), "--preset", "small", "--episodes", "1"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    # Never over a file unasked (not even the checkpoint itself), never into a missing folder.
+    for target in (out, full, tmp_path / "no" / "w.pt"):
+        result = CliRunner().invoke(cli, ["export-weights", str(uninterrupted), "--out", str(target)])
+        assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert load_checkpoint(full)["replay"]

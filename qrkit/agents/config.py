@@ -53,7 +53,9 @@ class AgentConfig:
     per_alpha: float = 0.6
     """Priority exponent."""
     per_beta_start: float = 0.4
-    """Importance-sampling exponent at step 0, annealed linearly to 1 (eq. 9's 0.4 + 0.6 t/T)."""
+    """Importance-sampling exponent at step 0, annealed linearly to 1 over training. Eq. 9 writes the
+    exponent as 0.4 + 0.6/N (N the number of training steps), which would stay at 0.4; qrkit reads it
+    as Schaul et al.'s annealed beta, 0.4 at the start and 1 at the end (docs/paper-mapping.md)."""
     per_eps: float = 1e-6
     """Added to every priority so no transition is never sampled again."""
     kappa: float = 1.0

@@ -62,3 +62,22 @@ def checkpoint_config(payload: dict[str, Any]):
     from qrkit.train.config import TrainConfig
 
     return TrainConfig.from_dict(json.loads(payload["config"]))
+
+
+def save_weights(checkpoint: str | Path, out: str | Path, *, overwrite: bool = False) -> Path:
+    """Write the online network of `checkpoint` with its config, seed and step alone: a small file
+    that works wherever a checkpoint is a policy (eval, record, view), without the replay,
+    optimizer or RNG states a resume needs."""
+    payload = load_checkpoint(checkpoint)
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise CheckpointError(f"{out}: exists; choose another --out or pass --overwrite")
+    if not out.parent.is_dir():
+        raise CheckpointError(f"{out}: no folder {out.parent} to write into")
+    try:
+        weights = {"config": str(payload["config"]), "seed": int(payload["seed"]), "step": int(payload["step"]),
+                   "agent": {"online": dict(payload["agent"]["online"])}, "weights_only": True}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{checkpoint}: not a trained agent's checkpoint (no {exc})") from None
+    save_checkpoint(out, weights)
+    return out

@@ -41,6 +41,17 @@ class TrainConfig(ConfigData):
 TRAIN_PRESETS: dict[str, dict[str, Any]] = {
     # Table III on the paper's task, camera + lidar: hours on a CPU.
     "paper": {"sim": "paper", "train": {}},
+    # The paper's world, reward and Table III, from lidar and goal alone with a small net: trains on a
+    # CPU within the hour (docs/paper-mapping.md, "Presets").
+    "paper-lidar": {
+        "sim": "paper",
+        "train": {
+            "steps": 435000,
+            "checkpoint_every": 43500,
+            "keep_checkpoints": 0,
+            "agent": {"observation": "lidar", "epsilon_decay_steps": 100000, "lstm_hidden": 32, "hidden": 128},
+        },
+    },
     # The small world from lidar and goal alone with a small net: learns in minutes on 2 cores.
     "fast": {
         "sim": "small",

@@ -89,7 +89,9 @@ def train(
             if log is not None:
                 log.write(env)
     recent = deque([] if checkpoint is None else checkpoint["recent_outcomes"], maxlen=100)  # last 100 outcomes
-    loss = float("nan")
+    # The logged loss is the mean over the updates since the last row: one batch's loss swings by
+    # orders of magnitude under PER. The partial sums ride in checkpoints, so resumed rows match.
+    loss_sum, loss_count = (0.0, 0) if checkpoint is None else (checkpoint["loss_sum"], checkpoint["loss_count"])
     started, started_step = time.perf_counter(), state["step"]
 
     try:
@@ -125,9 +127,10 @@ def train(
             # ---- learn -----------------------------------------------------------------------
             learning = offline or step >= agent_cfg.learning_starts
             if learning and step % agent_cfg.train_freq == 0 and len(replay) >= agent_cfg.batch_size:
-                beta = linear(agent_cfg.per_beta_start, 1.0, step / cfg.steps)  # eq. 9: 0.4 → 1
+                beta = linear(agent_cfg.per_beta_start, 1.0, step / cfg.steps)  # eq. 9's exponent (0.4 + 0.6/N in the paper), annealed 0.4 → 1
                 batch = replay.sample(agent_cfg.batch_size, beta)
                 loss, priorities = agent.update(batch, agent_cfg.gamma)
+                loss_sum, loss_count = loss_sum + loss, loss_count + 1
                 replay.update_priorities(batch.indices, priorities)
                 state["updates"] += 1
             if step % agent_cfg.target_update == 0:
@@ -136,12 +139,14 @@ def train(
             # ---- report and checkpoint ---------------------------------------------------------
             if step % cfg.log_every == 0 or step == cfg.steps:
                 elapsed = time.perf_counter() - started
-                row = {"kind": "train", "step": step, "updates": state["updates"], "loss": loss,
+                row = {"kind": "train", "step": step, "updates": state["updates"],
+                       "loss": loss_sum / loss_count if loss_count else float("nan"),
                        "steps_per_s": (step - started_step) / max(elapsed, 1e-9),
                        "success_rate": _rate(recent, "success"), "collision_rate": _rate(recent, "collision")}
                 if env is not None:
                     row["epsilon"] = epsilon
                 metrics.write(row)
+                loss_sum, loss_count = 0.0, 0
                 if on_progress is not None:
                     on_progress(row)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
@@ -152,6 +157,7 @@ def train(
                     "agent": agent.state_dict(), "replay": replay.state_dict(),
                     "explore_rng": pack_generator(explore), "torch_rng": torch.get_rng_state(),
                     "recent_outcomes": list(recent), "metrics_bytes": metrics.flush(),
+                    "loss_sum": loss_sum, "loss_count": loss_count,
                 }, keep=cfg.keep_checkpoints)
         if log is not None:
             log.discard()  # the episode in flight when the budget ran out is incomplete
