@@ -286,14 +286,14 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
 
 @cli.command("reward-audit")
 @config_options
-@click.option("--episodes", type=click.IntRange(min=1), default=30, show_default=True,
-              help="Held-out worlds to drive.")
+@click.option("--episodes", type=click.IntRange(min=1, max=10000), default=30, show_default=True,
+              help="Held-out worlds to drive (each driver drives every one; a paper world takes about 1 s).")
 @click.option("--seed", type=click.IntRange(min=0), default=1000, show_default=True,
               help="Base seed of the worlds (as qrkit eval's: episode k is the world of (seed, k)).")
 @click.option("--gamma", type=click.FloatRange(0, 1), default=0.99, show_default=True,
               help="Discount of the discounted return (Table III: 0.99).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
-              help="Also write the result, with the resolved config, as JSON.")
+              help="Also write the result, with the resolved config, as JSON (replacing FILE.json).")
 def reward_audit_command(config: SimConfig, episodes: int, seed: int, gamma: float, out: str | None) -> None:
     """Does the task's reward pay for reaching the goal? Drive reference drivers on held-out worlds.
 
@@ -311,16 +311,22 @@ def reward_audit_command(config: SimConfig, episodes: int, seed: int, gamma: flo
     from tqdm import tqdm
 
     from qrkit.eval.reward_audit import DRIVERS, audit_reward
+    from qrkit.files import output_file, write_atomically
 
+    if gamma != gamma:
+        raise click.BadParameter("not a number", param_hint="--gamma")
+    if out is not None:  # checked before the audit runs, not after
+        out = output_file(out, overwrite=True)
     with tqdm(total=episodes * len(DRIVERS), desc="reward-audit", unit="ep", leave=False, disable=None) as bar:
         result = audit_reward(config, episodes, seed, gamma, on_episode=lambda name, k: bar.update())
     click.echo(_audit_table(result))
     if out is not None:
-        data = {"config": config.to_dict(), "gamma": gamma, "episodes": episodes, "seed": seed,
+        data = {"format": "qrkit-reward-audit", "format_version": 1, "qrkit_version": qrkit.__version__,
+                "config": config.to_dict(), "gamma": gamma, "episodes": episodes, "seed": seed,
                 "penalised_floor": result.penalised_floor,
                 "drivers": [{key: None if value != value else value  # NaN (no successes) is not JSON
                              for key, value in dataclasses.asdict(summary).items()} for summary in result.drivers]}
-        Path(out).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+        write_atomically(out, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode())
         click.echo(f"\nresult: {out}")
 
 
@@ -347,6 +353,10 @@ def _audit_table(result) -> str:
             f"{_number(d.steps_per_success, 6)} {_number(d.obstacle_charges_per_success, 7)}")
     lines.append("(G: discounted return, R: undiscounted; '| success': over successful episodes; G<0: share of "
                  "successes that earn less than standing still in open space; steps and obstacle charges: per success)")
+    unplanned = max(d.unplanned for d in result.drivers)
+    if unplanned:
+        lines.append(f"no route exists on {unplanned} of {result.episodes} worlds: the oracles' failures there are "
+                     "the world's, not the reward's")
     return "\n".join(lines)
 
 

@@ -214,6 +214,16 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+def stored_sim_config(data: Any) -> SimConfig:
+    """A config that qrkit stored in full (in a log, checkpoint or report), read back as the run it
+    describes behaved: a field the storing version predates takes that version's behaviour, not
+    today's default (a file that a person writes keeps the defaults for what it leaves out)."""
+    if isinstance(data, dict) and isinstance(data.get("reward"), dict) and "obstacle_mode" not in data["reward"]:
+        # Stored before obstacle_mode existed, when the term was charged on every step in the zone.
+        data = {**data, "reward": {**data["reward"], "obstacle_mode": "per_step"}}
+    return SimConfig.from_dict(data)
+
+
 def preset(name: str) -> SimConfig:
     """The named preset as a validated config."""
     if name not in PRESETS:

@@ -282,3 +282,14 @@ def test_paper_lidar_is_table_iii_on_the_paper_task_from_lidar():
         "algo": "qr-d3qn", "per": True, "gamma": 0.99, "learning_rate": 1e-4, "epsilon_final": 0.1,
         "replay_size": 40000, "quantiles": 30, "target_update": 800, "batch_size": 32}
     assert lidar.agent.observation == "lidar" and lidar.steps <= paper.steps == 435000
+
+
+def test_configs_stored_before_obstacle_mode_read_back_as_they_ran():
+    from qrkit.config import stored_sim_config
+
+    old = preset("small").to_dict()
+    del old["reward"]["obstacle_mode"]
+    old["reward"]["walls_are_obstacles"] = True
+    assert stored_sim_config(old).reward.obstacle_mode == "per_step"
+    assert SimConfig.from_dict(old).reward.obstacle_mode == "on_entry"  # a file a person writes: defaults
+    assert stored_sim_config(preset("small").to_dict()) == preset("small")

@@ -81,3 +81,28 @@ def test_reward_audit_command(tmp_path):
     assert [d["driver"] for d in data["drivers"]] == list(DRIVERS)
     assert data["drivers"][0]["success_discounted_return"] is None  # no successes: null, not NaN
     assert data["config"]["reward"]["obstacle_mode"] == "on_entry"
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--gamma", "nan"], "--gamma"),
+    (["--out", "/nonexistent-folder/a.json"], "no folder"),
+    (["--config", "{still}"], "(0, 0) action"),
+    (["--config", "{big}"], "world.size"),
+])
+def test_reward_audit_refuses_in_one_line_before_driving(tmp_path, args, message):
+    (tmp_path / "still.yaml").write_text("robot: {actions: [[1.0, 0.0], [0.5, 1.0]]}\n")
+    (tmp_path / "big.yaml").write_text("world: {size: 400.0}\n")
+    args = [a.format(still=tmp_path / "still.yaml", big=tmp_path / "big.yaml") for a in args]
+    result = CliRunner().invoke(cli, ["reward-audit", "--episodes", "1", *args])
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output, result.output
+
+
+def test_a_walled_off_goal_is_reported_as_the_world_s(tmp_path, world_factory):
+    # The goal boxed in by four cubes: no route for the planner.
+    world = world_factory(start=(-4.0, 0.0, 0.0), goal=(3.0, 0.0),
+                          obstacles=[(2.0, 0.0), (4.0, 0.0), (3.0, 1.0), (3.0, -1.0), (2.0, 1.0), (4.0, 1.0),
+                                     (2.0, -1.0), (4.0, -1.0)])
+    boxes = np.concatenate([world.obstacle_boxes, world.wall_boxes])
+    assert plan_route(world, boxes, world.obstacle_boxes, 0.42, 1.5, zone_weight=0.0) is None
+    follower = RouteFollower(preset("small"), world, zone_weight=0.0)
+    assert not follower.planned and len(follower.route) == 2

@@ -227,8 +227,20 @@ def test_exported_weights_act_as_the_checkpoint_does(uninterrupted, tmp_path):
     assert b.step == a.step == 1200
     result = CliRunner().invoke(cli, ["eval", str(out), "--preset", "small", "--episodes", "1"], catch_exceptions=False)
     assert result.exit_code == 0, result.output
-    # Never over a file unasked (not even the checkpoint itself), never into a missing folder.
-    for target in (out, full, tmp_path / "no" / "w.pt"):
-        result = CliRunner().invoke(cli, ["export-weights", str(uninterrupted), "--out", str(target)])
+    # Never over a file unasked, nor over the checkpoint itself, a symlink or a device even when asked;
+    # never into a missing folder.
+    link = tmp_path / "link.pt"
+    link.symlink_to(out)
+    for target, overwrite in ((out, []), (full, ["--overwrite"]), (link, ["--overwrite"]),
+                              (Path("/dev/null"), ["--overwrite"]), (tmp_path / "no" / "w.pt", [])):
+        result = CliRunner().invoke(cli, ["export-weights", str(uninterrupted), "--out", str(target), *overwrite])
         assert result.exit_code == 2 and "Traceback" not in result.output, result.output
-    assert load_checkpoint(full)["replay"]
+    assert load_checkpoint(full)["replay"] and link.is_symlink() and Path("/dev/null").is_char_device()
+    # A run does not resume from weights alone.
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text((uninterrupted / "config.json").read_text())
+    (run / "last").write_text(str(out) + "\n")
+    result = CliRunner().invoke(cli, ["train", "--out", str(run), *RUN, "--record", str(uninterrupted / "episodes"),
+                                      "--resume"])
+    assert result.exit_code == 2 and "weights alone" in result.output, result.output

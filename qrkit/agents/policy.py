@@ -10,7 +10,7 @@ import torch
 
 from qrkit.agents.agent import autocast, build_network
 from qrkit.config import SimConfig
-from qrkit.train.checkpoint import checkpoint_config, load_checkpoint
+from qrkit.train.checkpoint import CheckpointError, checkpoint_config, load_checkpoint
 from qrkit.train.prefill import check_compatible
 from qrkit.train.run import LAST
 
@@ -18,7 +18,9 @@ from qrkit.train.run import LAST
 def resolve_checkpoint(path: str | Path) -> Path:
     """A checkpoint file, or a run folder meaning its last checkpoint."""
     path = Path(path)
-    if path.is_dir() and (path / LAST).exists():
+    if path.is_dir():
+        if not (path / LAST).is_file():
+            raise CheckpointError(f"{path}: a folder without a `{LAST}` pointer, not a run folder")
         return path / (path / LAST).read_text().strip()
     return path
 

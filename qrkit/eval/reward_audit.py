@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qrkit.config import SimConfig
+from qrkit.errors import ConfigError
 from qrkit.policies import ScriptedPolicy
 from qrkit.seeding import episode_seed
 from qrkit.sim.geometry import distance_to_boxes, wrap_angle
@@ -39,6 +40,8 @@ _CLEAR_WEIGHT = 20.0
 """`oracle-clear` counts a metre inside a penalty zone as this many metres."""
 _LOOKAHEAD = 1.5
 """The follower steers for the route point this far (m) ahead of the nearest one."""
+_MAX_CELLS = 400
+"""Planner cells along a side at most (a 100 m world): memory and time grow with its square."""
 
 
 @dataclass
@@ -59,6 +62,8 @@ class DriverSummary:
     steps_per_success: float
     obstacle_charges_per_success: float
     """Mean number of steps on which the obstacle term was charged, over successes."""
+    unplanned: int
+    """Worlds on which the planner found no route (the oracles then head straight for the goal)."""
 
 
 @dataclass
@@ -77,16 +82,20 @@ def audit_reward(config: SimConfig, episodes: int, seed: int, gamma: float = 0.9
     """Drive every driver of `DRIVERS` on the worlds of `episode_seed(seed, k)`, k < episodes."""
     from qrkit.sim import NavEnv  # pybullet, only when an audit runs
 
-    env = NavEnv(config)
     still_action = _still_action(config)
+    if config.world.size / _CELL > _MAX_CELLS:
+        raise ConfigError(f"world.size: the audit's planner covers worlds up to {_MAX_CELLS * _CELL:g} m, "
+                          f"got {config.world.size:g}")
+    env = NavEnv(config)
     scripted = ScriptedPolicy(config)
-    runs: dict[str, list[tuple[str, float, float, int, int]]] = {name: [] for name in DRIVERS}
+    runs: dict[str, list[tuple[str, float, float, int, int, bool]]] = {name: [] for name in DRIVERS}
     shares = []
     try:
         for k in range(episodes):
             world_seed = episode_seed(seed, k)
             for name in DRIVERS:
                 observation, _ = env.reset(seed=world_seed)
+                planned = True
                 if name == "still":
                     act = lambda _obs: still_action  # noqa: E731
                 elif name == "scripted":
@@ -94,8 +103,9 @@ def audit_reward(config: SimConfig, episodes: int, seed: int, gamma: float = 0.9
                 else:
                     weight = 0.0 if name == "oracle-direct" else _CLEAR_WEIGHT
                     follower = RouteFollower(config, env.world, weight)
+                    planned = follower.planned
                     act = lambda _obs, f=follower: f.act(env.last_record.pose)  # noqa: E731
-                runs[name].append(_drive(env, act, observation, gamma))
+                runs[name].append((*_drive(env, act, observation, gamma), planned))
                 if on_episode is not None:
                     on_episode(name, k)
             shares.append(penalised_floor(config, env.world))
@@ -112,8 +122,8 @@ def penalised_floor(config: SimConfig, world: World) -> dict[str, float]:
     """Share of the floor (sampled on the planner grid) within the obstacle zone of cubes, walls, either."""
     points = _grid_points(world.size)
     reach = config.reward.obstacle_distance
-    cubes = distance_to_boxes(points, world.obstacle_boxes) < reach
-    walls = distance_to_boxes(points, world.wall_boxes) < reach
+    cubes = _clearance(points, world.obstacle_boxes) < reach
+    walls = _clearance(points, world.wall_boxes) < reach
     counted = cubes | walls if config.reward.walls_are_obstacles else cubes
     return {"cubes": float(cubes.mean()), "walls": float(walls.mean()), "counted": float(counted.mean())}
 
@@ -129,8 +139,10 @@ class RouteFollower:
         self._reach = 0.5 * math.hypot(config.robot.length, config.robot.width)
         self._boxes = np.concatenate([world.obstacle_boxes, world.wall_boxes])
         reward_boxes = self._boxes if config.reward.walls_are_obstacles else world.obstacle_boxes
-        self.route = plan_route(world, self._boxes, reward_boxes, self._reach + _BODY_MARGIN,
-                                config.reward.obstacle_distance, zone_weight)
+        route = plan_route(world, self._boxes, reward_boxes, self._reach + _BODY_MARGIN,
+                           config.reward.obstacle_distance, zone_weight)
+        self.planned = route is not None
+        self.route = route if route is not None else np.stack([world.start[:2], world.goal])
         self._index = 0
 
     def act(self, pose: np.ndarray) -> int:
@@ -156,16 +168,17 @@ class RouteFollower:
 
 
 def plan_route(world: World, blocking_boxes: np.ndarray, zone_boxes: np.ndarray, body_clearance: float,
-               zone_distance: float, zone_weight: float) -> np.ndarray:
-    """Cheapest 8-connected grid route (cell centres, (K, 2)) from the start to the goal cell.
+               zone_distance: float, zone_weight: float) -> np.ndarray | None:
+    """Cheapest 8-connected grid route (cell centres, (K, 2)) from the start to the goal cell, or
+    None when the boxes wall the goal off.
 
     Cells whose centre is within `body_clearance` of a blocking box are impassable; a move into a
     cell within `zone_distance` of a zone box costs (1 + zone_weight) × its length.
     """
     n = int(round(world.size / _CELL))
     points = _grid_points(world.size)
-    free = (distance_to_boxes(points, blocking_boxes) >= body_clearance).reshape(n, n)
-    cost = 1.0 + zone_weight * (distance_to_boxes(points, zone_boxes) < zone_distance).reshape(n, n)
+    free = (_clearance(points, blocking_boxes) >= body_clearance).reshape(n, n)
+    cost = 1.0 + zone_weight * (_clearance(points, zone_boxes) < zone_distance).reshape(n, n)
     start, goal = (_cell_of(xy, world.size, n) for xy in (world.start[:2], world.goal))
     free[start] = free[goal] = True
     best = np.full((n, n), np.inf)
@@ -187,13 +200,19 @@ def plan_route(world: World, blocking_boxes: np.ndarray, zone_boxes: np.ndarray,
                     best[a, b] = candidate
                     parent[a, b] = (i, j)
                     heapq.heappush(queue, (candidate, (a, b)))
-    if not math.isfinite(best[goal]):  # walled in: the follower heads straight for the goal
-        return np.stack([world.start[:2], world.goal])
+    if not math.isfinite(best[goal]):
+        return None
     cells = [goal]
     while cells[-1] != start:
         cells.append(tuple(parent[cells[-1]]))
     centres = (np.array(cells[::-1], dtype=np.float64) + 0.5) * _CELL - world.size / 2
     return np.concatenate([centres, world.goal[None]])
+
+
+def _clearance(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """`distance_to_boxes` a block of points at a time, so memory stays bounded for any box count."""
+    block = max(1, 2 ** 22 // max(len(boxes), 1))
+    return np.concatenate([distance_to_boxes(points[i:i + block], boxes) for i in range(0, len(points), block)])
 
 
 def _grid_points(size: float) -> np.ndarray:
@@ -213,7 +232,7 @@ def _still_action(config: SimConfig) -> int:
     for action, (v, omega) in enumerate(config.robot.actions):
         if v == 0 and omega == 0:
             return action
-    raise ValueError("the action table has no (0, 0) action to stand still with")
+    raise ConfigError("robot.actions: the audit's 'still' driver needs a (0, 0) action to stand still with")
 
 
 def _drive(env, act, observation, gamma: float) -> tuple[str, float, float, int, int]:
@@ -230,7 +249,7 @@ def _drive(env, act, observation, gamma: float) -> tuple[str, float, float, int,
     return record.outcome, discounted, undiscounted, record.step, charges
 
 
-def _summarise(name: str, runs: list[tuple[str, float, float, int, int]]) -> DriverSummary:
+def _summarise(name: str, runs: list[tuple[str, float, float, int, int, bool]]) -> DriverSummary:
     successes = [run for run in runs if run[0] == "success"]
 
     def mean(values) -> float:
@@ -249,4 +268,5 @@ def _summarise(name: str, runs: list[tuple[str, float, float, int, int]]) -> Dri
         negative_share=mean(run[1] < 0 for run in successes),
         steps_per_success=mean(run[3] for run in successes),
         obstacle_charges_per_success=mean(run[4] for run in successes),
+        unplanned=sum(not run[5] for run in runs),
     )

@@ -14,13 +14,13 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.errors import QrkitError, check_format
+from qrkit.files import TEMP_SUFFIX
 
 DATASET_FORMAT = "qrkit-dataset"
 DATASET_FORMAT_VERSION = 1
 INFO = Path("meta/info.json")
 EPISODES = Path("meta/episodes.jsonl")
 DATA = Path("data")
-TEMP_SUFFIX = ".partial"
 
 
 class DatasetError(QrkitError):
@@ -29,25 +29,6 @@ class DatasetError(QrkitError):
 
 def episode_file(index: int) -> Path:
     return DATA / f"episode_{index:06d}.mcap"
-
-
-def fsync_directory(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_atomically(path: Path, data: bytes) -> None:
-    """Replace `path` with `data` so that readers see the old or the new file, never a torn one."""
-    temp = path.with_name(path.name + TEMP_SUFFIX)
-    with temp.open("wb") as stream:
-        stream.write(data)
-        stream.flush()
-        os.fsync(stream.fileno())
-    os.replace(temp, path)
-    fsync_directory(path.parent)
 
 
 def read_info(root: Path) -> dict[str, Any]:

@@ -12,7 +12,7 @@ import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from qrkit.config import SimConfig
+from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError
 from qrkit.log import messages as msg
 from qrkit.log.chunks import channel_payloads
@@ -68,7 +68,7 @@ class EpisodeLog:
 
     @property
     def config(self) -> SimConfig:
-        return SimConfig.from_dict(json.loads(self.metadata["config"]))
+        return stored_sim_config(json.loads(self.metadata["config"]))
 
     @property
     def episode(self) -> int:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from qrkit.config import SimConfig
+from qrkit.files import TEMP_SUFFIX, fsync_directory, write_atomically
 from qrkit.log import dataset as ds
 from qrkit.log.messages import topic_types
 from qrkit.log.writer import FORMAT_VERSION, EpisodeWriter
@@ -31,7 +32,7 @@ class EpisodeFile:
         self.index, self.seed, self.world, self.quantiles = index, seed, world, quantiles
         self._relative = ds.episode_file(index)
         self._final = Path(root) / self._relative
-        self._temp = self._final.with_name(self._final.name + ds.TEMP_SUFFIX)
+        self._temp = self._final.with_name(self._final.name + TEMP_SUFFIX)
         self._stream = self._temp.open("wb")
         self._writer = EpisodeWriter(self._stream, config, index, seed, world, stamp, quantiles)
         self._return = 0.0
@@ -57,7 +58,7 @@ class EpisodeFile:
         os.fsync(self._stream.fileno())
         self._stream.close()
         os.replace(self._temp, self._final)
-        ds.fsync_directory(self._final.parent)
+        fsync_directory(self._final.parent)
         data = self._final.read_bytes()
         record = self._last
         return {
@@ -94,7 +95,7 @@ class DatasetAppender:
             if [row["episode"] for row in self.rows] != list(range(len(self.rows))):
                 raise ds.DatasetError(f"{self.root / ds.EPISODES}: episodes are not numbered 0, 1, 2, …")
             rewrite = "".join(json.dumps(row, sort_keys=True) + "\n" for row in self.rows)
-            ds.write_atomically(self.root / ds.EPISODES, rewrite.encode())  # drops a torn last line
+            write_atomically(self.root / ds.EPISODES, rewrite.encode())  # drops a torn last line
         ds.remove_strays(self.root, self.rows)
         self._write_info()
 
@@ -105,7 +106,7 @@ class DatasetAppender:
 
     def _write_info(self) -> None:
         info = _info(self._config, self._recording, self._stamp, self._topics, self.rows)
-        ds.write_atomically(self.root / ds.INFO, info)
+        write_atomically(self.root / ds.INFO, info)
 
 
 def _check_resumable(root: Path, config: SimConfig, recording: dict[str, Any], topics: dict[str, str]) -> None:

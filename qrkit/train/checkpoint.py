@@ -12,7 +12,7 @@ import torch
 
 import qrkit
 from qrkit.errors import QrkitError, check_format
-from qrkit.log.dataset import fsync_directory
+from qrkit.files import TEMP_SUFFIX, fsync_directory, output_file
 
 CHECKPOINT_FORMAT = "qrkit-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -35,12 +35,16 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write atomically: a reader sees the old checkpoint or the new one, never a torn file."""
     payload = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
                "qrkit_version": qrkit.__version__, **to_tensors(payload)}
-    temp = path.with_name(path.name + ".partial")
-    with temp.open("wb") as stream:
-        torch.save(payload, stream)
-        stream.flush()
-        os.fsync(stream.fileno())
-    os.replace(temp, path)
+    temp = path.with_name(path.name + TEMP_SUFFIX)
+    try:
+        with temp.open("wb") as stream:
+            torch.save(payload, stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temp, path)
+    except OSError as exc:
+        temp.unlink(missing_ok=True)
+        raise CheckpointError(f"{path}: cannot write ({exc.strerror or exc})") from None
     fsync_directory(path.parent)
 
 
@@ -59,25 +63,34 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 def checkpoint_config(payload: dict[str, Any]):
     """The TrainConfig a checkpoint was trained with."""
+    from qrkit.config import stored_sim_config
     from qrkit.train.config import TrainConfig
 
-    return TrainConfig.from_dict(json.loads(payload["config"]))
+    data = json.loads(payload["config"])
+    if isinstance(data, dict) and "sim" in data:
+        data = {**data, "sim": stored_sim_config(data["sim"]).to_dict()}
+    return TrainConfig.from_dict(data)
 
 
 def save_weights(checkpoint: str | Path, out: str | Path, *, overwrite: bool = False) -> Path:
     """Write the online network of `checkpoint` with its config, seed and step alone: a small file
     that works wherever a checkpoint is a policy (eval, record, view), without the replay,
     optimizer or RNG states a resume needs."""
+    from qrkit.agents.agent import build_network
+
+    checkpoint = Path(checkpoint)
     payload = load_checkpoint(checkpoint)
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise CheckpointError(f"{out}: exists; choose another --out or pass --overwrite")
-    if not out.parent.is_dir():
-        raise CheckpointError(f"{out}: no folder {out.parent} to write into")
+    out = output_file(out, overwrite=overwrite)
+    if out.exists() and out.samefile(checkpoint):
+        raise CheckpointError(f"{out}: is the checkpoint itself; write the weights to another file")
     try:
-        weights = {"config": str(payload["config"]), "seed": int(payload["seed"]), "step": int(payload["step"]),
-                   "agent": {"online": dict(payload["agent"]["online"])}, "weights_only": True}
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"{checkpoint}: not a trained agent's checkpoint (no {exc})") from None
+        config = checkpoint_config(payload)
+        online = payload["agent"]["online"]
+        build_network(config.agent, config.sim).load_state_dict(online)  # strict: every tensor, right shapes
+        weights = {"config": payload["config"], "seed": int(payload["seed"]), "step": int(payload["step"]),
+                   "agent": {"online": online}, "weights_only": True}
+    except (KeyError, TypeError, ValueError, RuntimeError, QrkitError) as exc:
+        reason = f"no {exc}" if isinstance(exc, KeyError) else str(exc).splitlines()[0][:160]
+        raise CheckpointError(f"{checkpoint}: not a trained agent's checkpoint ({reason})") from None
     save_checkpoint(out, weights)
     return out

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.errors import QrkitError
-from qrkit.log.dataset import write_atomically
+from qrkit.files import write_atomically
 from qrkit.train.checkpoint import load_checkpoint, save_checkpoint
 from qrkit.train.config import TrainConfig
 
@@ -54,7 +54,12 @@ class RunDir:
 
     def load_last(self) -> dict[str, Any] | None:
         path = self.last_checkpoint()
-        return None if path is None else load_checkpoint(path)
+        if path is None:
+            return None
+        payload = load_checkpoint(path)
+        if payload.get("weights_only"):
+            raise RunError(f"{path}: weights alone (qrkit export-weights); a run resumes only from its own checkpoints")
+        return payload
 
     def save(self, step: int, payload: dict[str, Any], keep: int) -> Path:
         """Write checkpoints/step_N.pt, point `last` at it, then keep only the newest `keep` (0: all)."""

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from qrkit.config import SimConfig
+from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import ConfigError, QrkitError
 from qrkit.eval.report import read_report
 from qrkit.sim.world import World
@@ -36,7 +36,7 @@ def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
     """The report's config and each (policy, episode) with its world, policies in report order."""
     report = read_report(path)
     try:
-        config = SimConfig.from_dict(report["config"])
+        config = stored_sim_config(report["config"])
         worlds = {w["episode"]: w for w in report["worlds"]}
         episodes = []
         for policy in report["policies"]:

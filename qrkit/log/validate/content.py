@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from mcap import records as rec
 
-from qrkit.config import SimConfig
+from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError
 from qrkit.log import messages as msg
 from qrkit.log.schema import schema_text
@@ -107,7 +107,7 @@ class ContentCheck:
                 continue
             setattr(self.report, key, value)
         try:
-            self.config = SimConfig.from_dict(json.loads(metadata["config"]))
+            self.config = stored_sim_config(json.loads(metadata["config"]))
         except KeyError:
             self.problem("metadata has no 'config'")
         except (ValueError, QrkitError) as exc:

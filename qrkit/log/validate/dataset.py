@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from qrkit.files import TEMP_SUFFIX
 from qrkit.log import dataset as ds
 from qrkit.log import messages as msg
 from qrkit.log.validate.episode import inspect_bytes, inspect_episode
@@ -163,7 +164,7 @@ def _check_strays(root: Path, listed: set[str], have_rows: bool, problems: list[
     for path in sorted(data.iterdir()):
         if str(path.relative_to(root)) in listed:
             continue
-        if path.name.endswith(ds.TEMP_SUFFIX):
+        if path.name.endswith(TEMP_SUFFIX):
             problems.append(f"{path}: unfinished episode file left by an interrupted recording "
                             f"(resuming the recording removes it)")
         else:
