@@ -15,8 +15,11 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
-# record -> train (live, prefilled from the recording) -> eval against the baselines -> view.
+# reward check -> record -> train (live, prefilled from the recording) -> eval against the baselines -> view;
+# then the committed paper-lidar agent on the paper's own task.
 demo: $(STAMP)
+	mkdir -p runs
+	$(BIN)/qrkit reward-audit --preset paper --episodes 5 --out runs/demo-reward-audit.json
 	$(BIN)/qrkit record --out runs/demo-dataset --preset small --policy scripted --episodes 8 --seed 0 --overwrite
 	$(BIN)/qrkit info runs/demo-dataset
 	$(BIN)/qrkit verify runs/demo-dataset
@@ -25,14 +28,18 @@ demo: $(STAMP)
 	$(BIN)/qrkit eval scripted runs/demo-train random --preset small --episodes 20 --seed 0 --step-budget 2000 \
 		--workers 2 --out runs/demo-eval.json --plot runs/demo-paths.png --record runs/demo-eval --overwrite
 	$(BIN)/qrkit view runs/demo-eval.json runs/demo-eval/demo-train runs/demo-train --save runs/demo.rrd --no-spawn
+	$(BIN)/qrkit eval results/paper-lidar/weights-seed0.pt scripted --preset paper --episodes 10 --seed 1000 \
+		--workers 2 --out runs/demo-paper-eval.json
 	@echo
 	@echo "artifacts:"
+	@echo "  runs/demo-reward-audit.json  what the paper task's reward pays still, scripted and oracle drivers"
 	@echo "  runs/demo-dataset     recorded scripted episodes (ROS 2 MCAP dataset)"
 	@echo "  runs/demo-train       the trained agent: config, metrics.jsonl, checkpoints"
 	@echo "  runs/demo-eval.json   eval report: per episode, aggregate, paired comparison"
 	@echo "  runs/demo-paths.png   every policy's path on the first 4 worlds"
 	@echo "  runs/demo-eval/       the evaluation episodes, one dataset per policy (agent with quantiles)"
 	@echo "  runs/demo.rrd         the Rerun recording: open with  .venv/bin/rerun runs/demo.rrd"
+	@echo "  runs/demo-paper-eval.json  the committed paper-lidar agent against scripted on 10 paper worlds"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"

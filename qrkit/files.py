@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 from qrkit.errors import QrkitError
 
@@ -40,17 +43,28 @@ def fsync_directory(path: Path) -> None:
         os.close(fd)
 
 
-def write_atomically(path: Path, data: bytes) -> None:
-    """Replace `path` with `data` so that readers see the old or the new file, never a torn one; a
-    failure to write leaves no temporary file behind and raises a one-line `QrkitError`."""
+@contextlib.contextmanager
+def replacing(path: Path) -> Iterator[BinaryIO]:
+    """A stream whose bytes replace `path` when the block ends, so that readers see the old or the
+    new file, never a torn one. A failure leaves no temporary file behind; one to write raises a
+    one-line `QrkitError`."""
     temp = path.with_name(path.name + TEMP_SUFFIX)
     try:
         with temp.open("wb") as stream:
-            stream.write(data)
+            yield stream
             stream.flush()
             os.fsync(stream.fileno())
         os.replace(temp, path)
     except OSError as exc:
         temp.unlink(missing_ok=True)
         raise QrkitError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    except BaseException:
+        temp.unlink(missing_ok=True)
+        raise
     fsync_directory(path.parent)
+
+
+def write_atomically(path: Path, data: bytes) -> None:
+    """Replace `path` with `data` (see `replacing`)."""
+    with replacing(path) as stream:
+        stream.write(data)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +11,7 @@ import torch
 
 import qrkit
 from qrkit.errors import QrkitError, check_format
-from qrkit.files import TEMP_SUFFIX, fsync_directory, output_file
+from qrkit.files import output_file, replacing
 
 CHECKPOINT_FORMAT = "qrkit-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -35,17 +34,8 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write atomically: a reader sees the old checkpoint or the new one, never a torn file."""
     payload = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
                "qrkit_version": qrkit.__version__, **to_tensors(payload)}
-    temp = path.with_name(path.name + TEMP_SUFFIX)
-    try:
-        with temp.open("wb") as stream:
-            torch.save(payload, stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temp, path)
-    except OSError as exc:
-        temp.unlink(missing_ok=True)
-        raise CheckpointError(f"{path}: cannot write ({exc.strerror or exc})") from None
-    fsync_directory(path.parent)
+    with replacing(path) as stream:
+        torch.save(payload, stream)
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
