@@ -352,7 +352,8 @@ def _audit_table(result) -> str:
             f"{_number(d.success_undiscounted_return, 11)} {_percent(d.negative_share, 13)} "
             f"{_number(d.steps_per_success, 6)} {_number(d.obstacle_charges_per_success, 7)}")
     lines.append("(G: discounted return, R: undiscounted; '| success': over successful episodes; G<0: share of "
-                 "successes that earn less than standing still in open space; steps and obstacle charges: per success)")
+                 "successes that earn less than standing still in open space; steps and charges per success, "
+                 "charges being the steps the obstacle term was charged on)")
     unplanned = max(d.unplanned for d in result.drivers)
     if unplanned:
         lines.append(f"no route exists on {unplanned} of {result.episodes} worlds: the oracles' failures there are "
