@@ -4,13 +4,15 @@
   dummy one) against sb3-contrib's `QRDQN` on the same dummy problem: (4, 80, 80) uint8 frames,
   Discrete(11), random rewards, 200-step episodes, next to no env cost. Both: 30 quantiles, a
   Nature-CNN trunk with one 512-unit hidden layer, no dueling, no double, batch 32, train_freq 1,
-  learning_starts 100, buffer 10000, target copy every 800 steps, gradient clipping at 10, CPU,
+  learning_starts 100, buffer 10000 (one row each: 40000, filled with random transitions before the
+  run), target copy every 800 steps, gradient clipping at 10, CPU,
   ε = 0.01 once learning starts. qrkit's net sees the frames and the goal state (observation
   'camera'; the goal is constant). Timed: the learning phase only, each run in a fresh interpreter
   (each tool as it is used: qrkit's loop tunes glibc malloc, `qrkit.malloc`, sb3 does not). Goal:
-  qrkit with uniform replay (as sb3's QRDQN) in float32 >= 1.5x sb3. Further rows: PER, bfloat16
-  autocast (agent.precision), the paper's camera+lidar net, and glibc's malloc left as it comes;
-  then each part's median cost.
+  qrkit with uniform replay (as sb3's QRDQN) in float32 >= 1.5x sb3, and >= 1.8x at a full pool
+  (both at 40000, where the target cache serves few rows). Further rows: PER, bfloat16 autocast
+  (agent.precision), the paper's camera+lidar net, and glibc's malloc left as it comes; then each
+  part's median cost.
 - update: updates/s (sample + update + priorities) of the paper agent (qr-d3qn, camera + lidar,
   30 quantiles, dueling, double, batch 32, PER) from a filled replay, against a naive update of
   the same network and loss (see `NaiveUpdate`), both with a target pass over every s′ (no target
@@ -64,6 +66,9 @@ EPISODE_STEPS = 200  # dummy env episode length (truncation)
 LEARNING_STARTS = 100
 WARM_STEPS = 150  # learning_starts + 50 updates before the timed window
 LOG_EVERY = 50  # qrkit's on_progress cadence: the timed window starts and ends on these rows
+BUFFER = 10000  # both tools' replay size, but in the full-pool rows
+FULL_POOL = 40000  # Table III's experience pool
+SB3_FULL = "sb3, full pool"
 
 
 def verdict(ok: bool) -> str:
@@ -169,8 +174,9 @@ def dummy_env_in_loop(seed: int):
         loop.NavEnv = original
 
 
-def time_sb3(sim: SimConfig, steps: int, seed: int):
-    """Seconds per env step of QRDQN.learn over `steps` steps after a warm-up of WARM_STEPS; the model."""
+def time_sb3(sim: SimConfig, steps: int, seed: int, pool: int | None = None):
+    """Seconds per env step of QRDQN.learn over `steps` steps after a warm-up of WARM_STEPS; the model.
+    With `pool`, the buffer holds that many transitions and is filled with random ones first."""
     try:
         from sb3_contrib import QRDQN
     except ImportError:
@@ -183,10 +189,12 @@ def time_sb3(sim: SimConfig, steps: int, seed: int):
         # 6·6·64 = 2304 features at 80×80, Linear(2304, 512), ReLU) -> Linear(512, A·N).
         # normalize_images (default True) divides the uint8 pixels by 255, as qrkit's network does.
         policy_kwargs={"n_quantiles": 30, "normalize_images": True},
-        learning_rate=1e-4, buffer_size=10000, learning_starts=LEARNING_STARTS, batch_size=32,
+        learning_rate=1e-4, buffer_size=pool or BUFFER, learning_starts=LEARNING_STARTS, batch_size=32,
         train_freq=1, gradient_steps=1, target_update_interval=800, max_grad_norm=10.0,
         exploration_final_eps=0.01, seed=seed, device="cpu", verbose=0,
     )
+    if pool:
+        fill_sb3_buffer(model.replay_buffer, pool, seed)
     model.learn(total_timesteps=WARM_STEPS)
     start = time.perf_counter()
     model.learn(total_timesteps=steps, reset_num_timesteps=False)
@@ -196,13 +204,24 @@ def time_sb3(sim: SimConfig, steps: int, seed: int):
     return elapsed / steps, model
 
 
+def fill_sb3_buffer(buffer, transitions: int, seed: int) -> None:
+    """Random transitions into sb3's replay buffer until it holds `transitions` (its own `add`)."""
+    rng = np.random.default_rng(seed)
+    shape = (1, *buffer.obs_shape)
+    frames = rng.integers(0, 256, (EPISODE_STEPS + 1, *buffer.obs_shape), dtype=np.uint8)  # reused: content is not timed
+    for i in range(transitions):
+        t = i % EPISODE_STEPS
+        buffer.add(frames[t].reshape(shape), frames[t + 1].reshape(shape), np.array([[i % 11]]),
+                   np.array([rng.standard_normal()], np.float32), np.array([t == EPISODE_STEPS - 1]), [{}])
+
+
 def qrkit_train_config(per: bool, precision: str = "float32", observation: str = "camera"):
     from qrkit.train.config import train_preset
 
     config = train_preset("paper")
     config.agent = AgentConfig(
         algo="qr-dqn",  # distributional, no double, no dueling: what sb3's QRDQN is
-        per=per, observation=observation, quantiles=30, hidden=512, batch_size=32, replay_size=10000,
+        per=per, observation=observation, quantiles=30, hidden=512, batch_size=32, replay_size=BUFFER,
         learning_starts=LEARNING_STARTS, train_freq=1, target_update=800, max_grad_norm=10.0,
         epsilon_start=1.0, epsilon_final=0.01, epsilon_decay_steps=LEARNING_STARTS, precision=precision,
     )
@@ -212,11 +231,25 @@ def qrkit_train_config(per: bool, precision: str = "float32", observation: str =
     return config
 
 
-def time_qrkit_loop(per: bool, steps: int, seed: int, precision: str = "float32", observation: str = "camera"):
+def time_qrkit_loop(per: bool, steps: int, seed: int, precision: str = "float32", observation: str = "camera",
+                    pool: int | None = None):
     """Seconds per env step of the real training loop between its rows at WARM_STEPS and the end;
-    the trained agent and its replay."""
+    the trained agent and its replay. With `pool`, the replay holds that many transitions and is
+    filled with random ones before the run starts (patched into this process's loop)."""
     config = qrkit_train_config(per, precision, observation)
     config.steps = WARM_STEPS + steps
+    if pool:
+        import qrkit.train.loop as loop
+
+        config.agent.replay_size = pool
+        build = loop.build_replay
+
+        def filled(agent_config, sim, seed):
+            replay = build(agent_config, sim, seed=seed)
+            fill_synthetic(replay, pool, sim, seed)
+            return replay
+
+        loop.build_replay = filled
     config.validate()
     stamps: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as tmp, dummy_env_in_loop(seed) as train:
@@ -243,6 +276,7 @@ class Variant:
     observation: str = "camera"
     malloc_defaults: bool = False  # glibc malloc as it comes (qrkit.malloc not applied)
     target_cache: bool = True  # False: a target pass over every s′ (qrkit.agents.target_cache off)
+    full_pool: bool = False  # the replay (and sb3's buffer) at Table III's 40000, filled before timing
 
 
 # The first row is the comparison with sb3 (the same problem: frames alone); the rest show what each
@@ -255,6 +289,7 @@ TRAIN_VARIANTS = {
     "uniform, camera+lidar net": Variant(observation="camera+lidar"),
     "uniform, no target cache": Variant(target_cache=False),
     "uniform, glibc malloc defaults": Variant(malloc_defaults=True),
+    "uniform, full pool of 40000": Variant(full_pool=True),  # against sb3 at a full pool too
 }
 
 
@@ -263,8 +298,8 @@ def time_variant(name: str, steps: int, seed: int, threads: int | None) -> tuple
     and the fraction of s′ rows the target cache served."""
     if threads:
         torch.set_num_threads(threads)
-    if name == "sb3":
-        return time_sb3(preset("paper"), steps, seed)[0], None
+    if name in ("sb3", SB3_FULL):
+        return time_sb3(preset("paper"), steps, seed, FULL_POOL if name == SB3_FULL else None)[0], None
     variant = TRAIN_VARIANTS[name]
     if variant.malloc_defaults:
         import qrkit.train.loop as loop
@@ -274,7 +309,8 @@ def time_variant(name: str, steps: int, seed: int, threads: int | None) -> tuple
         import qrkit.agents.agent as agent_module
 
         agent_module.TargetCache = lambda limit: TargetCache(limit=0)  # every lookup misses
-    seconds, agent, _ = time_qrkit_loop(variant.per, steps, seed, variant.precision, variant.observation)
+    seconds, agent, _ = time_qrkit_loop(variant.per, steps, seed, variant.precision, variant.observation,
+                                        FULL_POOL if variant.full_pool else None)
     return seconds, agent.target_cache.hits / max(agent.target_cache.lookups, 1)
 
 
@@ -320,7 +356,7 @@ def bench_train(steps: int, repeats: int, threads: int | None) -> None:
         import stable_baselines3
     except ImportError:
         raise SystemExit("bench_agent train needs sb3-contrib: pip install sb3-contrib -c constraints.txt") from None
-    names = ["sb3", *TRAIN_VARIANTS]
+    names = ["sb3", SB3_FULL, *TRAIN_VARIANTS]
     best = dict.fromkeys(names, math.inf)
     hits = {}
     load = os.getloadavg()[0]
@@ -336,10 +372,13 @@ def bench_train(steps: int, repeats: int, threads: int | None) -> None:
           f"{machine_load(load)}")
     print("  qrkit: qrkit.train.loop.train, algo qr-dqn (no dueling, no double), observation 'camera' (frames and "
           "goal; the goal is constant), hidden 512, unless the row says otherwise")
-    print(f"  sb3-contrib QRDQN (CnnPolicy): {1 / best['sb3']:7.1f} steps/s")
+    print(f"  sb3-contrib QRDQN (CnnPolicy): {1 / best['sb3']:7.1f} steps/s; with a full pool of {FULL_POOL}: "
+          f"{1 / best[SB3_FULL]:.1f} steps/s")
     for name in TRAIN_VARIANTS:
-        ratio = best["sb3"] / best[name]
-        goal = f"  (goal >= 1.5: {verdict(ratio >= 1.5)})" if name == "uniform replay" else ""
+        full = TRAIN_VARIANTS[name].full_pool
+        ratio = best[SB3_FULL if full else "sb3"] / best[name]
+        goal = (f"  (goal >= 1.5: {verdict(ratio >= 1.5)})" if name == "uniform replay" else
+                f"  (against sb3 at a full pool; goal >= 1.8: {verdict(ratio >= 1.8)})" if full else "")
         print(f"  qrkit loop, {name:<30} {1 / best[name]:7.1f} steps/s   ratio qrkit / sb3: {ratio:.2f}   "
               f"target cache hits {hits[name]:4.0%}{goal}")
     print(parts)
