@@ -293,3 +293,37 @@ def test_success_wins_a_tie_with_collision(small_env, world_factory):
     steps = run(small_env, world_factory(goal=(2.0, 0.0), obstacles=[(1.74, 0.0)]), [DRIVE] * 10)
     assert steps[-1][3]["outcome"] == "collision"
     np.testing.assert_allclose(steps[-1][3]["pose"], [1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_an_episode_logged_before_obstacle_mode_still_verifies(tmp_path, monkeypatch, config_factory):
+    # An earlier qrkit charged the term on every step and stored configs without the field.
+    import qrkit.log.writer as writer
+    from qrkit.log.verify import verify_episode
+    from qrkit.record import record_dataset
+
+    config = config_factory("small", reward={"obstacle_mode": "per_step", "walls_are_obstacles": True})
+
+    class Stored:
+        """The config as that qrkit stored it; everything else as today's."""
+
+        def to_dict(self):
+            data = config.to_dict()
+            del data["reward"]["obstacle_mode"]
+            return data
+
+        def __getattr__(self, name):
+            return getattr(config, name)
+
+    real = writer.EpisodeWriter.__init__
+
+    def writes_as_before(self, *args, **kwargs):
+        args = [Stored() if a is config else a for a in args]
+        kwargs = {k: Stored() if v is config else v for k, v in kwargs.items()}
+        real(self, *args, **kwargs)
+
+    monkeypatch.setattr(writer.EpisodeWriter, "__init__", writes_as_before)
+    rows = record_dataset(tmp_path / "old", config, episodes=1, seed=4, policy="scripted")
+    monkeypatch.undo()
+    path = tmp_path / "old" / rows[0]["file"]
+    assert '"obstacle_mode"' not in path.read_bytes().decode("latin-1")
+    assert verify_episode(path) is None
