@@ -380,8 +380,9 @@ def export_weights_command(source: str, out: str, overwrite: bool) -> None:
     from qrkit.agents.policy import resolve_checkpoint
     from qrkit.train.checkpoint import save_weights
 
-    path = save_weights(resolve_checkpoint(source), out, overwrite=overwrite)
-    click.echo(f"{path}: weights of {resolve_checkpoint(source)}, {path.stat().st_size / 1e6:.2f} MB")
+    checkpoint = resolve_checkpoint(source)
+    path = save_weights(checkpoint, out, overwrite=overwrite)
+    click.echo(f"{path}: weights of {checkpoint}, {path.stat().st_size / 1e6:.2f} MB")
 
 
 @cli.command("verify")

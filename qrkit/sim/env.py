@@ -80,6 +80,7 @@ class NavEnv(gym.Env):
         self._sensed_boxes = np.concatenate([world.obstacle_boxes, world.wall_boxes])
         self._reward_boxes = self._sensed_boxes if self.config.reward.walls_are_obstacles else world.obstacle_boxes
         self._pose = world.start.copy()
+        self._clearance = self._obstacle_clearance()  # the obstacle term compares it with the next step's
         self._twist = (0.0, 0.0)
         self._step = 0
         self._path_length = 0.0
@@ -101,9 +102,10 @@ class NavEnv(gym.Env):
         poses = arc_poses(self._pose, v, omega, times)
         end, outcome = self._first_event(poses)
         previous_distance = self._goal_distance(self._pose)  # float64: the observation's is float32
-        previous_clearance = self._obstacle_clearance()
+        previous_clearance = self._clearance
         self._pose = poses[end]
         self._path_length += abs(v) * float(times[end])
+        self._clearance = self._obstacle_clearance()
         self._step += 1
         previous_twist, self._twist = self._twist, (v, omega)
         if outcome is None and self._step >= cfg.episode.max_steps:
@@ -111,7 +113,7 @@ class NavEnv(gym.Env):
         terms = reward_terms(
             cfg.reward,
             previous_obstacle_clearance=previous_clearance,
-            obstacle_clearance=self._obstacle_clearance(),
+            obstacle_clearance=self._clearance,
             previous_goal_distance=previous_distance,
             goal_distance=self._goal_distance(self._pose),
             previous_twist=previous_twist,

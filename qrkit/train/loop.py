@@ -91,7 +91,9 @@ def train(
     recent = deque([] if checkpoint is None else checkpoint["recent_outcomes"], maxlen=100)  # last 100 outcomes
     # The logged loss is the mean over the updates since the last row: one batch's loss swings by
     # orders of magnitude under PER. The partial sums ride in checkpoints, so resumed rows match.
-    loss_sum, loss_count = (0.0, 0) if checkpoint is None else (checkpoint["loss_sum"], checkpoint["loss_count"])
+    # Checkpoints from before the mean start the interval afresh.
+    loss_sum, loss_count = (0.0, 0) if checkpoint is None else (checkpoint.get("loss_sum", 0.0),
+                                                                 checkpoint.get("loss_count", 0))
     started, started_step = time.perf_counter(), state["step"]
 
     try:
@@ -127,7 +129,8 @@ def train(
             # ---- learn -----------------------------------------------------------------------
             learning = offline or step >= agent_cfg.learning_starts
             if learning and step % agent_cfg.train_freq == 0 and len(replay) >= agent_cfg.batch_size:
-                beta = linear(agent_cfg.per_beta_start, 1.0, step / cfg.steps)  # eq. 9's exponent (0.4 + 0.6/N in the paper), annealed 0.4 → 1
+                # eq. 9's exponent (the paper writes 0.4 + 0.6/N), read as beta annealed 0.4 → 1
+                beta = linear(agent_cfg.per_beta_start, 1.0, step / cfg.steps)
                 batch = replay.sample(agent_cfg.batch_size, beta)
                 loss, priorities = agent.update(batch, agent_cfg.gamma)
                 loss_sum, loss_count = loss_sum + loss, loss_count + 1
