@@ -8,6 +8,7 @@ import click
 
 import qrkit
 from qrkit_cli.common import QrkitGroup, config_options
+from qrkit_cli.sweep import sweep
 from qrkit.config import SimConfig, dump_config
 from qrkit.agents.config import ALGORITHMS, PRECISIONS
 from qrkit.train.config import TRAIN_PRESETS
@@ -496,6 +497,9 @@ def _summary_table(report: dict) -> str:
 
 def _number(value: float | None, width: int) -> str:
     return f"{'-':>{width}}" if value is None or value != value else f"{value:>{width}.2f}"
+
+
+cli.add_command(sweep)
 
 
 def main() -> None:

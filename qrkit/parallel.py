@@ -1,4 +1,4 @@
-"""Map a function over items in spawned worker processes, in order, or in this process for one worker.
+"""Map a function over items in spawned worker processes, or in this process for one worker.
 
 Workers keep their state in a module-level dict that `initializer` fills once per process (a
 PyBullet scene, a loaded checkpoint), so each item costs only its own work.
@@ -6,6 +6,7 @@ PyBullet scene, a loaded checkpoint), so each item costs only its own work.
 
 from __future__ import annotations
 
+import concurrent.futures
 import ctypes
 import multiprocessing
 import signal
@@ -39,6 +40,32 @@ def ordered_map(
     context = multiprocessing.get_context("spawn")
     with context.Pool(min(workers, len(items)), initializer=_in_worker, initargs=(initializer, initargs)) as pool:
         yield from pool.imap(function, items)
+
+
+def unordered_map(function: Callable[[Any], Any], items: Iterable[Any], *, workers: int) -> Iterator[Any]:
+    """`function(item)` for each item, results as they finish: each item a long job of its own.
+
+    Each job gets a fresh process, so one job's memory (a replay buffer) never outlives it; after a
+    failure the jobs not yet started are cancelled.
+    """
+    items = list(items)
+    if workers <= 1 or len(items) <= 1:
+        yield from map(function, items)
+        return
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(min(workers, len(items)), mp_context=context, initializer=_in_worker,
+                                                initargs=(_nothing, ()), max_tasks_per_child=1) as pool:
+        futures = [pool.submit(function, item) for item in items]
+        try:
+            for future in concurrent.futures.as_completed(futures):
+                yield future.result()
+        finally:
+            for future in futures:
+                future.cancel()
+
+
+def _nothing() -> None:
+    pass
 
 
 def _in_worker(initializer: Callable[..., None], initargs: tuple) -> None:

@@ -17,6 +17,7 @@ from qrkit.errors import QrkitError, check_format
 from qrkit.eval.compare import CONFIDENCE, RESAMPLES, compare
 from qrkit.eval.metrics import summarize
 from qrkit.eval.rollout import PolicyEvaluation
+from qrkit.files import write_atomically
 from qrkit.provenance import provenance
 from qrkit.seeding import episode_seed
 from qrkit.sim.world import seeded_world
@@ -57,8 +58,9 @@ def build_report(config: SimConfig, evaluations: list[PolicyEvaluation], *, seed
 
 
 def write_report(path: str | Path, report: dict[str, Any]) -> None:
+    """Replaces `path` atomically: a reader (or a sweep deciding whether a cell is done) never sees half."""
     text = json.dumps(_finite(report), indent=2, sort_keys=True, allow_nan=False)
-    Path(path).write_text(text + "\n")
+    write_atomically(Path(path), (text + "\n").encode())
 
 
 def read_report(path: str | Path) -> dict[str, Any]:

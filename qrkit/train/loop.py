@@ -71,7 +71,8 @@ def train(
         torch.set_rng_state(checkpoint["torch_rng"])
         state.update(step=checkpoint["step"], updates=checkpoint["updates"], episodes=checkpoint["episodes"],
                      episode_actions=checkpoint["episode_actions"].tolist(), prefilled=checkpoint["prefilled"])
-    metrics = Metrics(run.metrics_path, keep_bytes=None if checkpoint is None else checkpoint["metrics_bytes"])
+    # A run resumed before its first checkpoint starts afresh: the rows it had logged go too.
+    metrics = Metrics(run.metrics_path, keep_bytes=0 if checkpoint is None else checkpoint["metrics_bytes"])
 
     # ---- the env, at the state the run had reached --------------------------------------------
     env = None if offline else NavEnv(cfg.sim)

@@ -73,10 +73,10 @@ class RunDir:
 
 
 class Metrics:
-    """Appends JSON rows to metrics.jsonl; a resumed run first cuts it back to its checkpoint's rows."""
+    """Appends JSON rows to metrics.jsonl, first cut back to `keep_bytes` (a resumed run's checkpoint's rows)."""
 
-    def __init__(self, path: Path, keep_bytes: int | None):
-        if keep_bytes is not None and path.exists():
+    def __init__(self, path: Path, keep_bytes: int):
+        if path.exists():
             with path.open("r+b") as stream:
                 stream.truncate(keep_bytes)
         self._stream = path.open("ab")

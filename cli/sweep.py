@@ -1,0 +1,148 @@
+"""`qrkit sweep run|report`: multi-seed experiments and their statistics across seeds."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+
+@click.group("sweep")
+def sweep() -> None:
+    """Train and evaluate every algorithm × seed of a spec, and report across seeds (docs/sweeps.md).
+
+    \b
+    qrkit sweep run examples/sweeps/smoke.yaml --out runs/smoke --workers 2
+    qrkit sweep report runs/smoke --plot runs/smoke-curves.png
+    """
+
+
+@sweep.command("run")
+@click.argument("spec_path", type=click.Path(dir_okay=False), metavar="SPEC")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), metavar="DIR",
+              help="The sweep folder: spec.json, sweep.log and cells/<algorithm>-seed<k>/ (run/, curve.json, "
+                   "eval.json). Rerun with the same DIR to continue: finished cells are skipped, killed ones "
+                   "resume exactly.")
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="local: worker processes on this machine; ray: one Ray task per cell (pip install "
+                   "'qrkit[ray]').")
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Cells at once (one core each). With --backend ray and no --address: the CPUs of the local "
+                   "Ray instance.")
+@click.option("--address", default=None, metavar="ADDRESS",
+              help="An existing Ray cluster (e.g. auto, or HEAD_IP:6379); its nodes must all see DIR.")
+def run_command(spec_path: str, out: str, backend: str, workers: int, address: str | None) -> None:
+    """Run the cells of SPEC that are not finished in DIR; the results do not depend on the backend or
+    the number of workers. Progress: a line per finished cell on stderr and in DIR/sweep.log; each
+    cell's training progress in its cell.log."""
+    from qrkit.sweep.runner import run_sweep
+    from qrkit.sweep.spec import cells, load_spec
+
+    spec = load_spec(spec_path)
+    click.echo(f"sweep {spec_path}: {len(spec['algorithms'])} algorithms x {len(spec['seeds'])} seeds "
+               f"({len(cells(spec))} cells) into {out}, {backend} backend, {workers} workers", err=True)
+
+    def progress(p) -> None:
+        eta = "" if p.eta is None else f", about {_duration(p.eta)} left"
+        summary = p.summary
+        speed = "" if summary["steps_per_s"] is None else f", trained at {summary['steps_per_s']:.0f} steps/s"
+        rates = ", ".join(f"{name} success {a['success_rate']:.0%}" for name, a in summary["aggregate"].items())
+        click.echo(f"[{p.finished}/{p.total}] {summary['cell']}: {_duration(summary['seconds'])}{speed}; "
+                   f"{rates}{eta}", err=True)
+
+    summaries = run_sweep(spec, out, backend=backend, workers=workers, address=address, on_cell=progress)
+    click.echo(f"{out}: {len(summaries)} cells run, all {len(cells(spec))} finished; "
+               f"report: qrkit sweep report {out}")
+
+
+@sweep.command("report")
+@click.argument("root", type=click.Path(exists=True, file_okay=False), metavar="DIR")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON instead of tables.")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, metavar="FILE.png",
+              help="Draw the learning curves (IQM over seeds with 95% bands), replacing FILE.png.")
+def report_command(root: str, as_json: bool, plot: str | None) -> None:
+    """Per algorithm and metric across seeds: mean and IQM with 95% bootstrap intervals; each algorithm
+    against the first: probability of improvement and the paired per-seed differences. Uses only
+    DIR's spec.json, eval.json and curve.json files, so a committed sweep reports without its
+    checkpoints."""
+    from qrkit.files import output_file
+    from qrkit.sweep.report import sweep_report
+
+    if plot is not None:
+        plot = output_file(plot, overwrite=True, option="--plot")
+    report = sweep_report(root)
+    if as_json:
+        click.echo(json.dumps(report, indent=1, sort_keys=True, allow_nan=False))
+    else:
+        click.echo(report_text(report))
+    if plot is not None:
+        from qrkit.sweep.plot import write_curve_png
+
+        write_curve_png(plot, report)
+        click.echo(f"learning curves: {plot}", err=as_json)
+
+
+def report_text(report: dict) -> str:
+    from qrkit.sweep.report import METRICS
+
+    metrics = [m for m in METRICS if m.name in report["per_algorithm"][report["algorithms"][0]]]
+    evaluation = report["eval"]
+    budget = "" if evaluation["step_budget"] is None else f", rounds within {evaluation['step_budget']} steps"
+    lines = [f"{len(report['algorithms'])} algorithms x {len(report['seeds'])} seeds; each evaluated greedy on "
+             f"{evaluation['episodes']} held-out worlds (seed {evaluation['seed']}){budget}",
+             f"mean and IQM over seeds with 95% bootstrap intervals ({report['bootstrap']['resamples']} resamples)", ""]
+    header = f"{'metric':<30} {'algorithm':<12} {'seeds':>5} {'mean [95% CI]':>27} {'IQM [95% CI]':>27}"
+    lines += [header, "-" * len(header)]
+    for metric in metrics:
+        for name in report["algorithms"]:
+            entry = report["per_algorithm"][name][metric.name]
+            lines.append(f"{metric.label:<30} {name:<12} {entry['seeds']:>5} "
+                         f"{_estimate(entry, 'mean', metric.name):>27} {_estimate(entry, 'iqm', metric.name):>27}")
+        for baseline, values in (report["baselines"] or {}).items():
+            lines.append(f"{metric.label:<30} {baseline:<12} {'-':>5} {_value(values[metric.name], metric.name):>27}")
+    for comparison in report["comparisons"]:
+        lines += ["", f"{comparison['algorithm']} vs {comparison['baseline']}: P(improvement) over seeds, and the "
+                      "paired per-seed difference (route and avoidance path on the worlds both reached)"]
+        header = (f"{'metric':<30} {'P(improvement) [95% CI]':>25} {'paired diff: IQM [95% CI]':>32} "
+                  f"{'seeds better/worse':>19}")
+        lines += [header, "-" * len(header)]
+        for metric in metrics:
+            entry = comparison["metrics"][metric.name]
+            poi = "-" if entry["probability_of_improvement"] is None else (
+                f"{entry['probability_of_improvement']:.2f}" + _interval(entry["probability_of_improvement_ci95"],
+                                                                         "{:.2f}"))
+            # relative: a share of the baseline's value; success: percentage points; SPL: its own units
+            show = "{:+.1%}" if entry["paired"] == "relative" or metric.name == "success_rate" else "{:+.3f}"
+            diff = "-" if entry["iqm"] is None else show.format(entry["iqm"]) + _interval(entry["iqm_ci95"], show)
+            lines.append(f"{metric.label:<30} {poi:>25} {diff:>32} "
+                         f"{str(entry['seeds_better']) + '/' + str(entry['seeds_worse']):>19}")
+    unfinished = {name: len(report["seeds"]) - len(done) for name, done in report["finished"].items()}
+    if any(unfinished.values()):
+        lines += ["", "unfinished cells: " + ", ".join(f"{name} {n}" for name, n in unfinished.items() if n)]
+    return "\n".join(lines)
+
+
+def _estimate(entry: dict, kind: str, metric: str) -> str:
+    if entry[kind] is None:
+        return "-"
+    fmt = "{:.1%}" if metric == "success_rate" else ("{:.0f}" if metric == "rounds" else "{:.2f}")
+    return fmt.format(entry[kind]) + _interval(entry[f"{kind}_ci95"], fmt)
+
+
+def _value(value, metric: str) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.1%}" if metric == "success_rate" else (f"{value:.0f}" if metric == "rounds" else f"{value:.2f}")
+
+
+def _interval(interval, fmt: str) -> str:
+    return "" if interval is None else f" [{fmt.format(interval[0])}, {fmt.format(interval[1])}]"
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s"
+    return f"{seconds // 3600} h {seconds % 3600 // 60:02d} min"

@@ -1,0 +1,1 @@
+"""Multi-seed experiments: a spec of algorithms × seeds, run as cells here or on Ray, reported across seeds."""

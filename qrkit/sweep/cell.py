@@ -1,0 +1,170 @@
+"""One cell of a sweep, start to finish: train (or resume), evaluate the curve's checkpoints, evaluate.
+
+A cell's folder, `DIR/cells/<algorithm>-seed<k>/`:
+
+    run/          the `qrkit train` run folder (config.json, metrics.jsonl, checkpoints/, last)
+    curve.json    the curve's points so far: one summary per evaluated checkpoint
+    eval.json     the final eval report (`qrkit eval --out`'s format); written last, so it marks the
+                  cell finished
+    cell.log      progress lines
+
+The baselines cell is `DIR/cells/baselines/eval.json`. Every file is replaced atomically, so a kill
+at any point leaves what a rerun continues from exactly: training resumes from its last checkpoint,
+the curve from its last point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from qrkit.errors import QrkitError, check_format
+from qrkit.files import write_atomically
+from qrkit.sweep.spec import Cell, curve_steps, train_config
+
+CELLS = "cells"
+EVAL = "eval.json"
+CURVE = "curve.json"
+CURVE_FORMAT = "qrkit-sweep-curve"
+CURVE_VERSION = 1
+MAX_JSON_BYTES = 256 * 1024 * 1024
+"""An eval report of 100000 episodes is well below this; a larger file is not one qrkit wrote."""
+
+
+def cell_dir(root: str | Path, cell: Cell) -> Path:
+    return Path(root) / CELLS / cell.name
+
+
+def is_finished(root: str | Path, cell: Cell) -> bool:
+    return (cell_dir(root, cell) / EVAL).is_file()
+
+
+def run_cell(root: str, spec: dict[str, Any], cell: Cell) -> dict[str, Any]:
+    """Do what is left of `cell` (one torch thread); returns a summary for progress lines."""
+    import torch
+
+    torch.set_num_threads(1)  # cells run side by side, one per core
+    folder = cell_dir(root, cell)
+    folder.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    log = _Log(folder / "cell.log")
+    speed = None
+    if cell.algorithm is None:
+        report = _evaluate(spec, spec["eval"]["baselines"], folder, names=spec["eval"]["baselines"])
+        log.write(f"baselines evaluated on {spec['eval']['episodes']} worlds")
+    else:
+        run = folder / "run"
+        speed = _train(spec, cell, run, log)
+        _curve(spec, cell, run, folder, log)
+        report = _evaluate(spec, [str(run)], folder, names=[cell.algorithm])
+        log.write(f"evaluated: {_brief(report['aggregate'][cell.algorithm])}")
+    return {"cell": cell.name, "seconds": time.perf_counter() - started, "steps_per_s": speed,
+            "aggregate": report["aggregate"]}
+
+
+def _train(spec: dict[str, Any], cell: Cell, run: Path, log: _Log) -> float | None:
+    """Train or resume to the spec's steps; the speed of the steps trained here (None if none were)."""
+    from qrkit.train.loop import train
+
+    config = train_config(spec, cell.algorithm)
+    resume = (run / "config.json").exists()
+    device = spec["device"]
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise QrkitError(f"{cell.name}: the spec asks for device cuda and this machine has none")
+    speeds: list[float] = []
+
+    def progress(row: dict[str, Any]) -> None:
+        speeds.append(row["steps_per_s"])
+        success = "-" if row["success_rate"] is None else f"{row['success_rate']:.0%}"
+        log.write(f"train step {row['step']}/{config.steps}: {row['steps_per_s']:.0f} steps/s, "
+                  f"success {success}, loss {row['loss']:.3g}")
+
+    log.write(("resuming" if resume else "training") + f" {cell.algorithm} seed {cell.seed} to {config.steps} steps")
+    train(run, config, seed=cell.seed, resume=resume, device=device, on_progress=progress)
+    return speeds[-1] if speeds else None
+
+
+def _curve(spec: dict[str, Any], cell: Cell, run: Path, folder: Path, log: _Log) -> None:
+    from qrkit.eval import evaluate, summarize
+
+    steps = curve_steps(spec, cell.algorithm)
+    if not steps:
+        return
+    curve = spec["curve"]
+    path = folder / CURVE
+    points = read_curve(path)["points"] if path.exists() else []
+    done = {point["step"] for point in points}
+    sim = train_config(spec, cell.algorithm).sim
+    for step in steps:
+        if step in done:
+            continue
+        checkpoint = run / "checkpoints" / f"step_{step:09d}.pt"
+        [evaluation] = evaluate(sim, [str(checkpoint)], curve["episodes"], spec["eval"]["seed"])
+        points.append({"step": step, **summarize(evaluation.evaluated)})
+        write_atomically(path, _json({"format": CURVE_FORMAT, "format_version": CURVE_VERSION, "cell": cell.name,
+                                      "episodes": curve["episodes"], "seed": spec["eval"]["seed"],
+                                      "points": points}))
+        log.write(f"curve at step {step}: {_brief(points[-1])}")
+
+
+def _evaluate(spec: dict[str, Any], policies: list[str], folder: Path, names: list[str]) -> dict[str, Any]:
+    """Evaluate `policies` (named `names` in the report), write eval.json, return the report."""
+    from qrkit.eval import evaluate
+    from qrkit.eval.report import build_report, write_report
+
+    evaluation = spec["eval"]
+    sim = train_config(spec, next(iter(spec["algorithms"]))).sim
+    results = evaluate(sim, policies, evaluation["episodes"], evaluation["seed"], step_budget=evaluation["step_budget"])
+    # Reports name the algorithm, not the run's path, so that they do not depend on where DIR is.
+    results = [dataclasses.replace(result, spec=name) for result, name in zip(results, names)]
+    report = build_report(sim, results, seed=evaluation["seed"], step_budget=evaluation["step_budget"])
+    write_report(folder / EVAL, report)
+    return report
+
+
+def read_curve(path: Path) -> dict[str, Any]:
+    data = read_json(path, "learning curve")
+    check_format(data, path, "learning curve", CURVE_FORMAT, CURVE_VERSION, QrkitError)
+    points = data.get("points")
+    if not isinstance(points, list) or not all(isinstance(p, dict) and isinstance(p.get("step"), int) for p in points):
+        raise QrkitError(f"{path}: a learning curve without a list of points")
+    return data
+
+
+def read_json(path: Path, kind: str) -> Any:
+    """A JSON file qrkit wrote, read with its size bounded; every failure is one line."""
+    try:
+        if not path.is_file():
+            raise QrkitError(f"{path}: missing, or not a regular file")
+        if path.stat().st_size > MAX_JSON_BYTES:
+            raise QrkitError(f"{path}: larger than any {kind} qrkit writes")
+        return json.loads(path.read_bytes())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise QrkitError(f"{path}: not a readable {kind} ({exc})") from None
+
+
+def _brief(summary: dict[str, Any]) -> str:
+    route = summary.get("mean_path_length")
+    return (f"success {summary['success_rate']:.0%}, route {'-' if route is None else f'{route:.2f} m'}, "
+            f"SPL {summary['spl']:.2f}")
+
+
+def _json(data: Any) -> bytes:
+    return (json.dumps(data, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+
+
+class _Log:
+    """Appends timestamped lines to the cell's log file (the sweep's own log says when cells end)."""
+
+    def __init__(self, path: Path):
+        self._path = path
+
+    def write(self, line: str) -> None:
+        with self._path.open("a") as stream:
+            stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n")

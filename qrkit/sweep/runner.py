@@ -1,0 +1,169 @@
+"""Run a sweep's cells that are not finished yet, on worker processes here or as Ray tasks.
+
+The sweep folder DIR holds the resolved spec (`spec.json`), `sweep.log` and one folder per cell
+(see `qrkit.sweep.cell`). A rerun skips finished cells and continues the others exactly; a spec that
+differs from the stored one in anything but its seeds is refused, naming the fields. Each cell is a
+pure function of the spec and its (algorithm, seed), run with one torch thread, so the results are
+the same on any backend and with any number of workers.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import functools
+import json
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from qrkit.errors import QrkitError, check_format
+from qrkit.files import write_atomically
+from qrkit.parallel import unordered_map
+from qrkit.sweep.cell import is_finished, read_json, run_cell
+from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, cells, spec_changes
+
+SPEC_FILE = "spec.json"
+LOG_FILE = "sweep.log"
+LOCK_FILE = ".lock"
+BACKENDS = ("local", "ray")
+
+
+class SweepError(QrkitError):
+    """A sweep folder cannot be used, or a cell failed."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What the runner says after each cell: the cell's own summary, and how far the sweep is."""
+
+    summary: dict[str, Any]
+    finished: int
+    total: int
+    skipped: int
+    elapsed: float
+    eta: float | None
+
+
+def run_sweep(spec: dict[str, Any], root: str | Path, *, backend: str = "local", workers: int = 1,
+              address: str | None = None, on_cell: Callable[[Progress], None] | None = None) -> list[dict[str, Any]]:
+    """Run every unfinished cell of the resolved `spec` into `root`; returns the summaries of the cells run."""
+    if backend not in BACKENDS:
+        raise SweepError(f"unknown backend {backend!r} (choose from: {', '.join(BACKENDS)})")
+    if address is not None and backend != "ray":
+        raise SweepError("--address names a Ray cluster: it needs --backend ray")
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    with _locked(root):
+        _store_spec(root, spec)
+        every = cells(spec)
+        todo = [cell for cell in every if not is_finished(root, cell)]
+        skipped = len(every) - len(todo)
+        _log(root, f"{backend} backend, {workers} workers: {len(todo)} cells to run, {skipped} finished before")
+        where = str(root.resolve())
+        results = (unordered_map(functools.partial(_run_one, where, spec), todo, workers=workers)
+                   if backend == "local" else _ray_map(where, spec, todo, workers=workers, address=address))
+        started, summaries = time.perf_counter(), []
+        for summary in results:
+            summaries.append(summary)
+            elapsed = time.perf_counter() - started
+            left = len(todo) - len(summaries)
+            eta = elapsed / len(summaries) * left if left else None  # cells finish `workers` at a time
+            progress = Progress(summary, skipped + len(summaries), len(every), skipped, elapsed, eta)
+            _log(root, f"{summary['cell']}: done in {summary['seconds']:.0f} s ({progress.finished}/{progress.total})")
+            if on_cell is not None:
+                on_cell(progress)
+    return summaries
+
+
+def read_spec(root: str | Path) -> dict[str, Any]:
+    """The resolved spec a sweep folder was run with."""
+    path = Path(root) / SPEC_FILE
+    data = read_json(path, "sweep spec")
+    check_format(data, path, "sweep spec", SPEC_FORMAT, SPEC_VERSION, SweepError)
+    return data
+
+
+def _run_one(root: str, spec: dict[str, Any], cell: Cell) -> dict[str, Any]:
+    try:
+        return run_cell(root, spec, cell)
+    except QrkitError as exc:  # name the cell; a plain message crosses process and Ray boundaries intact
+        raise SweepError(f"cell {cell.name}: {exc}") from None
+
+
+def _store_spec(root: Path, spec: dict[str, Any]) -> None:
+    path = root / SPEC_FILE
+    if path.exists():
+        changed = spec_changes(read_spec(root), spec)
+        if changed:
+            shown = ", ".join(changed[:5]) + (f" and {len(changed) - 5} more" if len(changed) > 5 else "")
+            raise SweepError(f"{root}: was run with a different spec ({shown}); use another --out, or the spec "
+                             "it was run with (only seeds may change)")
+    elif any(entry.name != LOCK_FILE for entry in root.iterdir()):
+        raise SweepError(f"{root}: exists, is not empty and holds no sweep; choose another --out")
+    write_atomically(path, (json.dumps(spec, indent=1, sort_keys=True) + "\n").encode())
+
+
+class _locked:
+    """One sweep at a time in a folder: two would train the same cell into one run folder."""
+
+    def __init__(self, root: Path):
+        self._path = root / LOCK_FILE
+
+    def __enter__(self) -> None:
+        self._fd = os.open(self._path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self._fd)
+            raise SweepError(f"{self._path.parent}: another qrkit sweep is running there") from None
+
+    def __exit__(self, *exc_info) -> None:
+        os.close(self._fd)  # closing releases the lock; the empty file stays, harmless
+
+
+def _log(root: Path, line: str) -> None:
+    with (root / LOG_FILE).open("a") as stream:
+        stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n")
+
+
+def _ray_map(root: str, spec: dict[str, Any], todo: list[Cell], *, workers: int,
+             address: str | None) -> Iterator[dict[str, Any]]:
+    """Each cell a Ray task declaring one CPU (and one GPU on cuda), results as they finish.
+
+    Without `address` a local Ray instance with `workers` CPUs is started here and stopped at the
+    end; with one, the tasks go to that cluster, whose nodes must all see DIR (a shared filesystem).
+    """
+    try:
+        import ray
+    except ImportError:
+        raise SweepError("--backend ray needs Ray: pip install 'qrkit[ray]'") from None
+    if not todo:
+        return
+    pending: list = []
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                 logging_level="error", configure_logging=True, log_to_driver=False,
+                 # Ray nices its workers (15) to keep a driver responsive; a cell is the work itself, and
+                 # niced it starves beside any other load (measured: 12x slower on this busy machine).
+                 runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "RAY_worker_niceness": "0"}})
+    try:
+        task = ray.remote(num_cpus=1, num_gpus=1 if spec["device"] == "cuda" else 0, max_retries=0)(_run_one)
+        shared = ray.put(spec)
+        pending = [task.remote(root, shared, cell) for cell in todo]
+        while pending:
+            [done], pending = ray.wait(pending, num_returns=1)
+            try:
+                yield ray.get(done)
+            except ray.exceptions.RayTaskError as exc:
+                if isinstance(exc.cause, QrkitError):
+                    raise SweepError(str(exc.cause)) from None
+                raise
+    finally:
+        for ref in pending:  # after a failure, on a cluster that outlives this command
+            ray.cancel(ref, force=True)
+        if started_here:
+            ray.shutdown()

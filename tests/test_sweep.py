@@ -1,0 +1,182 @@
+"""`qrkit sweep`: bad specs are one line, and the outputs do not depend on backend, workers or kills."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from qrkit.sweep.report import sweep_report
+from qrkit.sweep.runner import run_sweep
+from qrkit.sweep.spec import load_spec
+from qrkit_cli.main import cli
+
+QRKIT = Path(sys.executable).parent / "qrkit"
+TINY = {
+    "task": {"preset": "fast", "overrides": {"agent": {"learning_starts": 50}}},
+    "steps": 200,
+    "algorithms": ["d3qn", "qr-d3qn"],
+    "seeds": [0, 1],
+    "curve": {"every": 100, "episodes": 2},
+    "eval": {"episodes": 3, "seed": 1000, "step_budget": 150, "baselines": ["scripted"]},
+}
+
+
+def _spec_file(folder: Path, **changes) -> Path:
+    path = folder / "spec.yaml"
+    path.write_text(yaml.safe_dump({**TINY, **changes}))
+    return path
+
+
+def _outputs(root: Path) -> dict:
+    """What a sweep produced: its report, and every cell's evaluated episodes and curve."""
+    cells = {}
+    for cell in sorted((root / "cells").iterdir()):
+        report = json.loads((cell / "eval.json").read_text())
+        curve = cell / "curve.json"
+        cells[cell.name] = (report["per_episode"], report["aggregate"],
+                            json.loads(curve.read_text()) if curve.exists() else None)
+    return {"report": sweep_report(root), "cells": cells}
+
+
+def _one_line_error(result, message: str) -> None:
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    last = result.output.strip().splitlines()[-1]
+    assert last.startswith("Error: ") and message in last, result.output
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_root(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("sweep")
+    run_sweep(load_spec(_spec_file(folder)), folder / "out")  # one worker, in this process
+    return folder / "out"
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(uninterrupted_root) -> dict:
+    return _outputs(uninterrupted_root)
+
+
+def test_the_report_compares_every_metric(uninterrupted):
+    report = uninterrupted["report"]
+    assert report["finished"] == {"d3qn": [0, 1], "qr-d3qn": [0, 1]}
+    [comparison] = report["comparisons"]
+    assert comparison["algorithm"] == "qr-d3qn" and comparison["baseline"] == "d3qn"
+    assert set(comparison["metrics"]) == {"success_rate", "route_length", "avoidance_path", "spl", "rounds"}
+    assert [point["step"] for point in report["curves"]["d3qn"]] == [100, 200]
+    assert report["baselines"]["scripted"]["success_rate"] == pytest.approx(
+        uninterrupted["cells"]["baselines"][1]["scripted"]["success_rate"])
+
+
+def test_two_workers_give_the_same_outputs(uninterrupted, tmp_path):
+    root = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path)), "--out", str(root),
+                                      "--workers", "2"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert _outputs(root) == uninterrupted
+
+
+def test_a_ray_backend_gives_the_same_outputs(uninterrupted, tmp_path):
+    pytest.importorskip("ray")
+    root = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path)), "--out", str(root),
+                                      "--backend", "ray", "--workers", "2"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert _outputs(root) == uninterrupted
+
+
+def test_a_killed_sweep_reruns_to_the_same_outputs(uninterrupted, tmp_path):
+    spec, root = _spec_file(tmp_path), tmp_path / "out"
+    command = [str(QRKIT), "sweep", "run", str(spec), "--out", str(root), "--workers", "2"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    try:  # kill as soon as a cell has its first checkpoint: mid-training or mid-curve
+        while not list(root.glob("cells/*/run/last")):
+            assert process.poll() is None, "the sweep ended before it could be killed"
+            assert time.monotonic() < deadline, "the sweep made no progress"
+            time.sleep(0.01)
+        os.kill(process.pid, signal.SIGKILL)
+    finally:
+        process.wait()
+    assert not (root / "cells" / "d3qn-seed1" / "eval.json").exists(), "killed too late to test anything"
+    time.sleep(1)  # the workers die with the sweep (PR_SET_PDEATHSIG)
+    rerun = subprocess.run(command, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr
+    assert _outputs(root) == uninterrupted
+
+
+def test_a_committed_sweep_reports_without_its_checkpoints(uninterrupted_root, uninterrupted, tmp_path):
+    root = tmp_path / "out"
+    shutil.copytree(uninterrupted_root, root)
+    for run in root.glob("cells/*/run"):
+        shutil.rmtree(run / "checkpoints")
+        (run / "last").unlink()
+    assert sweep_report(root) == uninterrupted["report"]
+
+
+def test_a_changed_spec_is_refused_naming_the_field_and_more_seeds_extend_it(tmp_path):
+    spec, root = _spec_file(tmp_path, seeds=[0], curve=None, eval={"episodes": 2, "seed": 1000}), tmp_path / "out"
+    assert CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(root)]).exit_code == 0
+    changed = _spec_file(tmp_path, seeds=[0], curve=None, eval={"episodes": 3, "seed": 1000})
+    _one_line_error(CliRunner().invoke(cli, ["sweep", "run", str(changed), "--out", str(root)]), "eval.episodes")
+    more = _spec_file(tmp_path, seeds=[0, 1], curve=None, eval={"episodes": 2, "seed": 1000})
+    result = CliRunner().invoke(cli, ["sweep", "run", str(more), "--out", str(root)])
+    assert result.exit_code == 0, result.output
+    assert "2 cells run" in result.output
+    assert sweep_report(root)["finished"] == {"d3qn": [0, 1], "qr-d3qn": [0, 1]}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"algorithms": ["d3qn", "iqn"]}, "unknown algorithm 'iqn'"),
+    ({"seeds": []}, "seeds: expected a non-empty list"),
+    ({"task": {"preset": "tiny"}}, "task.preset: unknown preset 'tiny'"),
+    ({"task": {}}, "task: give exactly one of preset or config"),
+    ({"algorithms": {"qr-d3qn": {"agent": {"learning_rate": -1}}}}, "algorithms.qr-d3qn.agent.learning_rate"),
+    ({"eval": {"episodes": 0}}, "eval.episodes: must be in"),
+    ({"evaluation": {}}, "evaluation: unknown key"),
+])
+def test_a_bad_spec_is_one_line_and_exit_2(tmp_path, change, message):
+    result = CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path, **change)), "--out",
+                                      str(tmp_path / "out")])
+    _one_line_error(result, message)
+    assert len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_folder_that_holds_something_else_is_refused(tmp_path):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "notes.txt").write_text("mine")
+    result = CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path)), "--out", str(tmp_path / "out")])
+    _one_line_error(result, "holds no sweep")
+    assert (tmp_path / "out" / "notes.txt").read_text() == "mine"
+
+
+def test_the_report_command_prints_tables_json_and_curves(uninterrupted_root, uninterrupted, tmp_path):
+    plot = tmp_path / "curves.png"
+    result = CliRunner().invoke(cli, ["sweep", "report", str(uninterrupted_root), "--plot", str(plot)],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "qr-d3qn vs d3qn" in result.output and "P(improvement)" in result.output
+    assert plot.read_bytes().startswith(b"\x89PNG")
+    again = tmp_path / "again.png"
+    CliRunner().invoke(cli, ["sweep", "report", str(uninterrupted_root), "--plot", str(again)])
+    assert again.read_bytes() == plot.read_bytes()
+    result = CliRunner().invoke(cli, ["sweep", "report", str(uninterrupted_root), "--json"], catch_exceptions=False)
+    assert json.loads(result.output) == json.loads(json.dumps(uninterrupted["report"]))
+
+
+def test_a_damaged_cell_report_is_one_line(uninterrupted_root, tmp_path):
+    root = tmp_path / "out"
+    shutil.copytree(uninterrupted_root, root, ignore=shutil.ignore_patterns("checkpoints"))
+    (root / "cells" / "qr-d3qn-seed1" / "eval.json").write_text('{"format": "qrkit-eval-report"')
+    _one_line_error(CliRunner().invoke(cli, ["sweep", "report", str(root)]), "not a readable eval report")
