@@ -83,6 +83,17 @@ def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path, wei
     assert inspect_dataset(root / "episodes").ok
 
 
+def test_a_run_resumed_before_its_first_checkpoint_logs_its_rows_once(uninterrupted, tmp_path):
+    root = tmp_path / "early"
+    args = ["train", "--out", str(root), *RUN]
+    assert CliRunner().invoke(cli, args, catch_exceptions=False).exit_code == 0
+    # as if killed before the first checkpoint: the folder and some rows, no checkpoint
+    for path in [*(root / "checkpoints").iterdir(), root / "last"]:
+        path.unlink()
+    assert CliRunner().invoke(cli, [*args, "--resume"], catch_exceptions=False).exit_code == 0
+    assert without_timing(root / "metrics.jsonl") == without_timing(uninterrupted / "metrics.jsonl")
+
+
 def test_checkpoints_load_without_running_code(uninterrupted):
     path = uninterrupted / (uninterrupted / "last").read_text().strip()
     torch.load(path, weights_only=True)  # raises if anything but tensors and plain data is inside
