@@ -18,7 +18,7 @@ import numpy as np
 
 from qrkit.config import preset
 from qrkit.sim import NavEnv
-import pybullet as p
+from qrkit.sim.bullet import pybullet as p
 
 
 def run_env(env: NavEnv, steps: int, seed: int):

@@ -6,8 +6,9 @@ import functools
 
 import click
 
-from qrkit.config import PRESETS, SimConfig, load_config, preset
+from qrkit.config import SimConfig, load_config
 from qrkit.errors import QrkitError
+from qrkit.train.config import PRESET_NAMES, task_preset
 
 
 class UserError(click.ClickException):
@@ -29,8 +30,9 @@ class QrkitGroup(click.Group):
 def config_options(command):
     """--preset / --config, resolved into one validated `config` argument."""
 
-    @click.option("--preset", "preset_name", metavar="NAME", default=None,
-                  help=f"Task preset: {', '.join(PRESETS)} (default: paper).")
+    @click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
+                  help="The task (default: paper). A training preset means the task it trains on: fast is "
+                       "small, paper-lidar is paper.")
     @click.option("--config", "config_path", metavar="FILE", default=None, type=click.Path(dir_okay=False),
                   help="YAML or JSON config file; keys left out keep the defaults.")
     @functools.wraps(command)
@@ -45,4 +47,4 @@ def resolve_config(preset_name: str | None, config_path: str | None) -> SimConfi
         raise QrkitError("give either --preset or --config, not both")
     if config_path is not None:
         return load_config(config_path)
-    return preset(preset_name or "paper")
+    return task_preset(preset_name or "paper")

@@ -8,10 +8,11 @@ import click
 
 import qrkit
 from qrkit_cli.common import QrkitGroup, config_options
+from qrkit_cli.progress import Progress
 from qrkit_cli.sweep import sweep
 from qrkit.config import SimConfig, dump_config
 from qrkit.agents.config import ALGORITHMS, PRECISIONS
-from qrkit.train.config import TRAIN_PRESETS
+from qrkit.train.config import PRESET_NAMES
 from qrkit.policies import BUILTIN_POLICIES
 
 
@@ -66,8 +67,6 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     with the first, paired by world: relative route length, avoidance path and rounds as the paper
     states them, with bootstrap 95% confidence intervals and a plain verdict.
     """
-    from tqdm import tqdm
-
     from qrkit.eval import evaluate
     from qrkit.eval.report import build_report, write_report
 
@@ -78,12 +77,11 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
 
             config = trained_sim_config(trained)
             click.echo(f"task: the one {trained} was trained on (choose another with --preset or --config)")
-    with tqdm(total=episodes * len(policies), desc="eval", unit="ep", leave=False, disable=None) as bar:
+    with Progress("eval", episodes * len(policies), "episodes") as progress:
         def advance(name, result):
-            if bar.n >= bar.total:  # the rounds run goes on past the evaluation episodes
-                bar.total += 1
-            bar.set_postfix_str(f"{name}: {result.outcome} in {result.steps} steps")
-            bar.update()
+            if progress.position >= progress.total:  # the rounds run goes on past the evaluation episodes
+                progress.grow(progress.total + 1)
+            progress.advance(f"{name}: {result.outcome} in {result.steps} steps")
 
         evaluations = evaluate(config, list(policies), episodes, seed, step_budget=step_budget, workers=workers,
                                record_dir=record_dir, overwrite=overwrite, on_episode=advance)
@@ -128,23 +126,16 @@ def record_command(out, episodes, seed, policy, config, workers, resume, overwri
     Each file holds /camera/image, /scan, /odom, /tf, /tf_static, /cmd_vel and /qrkit/step, all
     stamped with sim time: the same options give byte-identical files on any machine.
     """
-    import time
-
-    from tqdm import tqdm
-
     from qrkit.record import record_dataset
 
     outcomes: dict[str, int] = {}
     steps = 0
-    start = time.perf_counter()
-    with tqdm(total=episodes, desc="record", unit="ep", disable=None) as bar:
+    with Progress("record", episodes, "episodes") as progress:
         def advance(row):
             nonlocal steps
             steps += row["steps"]
             outcomes[row["outcome"]] = outcomes.get(row["outcome"], 0) + 1
-            rate = steps / max(time.perf_counter() - start, 1e-9)
-            bar.set_postfix_str(f"{rate:.0f} steps/s, " + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
-            bar.update()
+            progress.advance(", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
 
         rows = record_dataset(out, config, episodes=episodes, seed=seed, policy=policy, workers=workers,
                               resume=resume, overwrite=overwrite, on_episode=advance)
@@ -215,10 +206,11 @@ def _topic_lines(topics) -> list[str]:
 @cli.command("train")
 @click.option("--out", required=True, type=click.Path(file_okay=False), metavar="RUN_DIR",
               help="Run folder: config.json, metrics.jsonl, checkpoints/ and a `last` pointer.")
-@click.option("--preset", "preset_name", type=click.Choice(list(TRAIN_PRESETS)), default=None,
+@click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
               help="paper: Table III on the paper's task, camera + lidar (hours on a CPU). "
                    "paper-lidar: the paper's task and Table III from lidar + goal with a small net (under an "
-                   "hour on a CPU). fast: the small world, lidar + goal, a small net (minutes). Default: paper.")
+                   "hour on a CPU). fast: the small world, lidar + goal, a small net (minutes). small: the small "
+                   "world with Table III's agent. Default: paper.")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), metavar="FILE", default=None,
               help="YAML or JSON training config (sim, agent, steps, …); keys left out keep the paper values.")
 @click.option("--algo", type=click.Choice(list(ALGORITHMS)), default=None,
@@ -237,14 +229,17 @@ def _topic_lines(topics) -> list[str]:
 @click.option("--offline", is_flag=True, help="Train from the --dataset logs alone; never step the sim.")
 @click.option("--record", "record_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Also write every live training episode to DIR as a dataset (qrkit record's format).")
-@click.option("--resume", is_flag=True, help="Continue the run in RUN_DIR from its last checkpoint, exactly.")
+@click.option("--resume", is_flag=True, help="Continue the run in RUN_DIR from its last checkpoint, exactly; with a "
+              "larger --steps, extend a finished run.")
+@click.option("--overwrite", is_flag=True, help="Replace the run in RUN_DIR (only a run folder, and only its own "
+              "files).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
               help="auto: CUDA when available.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="torch CPU threads. One per process is fastest where runs share the cores (two runs on "
                    "two cores); more only pay on an otherwise idle machine.")
 def train_command(out, preset_name, config_path, algo, per, precision, steps, checkpoint_every, seed, datasets, offline,
-                  record_dir, resume, device, threads) -> None:
+                  record_dir, resume, overwrite, device, threads) -> None:
     """Train a QR-D3QN-family agent, live in the sim or from recorded logs.
 
     Live training is ε-greedy in the sim; --dataset prefills the replay from logs recorded with
@@ -252,13 +247,13 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
     --resume exactly as if it had never stopped (same seed, CPU).
     """
     import torch
-    from tqdm import tqdm
 
+    from qrkit.errors import QrkitError
     from qrkit.train.config import load_train_config, train_preset
     from qrkit.train.loop import train
 
     if preset_name is not None and config_path is not None:
-        raise click.UsageError("give either --preset or --config, not both")
+        raise QrkitError("give either --preset or --config, not both")
     config = load_train_config(config_path) if config_path else train_preset(preset_name or "paper")
     for field, value in (("algo", algo), ("per", per), ("precision", precision)):
         if value is not None:
@@ -272,17 +267,23 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
         device = "cuda" if torch.cuda.is_available() else "cpu"
     elif device == "cuda" and not torch.cuda.is_available():
         raise click.UsageError("--device cuda: no CUDA device is available")
-    with tqdm(total=config.steps, desc="train", unit="step", disable=None) as bar:
-        def progress(row):
-            bar.update(row["step"] - bar.n)
-            success = "-" if row["success_rate"] is None else f"{row['success_rate']:.0%}"
-            bar.set_postfix_str(f"{row['steps_per_s']:.0f} steps/s, success {success}, loss {row['loss']:.3g}"
-                                + (f", eps {row['epsilon']:.2f}" if "epsilon" in row else ""))
+    last: dict = {}
+    with Progress("train", config.steps, "steps") as progress:
+        def report(row):
+            last.update(row)
+            progress.update(row["step"], _train_status(row), rate=row["steps_per_s"])
 
         result = train(out, config, seed=seed, datasets=list(datasets), offline=offline, resume=resume,
-                       record_dir=record_dir, device=device, on_progress=progress)
-    click.echo(f"{out}: {result['step']} steps, {result['updates']} updates, {result['episodes']} episodes; "
+                       overwrite=overwrite, record_dir=record_dir, device=device, on_progress=report)
+    status = f"; {_train_status(last)}, {last['steps_per_s']:.0f} steps/s" if last else ""
+    click.echo(f"{out}: {result['step']} steps, {result['updates']} updates, {result['episodes']} episodes{status}; "
                f"last checkpoint in {out}/last")
+
+
+def _train_status(row: dict) -> str:
+    success = "-" if row["success_rate"] is None else f"{row['success_rate']:.0%}"
+    status = f"success {success} (last 100 episodes), loss {row['loss']:.3g}"
+    return status + (f", eps {row['epsilon']:.2f}" if "epsilon" in row else "")
 
 
 @cli.command("reward-audit")
@@ -309,8 +310,6 @@ def reward_audit_command(config: SimConfig, episodes: int, seed: int, gamma: flo
     import dataclasses
     import json
 
-    from tqdm import tqdm
-
     from qrkit.eval.reward_audit import DRIVERS, audit_reward
     from qrkit.files import output_file, write_atomically
 
@@ -318,8 +317,8 @@ def reward_audit_command(config: SimConfig, episodes: int, seed: int, gamma: flo
         raise click.BadParameter("not a number", param_hint="--gamma")
     if out is not None:  # checked before the audit runs, not after
         out = output_file(out, overwrite=True)
-    with tqdm(total=episodes * len(DRIVERS), desc="reward-audit", unit="ep", leave=False, disable=None) as bar:
-        result = audit_reward(config, episodes, seed, gamma, on_episode=lambda name, k: bar.update())
+    with Progress("reward-audit", episodes * len(DRIVERS), "episodes") as progress:
+        result = audit_reward(config, episodes, seed, gamma, on_episode=lambda name, k: progress.advance(name))
     click.echo(_audit_table(result))
     if out is not None:
         data = {"format": "qrkit-reward-audit", "format_version": 1, "qrkit_version": qrkit.__version__,
@@ -396,8 +395,6 @@ def verify_command(path: str) -> None:
     any episode differs or cannot be read.
     """
 
-    from tqdm import tqdm
-
     from qrkit.errors import QrkitError
     from qrkit.log.dataset import read_rows
     from qrkit.log.verify import verify_episode
@@ -407,16 +404,18 @@ def verify_command(path: str) -> None:
     if root.is_dir() and not files:
         raise click.ClickException(f"{root}: no episodes to verify")
     failures = 0
-    for file in tqdm(files, desc="verify", unit="ep", disable=None, leave=False):
-        try:
-            divergence = verify_episode(file)
-        except QrkitError as exc:
-            divergence = exc
-        if divergence is None:
-            click.echo(f"{file}: identical")
-        else:
-            failures += 1
-            click.echo(f"{divergence}" if not isinstance(divergence, QrkitError) else f"{file}: {divergence}")
+    with Progress("verify", len(files), "episodes") as progress:
+        for file in files:
+            try:
+                divergence = verify_episode(file)
+            except QrkitError as exc:
+                divergence = exc
+            progress.advance()
+            if divergence is None:
+                click.echo(f"{file}: identical")
+            else:
+                failures += 1
+                click.echo(f"{divergence}" if not isinstance(divergence, QrkitError) else f"{file}: {divergence}")
     if failures:
         click.echo(f"{failures} of {len(files)} episodes differ or could not be checked", err=True)
         raise SystemExit(1)
@@ -442,18 +441,15 @@ def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None) -
     on each of its worlds. Training runs: return, success rate, loss and epsilon against steps (on the
     train_step timeline).
     """
-    from tqdm import tqdm
-
     from qrkit.view import choose_outputs, view
 
     outputs = choose_outputs(save, spawn)
-    with tqdm(desc="view", unit="ep", disable=None, leave=False) as bar:
+    with Progress("view", None, "episodes") as progress:
         def start(episodes):
-            bar.reset(total=episodes)
+            progress.grow(episodes)
 
         def advance(description):
-            bar.set_postfix_str(description)
-            bar.update()
+            progress.advance(description)
 
         summary = view(list(paths), outputs, on_start=start, on_episode=advance)
     drawn = f"{summary.episodes} episodes on {summary.worlds} worlds"

@@ -6,6 +6,8 @@ import json
 
 import click
 
+from qrkit_cli.progress import duration
+
 
 @click.group("sweep")
 def sweep() -> None:
@@ -43,11 +45,11 @@ def run_command(spec_path: str, out: str, backend: str, workers: int, address: s
                f"({len(cells(spec))} cells) into {out}, {backend} backend, {workers} workers", err=True)
 
     def progress(p) -> None:
-        eta = "" if p.eta is None else f", about {_duration(p.eta)} left"
+        eta = "" if p.eta is None else f", about {duration(p.eta)} left"
         summary = p.summary
         speed = "" if summary["steps_per_s"] is None else f", trained at {summary['steps_per_s']:.0f} steps/s"
         rates = ", ".join(f"{name} success {a['success_rate']:.0%}" for name, a in summary["aggregate"].items())
-        click.echo(f"[{p.finished}/{p.total}] {summary['cell']}: {_duration(summary['seconds'])}{speed}; "
+        click.echo(f"[{p.finished}/{p.total}] {summary['cell']}: {duration(summary['seconds'])}{speed}; "
                    f"{rates}{eta}", err=True)
 
     summaries = run_sweep(spec, out, backend=backend, workers=workers, address=address, on_cell=progress)
@@ -137,12 +139,3 @@ def _value(value, metric: str) -> str:
 
 def _interval(interval, fmt: str) -> str:
     return "" if interval is None else f" [{fmt.format(interval[0])}, {fmt.format(interval[1])}]"
-
-
-def _duration(seconds: float) -> str:
-    seconds = int(round(seconds))
-    if seconds < 60:
-        return f"{seconds} s"
-    if seconds < 3600:
-        return f"{seconds // 60} min {seconds % 60:02d} s"
-    return f"{seconds // 3600} h {seconds % 3600 // 60:02d} min"

@@ -224,6 +224,14 @@ def stored_sim_config(data: Any) -> SimConfig:
     return SimConfig.from_dict(data)
 
 
+def changed_fields(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """The dotted paths (``config.agent.learning_rate``) where two nested mappings differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [path for key in sorted(set(a) | set(b), key=str)
+                for path in changed_fields(a.get(key), b.get(key), f"{prefix}{key}.")]
+    return [] if a == b else [prefix.rstrip(".")]
+
+
 def preset(name: str) -> SimConfig:
     """The named preset as a validated config."""
     if name not in PRESETS:

@@ -61,7 +61,7 @@ def _assert_one_line_error(result, *fragments: str):
 
 
 def test_unknown_preset(run):
-    _assert_one_line_error(run("eval", "random", "--preset", "nope"), "unknown preset 'nope'", "paper", "small")
+    _assert_one_line_error(run("eval", "random", "--preset", "nope"), "'nope' is not one of", "paper", "small")
 
 
 def test_unknown_policy(run):

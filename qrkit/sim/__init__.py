@@ -1,7 +1,17 @@
-"""The simulated world: generation, PyBullet scene, kinematics, sensors, reward and the env."""
+"""The simulated world: generation, PyBullet scene, kinematics, sensors, reward and the env.
 
-from qrkit.sim.env import NavEnv
+`NavEnv` (and with it pybullet) loads on first use, so that reading logs or worlds needs no physics.
+"""
+
 from qrkit.sim.records import OUTCOMES, StepRecord
 from qrkit.sim.world import World, generate_world
 
 __all__ = ["NavEnv", "OUTCOMES", "StepRecord", "World", "generate_world"]
+
+
+def __getattr__(name: str):
+    if name == "NavEnv":
+        from qrkit.sim.env import NavEnv
+
+        return NavEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -46,15 +46,25 @@ class NavEnv(gym.Env):
     ## Info
     `pose`, `twist`, `reward_terms`, `outcome` (None, "success", "collision", "timeout"),
     `path_length`, `step`, `sim_time_ns`; `env.last_record` holds the full `StepRecord`.
+
+    ## Rendering
+    `render_mode="rgb_array"`: `render()` returns a top-down map (walls, cubes and their penalty
+    reach, goal and success ring, path, lidar hits, the robot) beside the camera frame, uint8 RGB
+    (400, 800, 3). `metadata["render_fps"]` is the control rate, so videos play in sim time.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
-    def __init__(self, config: SimConfig | None = None, preset_name: str | None = None):
+    def __init__(self, config: SimConfig | None = None, preset_name: str | None = None,
+                 render_mode: str | None = None):
         if config is not None and preset_name is not None:
             raise ValueError("pass either config or preset_name, not both")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r}: qrkit renders {', '.join(self.metadata['render_modes'])}")
+        self.render_mode = render_mode
         self.config = (config if config is not None else preset(preset_name or "paper")).validate()
         cfg = self.config
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / cfg.robot.control_period}
         self.actions = np.asarray(cfg.robot.actions, dtype=np.float64)
         self.action_space = spaces.Discrete(len(self.actions))
         diagonal = math.sqrt(2) * cfg.world.size
@@ -85,6 +95,7 @@ class NavEnv(gym.Env):
         self._step = 0
         self._path_length = 0.0
         self._frames = None
+        self._trail = [self._pose.copy()]
         record = self._observe(action=-1, terms=dict.fromkeys(TERMS, 0.0), outcome=None)
         return self._observation(record), self._info(record)
 
@@ -104,6 +115,7 @@ class NavEnv(gym.Env):
         previous_distance = self._goal_distance(self._pose)  # float64: the observation's is float32
         previous_clearance = self._clearance
         self._pose = poses[end]
+        self._trail.append(self._pose.copy())
         self._path_length += abs(v) * float(times[end])
         self._clearance = self._obstacle_clearance()
         self._step += 1
@@ -123,6 +135,19 @@ class NavEnv(gym.Env):
         )
         record = self._observe(action=action, terms=terms, outcome=outcome)
         return self._observation(record), record.reward, record.terminated, record.truncated, self._info(record)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("NavEnv.render() without a render_mode: pass render_mode='rgb_array'")
+            return None
+        if self.world is None:
+            raise RuntimeError("call reset() before render()")
+        from qrkit.sim.render import render_frame
+
+        record = self.last_record
+        angles = record.pose[2] + self._lidar.beam_angles
+        hits = record.pose[:2] + record.scan[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        return render_frame(self.config, self.world, record, self._trail, hits[record.scan < self.config.lidar.range_max])
 
     def close(self):
         self._scene.close()

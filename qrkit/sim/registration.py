@@ -2,10 +2,15 @@
 
 import gymnasium as gym
 
+from qrkit.config import EpisodeConfig
+
 ENV_ID = "qrkit/Nav-v0"
 
 
 def register_envs() -> None:
     if ENV_ID not in gym.registry:
-        # The env enforces its own step limit (episode.max_steps) and reports it as truncation.
-        gym.register(id=ENV_ID, entry_point="qrkit.sim.env:NavEnv", disable_env_checker=False)
+        # The env truncates at its own config's episode.max_steps; the spec states the default (the
+        # paper preset's) so that tools reading it see the limit. A config with a longer limit needs
+        # gym.make(..., max_episode_steps=N) too, or Gymnasium's TimeLimit cuts first.
+        gym.register(id=ENV_ID, entry_point="qrkit.sim.env:NavEnv", disable_env_checker=False,
+                     max_episode_steps=EpisodeConfig().max_steps)

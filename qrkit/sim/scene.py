@@ -11,7 +11,7 @@ import math
 
 import cv2
 import numpy as np
-import pybullet as p
+from qrkit.sim.bullet import pybullet as p
 
 from qrkit.config import SimConfig
 from qrkit.sim.geometry import distance_to_boxes

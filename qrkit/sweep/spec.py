@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.agents.config import ALGORITHMS
-from qrkit.config import read_config_data
+from qrkit.config import changed_fields, read_config_data
 from qrkit.errors import ConfigError
 from qrkit.policies import BUILTIN_POLICIES
-from qrkit.train.config import TRAIN_PRESETS, TrainConfig, load_train_config, train_preset
+from qrkit.train.config import TrainConfig, load_train_config, train_preset
 
 SPEC_FORMAT = "qrkit-sweep-spec"
 SPEC_VERSION = 1
@@ -112,15 +112,8 @@ def curve_steps(spec: dict[str, Any], algorithm: str) -> list[int]:
 
 def spec_changes(stored: dict[str, Any], spec: dict[str, Any]) -> list[str]:
     """The fields (dotted paths) where two resolved specs differ, leaving out `seeds`."""
-    return _differences({k: v for k, v in stored.items() if k != "seeds"},
-                        {k: v for k, v in spec.items() if k != "seeds"}, "")
-
-
-def _differences(a: Any, b: Any, where: str) -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        return [path for key in sorted(set(a) | set(b), key=str)
-                for path in _differences(a.get(key), b.get(key), f"{where}{key}.")]
-    return [] if a == b else [where.rstrip(".")]
+    return changed_fields({k: v for k, v in stored.items() if k != "seeds"},
+                          {k: v for k, v in spec.items() if k != "seeds"})
 
 
 def _task(data: Any, base: Path) -> dict[str, Any]:
@@ -128,10 +121,10 @@ def _task(data: Any, base: Path) -> dict[str, Any]:
     if ("preset" in data) == ("config" in data):
         raise ConfigError("task: give exactly one of preset or config")
     if "preset" in data:
-        name = data["preset"]
-        if name not in TRAIN_PRESETS:
-            raise ConfigError(f"task.preset: unknown preset {name!r} (choose from: {', '.join(TRAIN_PRESETS)})")
-        task = train_preset(name).to_dict()
+        try:
+            task = train_preset(data["preset"]).to_dict()
+        except ConfigError as exc:
+            raise ConfigError(f"task.preset: {exc}") from None
     elif not isinstance(data["config"], str):
         raise ConfigError("task.config: expected a file name")
     else:

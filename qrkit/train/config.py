@@ -1,4 +1,4 @@
-"""One config for a training run: the task, the agent and the budget; presets `paper` and `fast`."""
+"""One config for a training run: the task, the agent and the budget; presets `paper`, `paper-lidar`, `fast`."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.agents.config import AgentConfig
-from qrkit.config import ConfigData, SimConfig, preset as sim_preset, read_config_data
+from qrkit.config import PRESETS as SIM_PRESETS, ConfigData, SimConfig, preset as sim_preset, read_config_data
 from qrkit.errors import ConfigError
 
 
@@ -68,13 +68,30 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+PRESET_NAMES: tuple[str, ...] = tuple(dict.fromkeys([*SIM_PRESETS, *TRAIN_PRESETS]))
+"""One vocabulary for every command's --preset: a task preset where a training run is meant is that task
+with Table III's agent, and a training preset where a task is meant is the task it trains on."""
+
+
+def _check_name(name: str) -> None:
+    if name not in PRESET_NAMES:
+        raise ConfigError(f"unknown preset {name!r} (choose from: {', '.join(PRESET_NAMES)})")
+
+
 def train_preset(name: str) -> TrainConfig:
+    _check_name(name)
     if name not in TRAIN_PRESETS:
-        raise ConfigError(f"unknown preset {name!r} (choose from: {', '.join(TRAIN_PRESETS)})")
+        return TrainConfig(sim=sim_preset(name)).validate()
     spec = copy.deepcopy(TRAIN_PRESETS[name])
     data = spec["train"]
     data["sim"] = sim_preset(spec["sim"]).to_dict()
     return TrainConfig.from_dict(data)
+
+
+def task_preset(name: str) -> SimConfig:
+    """The task a preset name means: a task preset, or the task a training preset trains on."""
+    _check_name(name)
+    return sim_preset(name if name in SIM_PRESETS else TRAIN_PRESETS[name]["sim"])
 
 
 def load_train_config(path: str | Path) -> TrainConfig:

@@ -36,6 +36,7 @@ def train(
     datasets: list[str] = (),
     offline: bool = False,
     resume: bool = False,
+    overwrite: bool = False,
     record_dir: str | Path | None = None,
     device: str = "cpu",
     on_progress: Callable[[dict[str, Any]], None] | None = None,
@@ -53,7 +54,10 @@ def train(
         raise QrkitError("--record logs live episodes; --offline has none")
     run = RunDir(run_dir)
     record_dir = None if record_dir is None else str(Path(record_dir))
-    run.start(settings_of(cfg, seed=seed, datasets=datasets, offline=offline, record=record_dir), resume=resume)
+    if resume and overwrite:
+        raise QrkitError("--resume continues a run, --overwrite replaces it: give one")
+    run.start(settings_of(cfg, seed=seed, datasets=datasets, offline=offline, record=record_dir), resume=resume,
+              overwrite=overwrite)
     checkpoint = run.load_last() if resume else None
 
     # ---- set-up: agent, replay, exploration RNG -----------------------------------------------

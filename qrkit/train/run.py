@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
+from qrkit.config import changed_fields
 from qrkit.errors import QrkitError
-from qrkit.files import write_atomically
+from qrkit.files import TEMP_SUFFIX, write_atomically
 from qrkit.train.checkpoint import load_checkpoint, save_checkpoint
 from qrkit.train.config import TrainConfig
 
@@ -16,6 +18,7 @@ RUN_CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 CHECKPOINTS = "checkpoints"
 LAST = "last"
+_CHECKPOINT_NAME = re.compile(r"step_\d{9,}\.pt(?:" + re.escape(TEMP_SUFFIX) + ")?")
 
 
 class RunError(QrkitError):
@@ -30,21 +33,56 @@ class RunDir:
     def metrics_path(self) -> Path:
         return self.root / METRICS
 
-    def start(self, settings: dict[str, Any], *, resume: bool) -> None:
-        """Create the folder for a new run, or check that a resumed one was started the same way."""
+    def start(self, settings: dict[str, Any], *, resume: bool, overwrite: bool = False) -> None:
+        """Create the folder for a new run, or check that a resumed one was started the same way.
+
+        A resumed run may only grow its `steps` (a finished run extended: PER's beta then anneals over
+        the new budget from where it stood). `overwrite` replaces a run folder, and only one: it removes
+        what a run writes and refuses a folder holding anything else.
+        """
         path = self.root / RUN_CONFIG
         if resume:
-            if not path.exists():
+            if not path.is_file():
                 raise RunError(f"{self.root}: no run to resume (no {RUN_CONFIG})")
-            recorded = json.loads(path.read_text())
-            if recorded != settings:
-                changed = sorted(k for k in set(recorded) | set(settings) if recorded.get(k) != settings.get(k))
-                raise RunError(f"{self.root}: started with different {', '.join(changed)}; resume with the same options")
+            recorded = _read_settings(path)
+            changed = changed_fields(recorded, settings)
+            if changed == ["config.steps"] and settings["config"]["steps"] > recorded["config"]["steps"]:
+                write_atomically(path, _settings_bytes(settings))  # extended: the run now aims further
+            elif changed:
+                shown = ", ".join(f"{field} ({_get(recorded, field)!r} then, {_get(settings, field)!r} now)"
+                                  for field in changed[:3]) + (f" and {len(changed) - 3} more" if len(changed) > 3 else "")
+                raise RunError(f"{self.root}: started with a different {shown}; resume with the same options "
+                               "(only a larger --steps may change)")
             return
         if self.root.exists() and any(self.root.iterdir()):
-            raise RunError(f"{self.root}: exists and is not empty; pass --resume to continue the run there")
+            if not overwrite:
+                raise RunError(f"{self.root}: exists and is not empty; pass --resume to continue the run there, or "
+                               "--overwrite to replace it")
+            self._remove_run()
         (self.root / CHECKPOINTS).mkdir(parents=True, exist_ok=True)
-        write_atomically(path, (json.dumps(settings, indent=2, sort_keys=True) + "\n").encode())
+        write_atomically(path, _settings_bytes(settings))
+
+    def _remove_run(self) -> None:
+        """Delete a run folder's own files, after checking that nothing else is there."""
+        if not (self.root / RUN_CONFIG).is_file():
+            raise RunError(f"{self.root}: not a run folder (no {RUN_CONFIG}); --overwrite replaces only runs")
+        ours = {RUN_CONFIG, METRICS, LAST, CHECKPOINTS} | {name + TEMP_SUFFIX for name in (RUN_CONFIG, LAST)}
+        checkpoints = self.root / CHECKPOINTS
+        others = [entry.name for entry in self.root.iterdir() if entry.name not in ours]
+        if checkpoints.is_dir() and not checkpoints.is_symlink():
+            others += [f"{CHECKPOINTS}/{entry.name}" for entry in checkpoints.iterdir()
+                       if not (_CHECKPOINT_NAME.fullmatch(entry.name) and entry.is_file() and not entry.is_symlink())]
+        elif checkpoints.exists() or checkpoints.is_symlink():
+            others.append(CHECKPOINTS)
+        if others:
+            raise RunError(f"{self.root}: holds {others[0]}, which qrkit train did not write; --overwrite "
+                           "leaves it alone, so move it or choose another --out")
+        if checkpoints.is_dir():
+            for entry in checkpoints.iterdir():
+                entry.unlink()
+        for name in ours - {CHECKPOINTS}:
+            if (self.root / name).is_symlink() or (self.root / name).is_file():
+                (self.root / name).unlink()
 
     def last_checkpoint(self) -> Path | None:
         pointer = self.root / LAST
@@ -92,6 +130,26 @@ class Metrics:
 
     def close(self) -> None:
         self._stream.close()
+
+
+def _read_settings(path: Path) -> dict[str, Any]:
+    try:
+        settings = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunError(f"{path}: not a readable run config ({exc})") from None
+    if not isinstance(settings, dict) or not isinstance(settings.get("config"), dict):
+        raise RunError(f"{path}: not a run config")
+    return settings
+
+
+def _settings_bytes(settings: dict[str, Any]) -> bytes:
+    return (json.dumps(settings, indent=2, sort_keys=True) + "\n").encode()
+
+
+def _get(data: Any, dotted: str) -> Any:
+    for key in dotted.split("."):
+        data = data.get(key) if isinstance(data, dict) else None
+    return data
 
 
 def settings_of(config: TrainConfig, *, seed: int, datasets: list[str], offline: bool,
