@@ -113,9 +113,8 @@ def report_text(report: dict) -> str:
             poi = "-" if entry["probability_of_improvement"] is None else (
                 f"{entry['probability_of_improvement']:.2f}" + _interval(entry["probability_of_improvement_ci95"],
                                                                          "{:.2f}"))
-            # relative: a share of the baseline's value; success: percentage points; SPL: its own units
-            show = "{:+.1%}" if entry["paired"] == "relative" or metric.name == "success_rate" else "{:+.3f}"
-            diff = "-" if entry["iqm"] is None else show.format(entry["iqm"]) + _interval(entry["iqm_ci95"], show)
+            diff = "-" if entry["iqm"] is None else (_difference(entry["iqm"], entry, metric.name)
+                                                     + _interval(entry["iqm_ci95"], None, entry, metric.name))
             lines.append(f"{metric.label:<30} {poi:>25} {diff:>32} "
                          f"{str(entry['seeds_better']) + '/' + str(entry['seeds_worse']):>19}")
     unfinished = {name: len(report["seeds"]) - len(done) for name, done in report["finished"].items()}
@@ -127,7 +126,7 @@ def report_text(report: dict) -> str:
 def _estimate(entry: dict, kind: str, metric: str) -> str:
     if entry[kind] is None:
         return "-"
-    fmt = "{:.1%}" if metric == "success_rate" else ("{:.0f}" if metric == "rounds" else "{:.2f}")
+    fmt = "{:.1%}" if metric == "success_rate" else ("{:.1f}" if metric == "rounds" else "{:.2f}")
     return fmt.format(entry[kind]) + _interval(entry[f"{kind}_ci95"], fmt)
 
 
@@ -137,5 +136,16 @@ def _value(value, metric: str) -> str:
     return f"{value:.1%}" if metric == "success_rate" else (f"{value:.0f}" if metric == "rounds" else f"{value:.2f}")
 
 
-def _interval(interval, fmt: str) -> str:
-    return "" if interval is None else f" [{fmt.format(interval[0])}, {fmt.format(interval[1])}]"
+def _difference(value: float, entry: dict, metric: str) -> str:
+    """Relative differences as a share of the baseline's value, success in percentage points."""
+    if entry["paired"] == "relative":
+        return f"{value:+.1%}"
+    return f"{value * 100:+.1f} pts" if metric == "success_rate" else f"{value:+.3f}"
+
+
+def _interval(interval, fmt: str | None, entry: dict | None = None, metric: str = "") -> str:
+    if interval is None:
+        return ""
+    low, high = ((fmt.format(v) for v in interval) if fmt is not None else
+                 (_difference(v, entry, metric).removesuffix(" pts") for v in interval))
+    return f" [{low}, {high}]"

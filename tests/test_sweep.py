@@ -180,3 +180,19 @@ def test_a_damaged_cell_report_is_one_line(uninterrupted_root, tmp_path):
     shutil.copytree(uninterrupted_root, root, ignore=shutil.ignore_patterns("checkpoints"))
     (root / "cells" / "qr-d3qn-seed1" / "eval.json").write_text('{"format": "qrkit-eval-report"')
     _one_line_error(CliRunner().invoke(cli, ["sweep", "report", str(root)]), "not a readable eval report")
+
+
+@pytest.mark.parametrize("file, damage, message", [
+    ("spec.json", lambda d: {**d, "seeds": "all"}, "a damaged sweep spec"),
+    ("cells/d3qn-seed0/eval.json", lambda d: {**d, "seed": 7}, "another evaluation's report"),
+    ("cells/d3qn-seed0/eval.json", lambda d: {**d, "aggregate": {"d3qn": {"success_rate": "high"}}},
+     "not this sweep's eval report"),
+    ("cells/d3qn-seed0/curve.json", lambda d: {**d, "points": [{"step": 100, "success_rate": None}]},
+     "a learning curve without a list of points"),
+])
+def test_a_damaged_sweep_file_is_one_line(uninterrupted_root, tmp_path, file, damage, message):
+    root = tmp_path / "out"
+    shutil.copytree(uninterrupted_root, root, ignore=shutil.ignore_patterns("checkpoints"))
+    path = root / file
+    path.write_text(json.dumps(damage(json.loads(path.read_text()))))
+    _one_line_error(CliRunner().invoke(cli, ["sweep", "report", str(root)]), message)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -132,9 +133,18 @@ def read_curve(path: Path) -> dict[str, Any]:
     data = read_json(path, "learning curve")
     check_format(data, path, "learning curve", CURVE_FORMAT, CURVE_VERSION, QrkitError)
     points = data.get("points")
-    if not isinstance(points, list) or not all(isinstance(p, dict) and isinstance(p.get("step"), int) for p in points):
-        raise QrkitError(f"{path}: a learning curve without a list of points")
+    if not isinstance(points, list) or not all(_is_point(p) for p in points):
+        raise QrkitError(f"{path}: a learning curve without a list of points (step, success_rate, mean_path_length)")
     return data
+
+
+def _is_point(point: Any) -> bool:
+    def number(value: Any) -> bool:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+    return (isinstance(point, dict) and isinstance(point.get("step"), int) and not isinstance(point["step"], bool)
+            and number(point.get("success_rate"))
+            and (point.get("mean_path_length") is None or number(point["mean_path_length"])))
 
 
 def read_json(path: Path, kind: str) -> Any:

@@ -8,6 +8,7 @@ every field.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,9 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from qrkit.errors import QrkitError
+from qrkit.errors import QrkitError, check_format
 from qrkit.eval.report import REPORT_FORMAT, REPORT_VERSION
-from qrkit.errors import check_format
 from qrkit.sweep import stats
 from qrkit.sweep.cell import CURVE, EVAL, cell_dir, read_curve, read_json
 from qrkit.sweep.runner import read_spec
@@ -57,7 +57,7 @@ def sweep_report(root: str | Path) -> dict[str, Any]:
     spec = read_spec(root)
     algorithms, seeds = list(spec["algorithms"]), spec["seeds"]
     resamples, seed = stats.RESAMPLES, spec["eval"]["seed"]
-    reports = {(name, k): _eval_report(root, Cell(name, k), name) for name in algorithms for k in seeds}
+    reports = {(name, k): _eval_report(root, Cell(name, k), spec) for name in algorithms for k in seeds}
     finished = {name: [k for k in seeds if reports[name, k] is not None] for name in algorithms}
     metrics = [m for m in METRICS if m.name != "rounds" or spec["eval"]["step_budget"] is not None]
     per_algorithm = {}
@@ -70,7 +70,7 @@ def sweep_report(root: str | Path) -> dict[str, Any]:
         common = [k for k in seeds if k in finished[name] and k in finished[baseline]]
         comparisons.append({"algorithm": name, "baseline": baseline, "metrics": {
             m.name: _compare(m, name, baseline, common, reports, per_algorithm, resamples, seed) for m in metrics}})
-    baselines = _eval_report(root, Cell(None, None), None) if spec["eval"]["baselines"] else None
+    baselines = _eval_report(root, Cell(None, None), spec) if spec["eval"]["baselines"] else None
     return {
         "format": SWEEP_REPORT_FORMAT, "format_version": SWEEP_REPORT_VERSION,
         "algorithms": algorithms, "seeds": seeds, "finished": finished,
@@ -83,19 +83,43 @@ def sweep_report(root: str | Path) -> dict[str, Any]:
     }
 
 
-def _eval_report(root: Path, cell: Cell, name: str | None) -> dict[str, Any] | None:
-    """The cell's eval report, None while the cell is unfinished; a damaged one is an error."""
+def _eval_report(root: Path, cell: Cell, spec: dict[str, Any]) -> dict[str, Any] | None:
+    """The cell's eval report, None while the cell is unfinished; one that does not hold what this
+    sweep's evaluation would have written is an error, named in one line."""
     path = cell_dir(root, cell) / EVAL
     if not path.exists():
         return None
     report = read_json(path, "eval report")
     check_format(report, path, "eval report", REPORT_FORMAT, REPORT_VERSION, QrkitError)
-    policies = [name] if name is not None else None
-    aggregate, per_episode = report.get("aggregate"), report.get("per_episode")
-    if not isinstance(aggregate, dict) or not isinstance(per_episode, dict) or (
-            policies is not None and not all(isinstance(aggregate.get(p), dict) for p in policies)):
-        raise QrkitError(f"{path}: an eval report without this cell's results")
+    evaluation = spec["eval"]
+    names = evaluation["baselines"] if cell.algorithm is None else [cell.algorithm]
+    try:
+        if (report.get("seed"), report.get("episodes"), report.get("step_budget")) != (
+                evaluation["seed"], evaluation["episodes"], evaluation["step_budget"]):
+            raise ValueError("another evaluation's report (seed, episodes or step budget differ)")
+        for name in names:
+            aggregate, episodes = report["aggregate"][name], report["per_episode"][name]
+            for key in ("success_rate", "spl", "mean_path_length", "mean_avoidance_path"):
+                _number(aggregate[key], optional=key.startswith("mean_"))
+            if evaluation["step_budget"] is not None:
+                _number(aggregate["rounds"]["rounds"])
+            if not isinstance(episodes, list) or len(episodes) != evaluation["episodes"]:
+                raise ValueError(f"{name}: not {evaluation['episodes']} episodes")
+            for episode in episodes:
+                if not isinstance(episode["success"], bool):
+                    raise ValueError("an episode without a success flag")
+                _number(episode["path_length"])
+                _number(episode["avoidance_path"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise QrkitError(f"{path}: not this sweep's eval report ({exc})") from None
     return report
+
+
+def _number(value: Any, optional: bool = False) -> None:
+    if value is None and optional:
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{value!r} is not a number")
 
 
 def _aggregate(values: dict[int, float | None], resamples: int, seed: int) -> dict[str, Any]:

@@ -19,11 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from qrkit.errors import QrkitError, check_format
+from qrkit.errors import ConfigError, QrkitError, check_format
 from qrkit.files import write_atomically
 from qrkit.parallel import unordered_map
 from qrkit.sweep.cell import is_finished, read_json, run_cell
-from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, cells, spec_changes
+from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, cells, check_resolved, spec_changes
 
 SPEC_FILE = "spec.json"
 LOG_FILE = "sweep.log"
@@ -83,7 +83,10 @@ def read_spec(root: str | Path) -> dict[str, Any]:
     path = Path(root) / SPEC_FILE
     data = read_json(path, "sweep spec")
     check_format(data, path, "sweep spec", SPEC_FORMAT, SPEC_VERSION, SweepError)
-    return data
+    try:
+        return check_resolved(data)
+    except ConfigError as exc:
+        raise SweepError(f"{path}: a damaged sweep spec ({exc})") from None
 
 
 def _run_one(root: str, spec: dict[str, Any], cell: Cell) -> dict[str, Any]:

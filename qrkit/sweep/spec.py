@@ -91,6 +91,33 @@ def resolve_spec(data: Any, base: Path) -> dict[str, Any]:
             "curve": curve, "eval": evaluation, "device": device}
 
 
+def check_resolved(data: Any) -> dict[str, Any]:
+    """A resolved spec read back from a sweep folder, checked field by field (it may come from a stranger)."""
+    _mapping(data, "", {"format", "format_version", "algorithms", "seeds", "curve", "eval", "device"},
+             required={"algorithms", "seeds", "curve", "eval", "device"})
+    algorithms = data["algorithms"]
+    if not isinstance(algorithms, dict) or not algorithms or len(algorithms) > 8:
+        raise ConfigError("algorithms: expected a mapping of 1 to 8 train configs")
+    for name, config in algorithms.items():
+        if not isinstance(name, str) or not _NAME.fullmatch(name):
+            raise ConfigError(f"algorithms: name {name!r} is not a folder name")
+        try:
+            if TrainConfig.from_dict(config).to_dict() != config:
+                raise ConfigError("not a resolved train config")
+        except ConfigError as exc:
+            raise ConfigError(f"algorithms.{name}.{exc}") from None
+    if _seeds(data["seeds"]) != data["seeds"] or _eval(data["eval"]) != data["eval"]:
+        raise ConfigError("seeds or eval: not as a resolved spec holds them")
+    curve = data["curve"]
+    if curve is not None:
+        _mapping(curve, "curve", _CURVE_KEYS, required=_CURVE_KEYS)
+        _integer(curve["every"], "curve.every", minimum=1)
+        _integer(curve["episodes"], "curve.episodes", minimum=1, maximum=100_000)
+    if data["device"] not in DEVICES:
+        raise ConfigError(f"device: must be one of {', '.join(DEVICES)}")
+    return data
+
+
 def cells(spec: dict[str, Any]) -> list[Cell]:
     """The baselines (when there are any) first, then every algorithm × seed, seed-major."""
     work = [Cell(None, None)] if spec["eval"]["baselines"] else []
