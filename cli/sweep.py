@@ -81,7 +81,7 @@ def report_command(root: str, as_json: bool, plot: str | None) -> None:
         from qrkit.sweep.plot import write_curve_png
 
         write_curve_png(plot, report)
-        click.echo(f"learning curves: {plot}", err=as_json)
+        click.echo(f"learning curves: {plot}", err=True)  # stdout stays the report alone
 
 
 def report_text(report: dict) -> str:
