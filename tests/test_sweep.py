@@ -196,3 +196,11 @@ def test_a_damaged_sweep_file_is_one_line(uninterrupted_root, tmp_path, file, da
     path = root / file
     path.write_text(json.dumps(damage(json.loads(path.read_text()))))
     _one_line_error(CliRunner().invoke(cli, ["sweep", "report", str(root)]), message)
+
+
+def test_the_committed_comparison_regenerates_the_readme_tables():
+    root = Path(__file__).resolve().parent.parent / "results" / "fast-comparison"
+    result = CliRunner().invoke(cli, ["sweep", "report", str(root)], catch_exceptions=False)
+    assert result.output == (root / "report.txt").read_text()
+    readme = (root.parent.parent / "README.md").read_text()
+    assert result.output.strip() in readme
