@@ -458,7 +458,16 @@ def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None) -
     if outputs.spawn:
         click.echo(f"{drawn}: sent to the Rerun viewer")
     if outputs.save is not None:
-        click.echo(f"{outputs.save}: {drawn}; open it with: rerun {outputs.save}")
+        click.echo(f"{outputs.save}: {drawn}; open it with: {_rerun_command()} {outputs.save}")
+
+
+def _rerun_command() -> str:
+    """`rerun` where it is on PATH, else the one installed beside this Python (a venv not activated)."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).parent / "rerun"
+    return "rerun" if shutil.which("rerun") or not beside.exists() else str(beside)
 
 
 def _task_not_chosen() -> bool:

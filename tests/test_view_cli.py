@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -33,7 +34,10 @@ def entities(path: Path) -> set[str]:
 def test_save_writes_the_file_and_says_how_to_open_it(run, tmp_path):
     result = run(str(SAMPLE / "data" / "episode_000003.mcap"), "--save", "one.rrd")
     assert result.exit_code == 0, result.output
-    assert result.stdout.strip() == "one.rrd: 1 episodes on 1 worlds; open it with: rerun one.rrd"
+    said, command = result.stdout.strip().split("; open it with: ")
+    assert said == "one.rrd: 1 episodes on 1 worlds"
+    viewer, file = command.rsplit(" ", 1)
+    assert file == "one.rrd" and shutil.which(viewer)  # a command that works, activated venv or not
     assert "/worlds/0/map/runs/episode_000003/trajectory" in entities(tmp_path / "one.rrd")
     assert RrdReader(tmp_path / "one.rrd").blueprints()
 
@@ -41,7 +45,8 @@ def test_save_writes_the_file_and_says_how_to_open_it(run, tmp_path):
 def test_without_a_display_or_save_it_writes_the_default_file(run, tmp_path):
     result = run(str(SAMPLE))
     assert result.exit_code == 0, result.output
-    assert "qrkit-view.rrd: 4 episodes on 4 worlds; open it with: rerun qrkit-view.rrd" in result.stdout
+    assert "qrkit-view.rrd: 4 episodes on 4 worlds; open it with: " in result.stdout
+    assert result.stdout.strip().endswith("rerun qrkit-view.rrd")
     assert {f"/worlds/{i}/outcome/sample-small" for i in range(4)} <= entities(tmp_path / "qrkit-view.rrd")
 
 
