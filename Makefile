@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 # reward check -> record -> train (live, prefilled from the recording) -> eval against the baselines -> view;
-# then the committed paper-lidar agent on the paper's own task.
+# then the committed paper-lidar agent on the paper's own task; then a smoke sweep across seeds.
 demo: $(STAMP)
 	mkdir -p runs
 	$(BIN)/qrkit reward-audit --preset paper --episodes 5 --out runs/demo-reward-audit.json
@@ -30,6 +30,9 @@ demo: $(STAMP)
 	$(BIN)/qrkit view runs/demo-eval.json runs/demo-eval/demo-train runs/demo-train --save runs/demo.rrd --no-spawn
 	$(BIN)/qrkit eval results/paper-lidar/weights-seed0.pt scripted --preset paper --episodes 10 --seed 1000 \
 		--workers 2 --out runs/demo-paper-eval.json
+	rm -rf runs/demo-sweep
+	$(BIN)/qrkit sweep run examples/sweeps/smoke.yaml --out runs/demo-sweep --workers 2
+	$(BIN)/qrkit sweep report runs/demo-sweep --plot runs/demo-sweep-curves.png
 	@echo
 	@echo "artifacts:"
 	@echo "  runs/demo-reward-audit.json  what the paper task's reward pays still, scripted and oracle drivers"
@@ -40,6 +43,8 @@ demo: $(STAMP)
 	@echo "  runs/demo-eval/       the evaluation episodes, one dataset per policy (agent with quantiles)"
 	@echo "  runs/demo.rrd         the Rerun recording: open with  .venv/bin/rerun runs/demo.rrd"
 	@echo "  runs/demo-paper-eval.json  the committed paper-lidar agent against scripted on 10 paper worlds"
+	@echo "  runs/demo-sweep       a 2 algorithms x 2 seeds smoke sweep; its report: qrkit sweep report runs/demo-sweep"
+	@echo "  runs/demo-sweep-curves.png  its learning curves (IQM over seeds, 95% bands)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
