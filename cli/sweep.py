@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 
 import click
 
@@ -111,10 +112,14 @@ def report_text(report: dict) -> str:
         for metric in metrics:
             entry = comparison["metrics"][metric.name]
             poi = "-" if entry["probability_of_improvement"] is None else (
-                f"{entry['probability_of_improvement']:.2f}" + _interval(entry["probability_of_improvement_ci95"],
-                                                                         "{:.2f}"))
+                f"{entry['probability_of_improvement']:.2f}"
+                + _interval(entry["probability_of_improvement_ci95"], "{:.2f}".format))
+
+            def bound(value: float, entry=entry, metric=metric) -> str:  # the unit is said once, after the IQM
+                return _difference(value, entry, metric.name).removesuffix(" pts")
+
             diff = "-" if entry["iqm"] is None else (_difference(entry["iqm"], entry, metric.name)
-                                                     + _interval(entry["iqm_ci95"], None, entry, metric.name))
+                                                     + _interval(entry["iqm_ci95"], bound))
             lines.append(f"{metric.label:<30} {poi:>25} {diff:>32} "
                          f"{str(entry['seeds_better']) + '/' + str(entry['seeds_worse']):>19}")
     unfinished = {name: len(report["seeds"]) - len(done) for name, done in report["finished"].items()}
@@ -127,7 +132,7 @@ def _estimate(entry: dict, kind: str, metric: str) -> str:
     if entry[kind] is None:
         return "-"
     fmt = "{:.1%}" if metric == "success_rate" else ("{:.1f}" if metric == "rounds" else "{:.2f}")
-    return fmt.format(entry[kind]) + _interval(entry[f"{kind}_ci95"], fmt)
+    return fmt.format(entry[kind]) + _interval(entry[f"{kind}_ci95"], fmt.format)
 
 
 def _value(value, metric: str) -> str:
@@ -143,9 +148,5 @@ def _difference(value: float, entry: dict, metric: str) -> str:
     return f"{value * 100:+.1f} pts" if metric == "success_rate" else f"{value:+.3f}"
 
 
-def _interval(interval, fmt: str | None, entry: dict | None = None, metric: str = "") -> str:
-    if interval is None:
-        return ""
-    low, high = ((fmt.format(v) for v in interval) if fmt is not None else
-                 (_difference(v, entry, metric).removesuffix(" pts") for v in interval))
-    return f" [{low}, {high}]"
+def _interval(interval, show: Callable[[float], str]) -> str:
+    return "" if interval is None else f" [{show(interval[0])}, {show(interval[1])}]"

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import hashlib
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from killing import kill_when
 from qrkit.config import preset
 from qrkit.log.dataset import EPISODES, read_rows
 from qrkit.record import record_dataset
@@ -30,17 +28,7 @@ def _rows_on_disk(root: Path) -> int:
 def _kill_after(root: Path, rows: int, *extra: str) -> None:
     command = [str(QRKIT), "record", "--out", str(root), "--preset", "small", "--policy", "random",
                "--episodes", str(EPISODES_TOTAL), "--seed", "7", *extra]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    try:
-        while _rows_on_disk(root) < rows:
-            assert process.poll() is None, "the recording ended before it could be killed"
-            assert time.monotonic() < deadline, "the recording made no progress"
-            time.sleep(0.005)
-        os.kill(process.pid, signal.SIGKILL)
-    finally:
-        process.wait()
-    assert process.returncode == -signal.SIGKILL
+    kill_when(command, lambda: _rows_on_disk(root) >= rows, what="recording", poll=0.005)
 
 
 def _check_complete_files(root: Path) -> list[dict]:

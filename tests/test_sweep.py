@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -15,6 +13,7 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
+from killing import kill_when
 from qrkit.sweep.report import sweep_report
 from qrkit.sweep.runner import run_sweep
 from qrkit.sweep.spec import load_spec
@@ -98,16 +97,8 @@ def test_a_ray_backend_gives_the_same_outputs(uninterrupted, tmp_path):
 def test_a_killed_sweep_reruns_to_the_same_outputs(uninterrupted, tmp_path):
     spec, root = _spec_file(tmp_path), tmp_path / "out"
     command = [str(QRKIT), "sweep", "run", str(spec), "--out", str(root), "--workers", "2"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    try:  # kill as soon as a cell has its first checkpoint: mid-training or mid-curve
-        while not list(root.glob("cells/*/run/last")):
-            assert process.poll() is None, "the sweep ended before it could be killed"
-            assert time.monotonic() < deadline, "the sweep made no progress"
-            time.sleep(0.01)
-        os.kill(process.pid, signal.SIGKILL)
-    finally:
-        process.wait()
+    # kill as soon as a cell has its first checkpoint: mid-training or mid-curve
+    kill_when(command, lambda: bool(list(root.glob("cells/*/run/last"))), what="sweep")
     assert not (root / "cells" / "d3qn-seed1" / "eval.json").exists(), "killed too late to test anything"
     time.sleep(1)  # the workers die with the sweep (PR_SET_PDEATHSIG)
     rerun = subprocess.run(command, capture_output=True, text=True)

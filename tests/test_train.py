@@ -3,17 +3,15 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
 from click.testing import CliRunner
 
+from killing import kill_when
 from qrkit.log.dataset import read_rows
 from qrkit.log.validate import inspect_dataset
 from qrkit.train.checkpoint import CheckpointError, load_checkpoint
@@ -59,20 +57,11 @@ def test_a_run_writes_config_metrics_and_checkpoints(uninterrupted):
 def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path, weights_digest):
     root = tmp_path / "killed"
     record = ["--record", str(root / "episodes")]
-    process = subprocess.Popen([str(QRKIT), "train", "--out", str(root), *RUN, *record],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    try:
-        # Kill once learning has started and a checkpoint past it exists, mid-way to the next one.
-        while not (root / "last").exists() or "step_000001100" not in (root / "last").read_text():
-            assert process.poll() is None, "training ended before it could be killed"
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
-        time.sleep(0.05)  # a few steps past it: 100 steps take about half a second here
-        os.kill(process.pid, signal.SIGKILL)
-    finally:
-        process.wait()
-    assert process.returncode == -signal.SIGKILL
+    # Kill once learning has started and a checkpoint past it exists, mid-way to the next one (a few
+    # steps past it: 100 steps take about half a second here).
+    kill_when([str(QRKIT), "train", "--out", str(root), *RUN, *record],
+              lambda: (root / "last").exists() and "step_000001100" in (root / "last").read_text(),
+              what="training", after=0.05)
     result = subprocess.run([str(QRKIT), "train", "--out", str(root), *RUN, *record, "--resume"],
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr

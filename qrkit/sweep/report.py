@@ -125,11 +125,17 @@ def _number(value: Any, optional: bool = False) -> None:
 def _aggregate(values: dict[int, float | None], resamples: int, seed: int) -> dict[str, Any]:
     """Per-seed values, and mean and IQM with intervals over the seeds where the value is defined."""
     defined = np.array([v for v in values.values() if v is not None], dtype=np.float64)
-    entry: dict[str, Any] = {"per_seed": {str(k): v for k, v in values.items()}, "seeds": len(defined)}
+    return {"per_seed": {str(k): v for k, v in values.items()}, "seeds": len(defined),
+            **_estimates(defined, resamples, seed)}
+
+
+def _estimates(values: np.ndarray, resamples: int, seed: int) -> dict[str, Any]:
+    """Mean and IQM of `values`, each with its bootstrap interval over seeds (None without values)."""
+    entry: dict[str, Any] = {}
     for kind, function in stats.AGGREGATES.items():
-        entry[kind] = float(function(defined)) if len(defined) else None
-        entry[f"{kind}_ci95"] = (None if not len(defined) else
-                                 _list(stats.bootstrap_interval(defined, function, resamples=resamples, seed=seed)))
+        entry[kind] = float(function(values)) if len(values) else None
+        entry[f"{kind}_ci95"] = (None if not len(values) else
+                                 _list(stats.bootstrap_interval(values, function, resamples=resamples, seed=seed)))
     return entry
 
 
@@ -146,17 +152,13 @@ def _compare(metric: SweepMetric, name: str, baseline: str, common: list[int], r
     improvement = float(stats.probability_of_improvement(x, y)) if len(x) and len(y) else None
     differences = {str(k): _paired(metric, reports[name, k], name, reports[baseline, k], baseline) for k in common}
     values = np.array([v for v in differences.values() if v is not None], dtype=np.float64)
-    entry: dict[str, Any] = {
+    return {
         "probability_of_improvement": improvement,
         "probability_of_improvement_ci95": _list(stats.improvement_interval(x, y, resamples=resamples, seed=seed)),
         "paired": metric.paired, "per_seed": differences, "seeds": len(values),
         "seeds_better": int((sign * values > 0).sum()), "seeds_worse": int((sign * values < 0).sum()),
+        **_estimates(values, resamples, seed),
     }
-    for kind, function in stats.AGGREGATES.items():
-        entry[kind] = float(function(values)) if len(values) else None
-        entry[f"{kind}_ci95"] = (None if not len(values) else
-                                 _list(stats.bootstrap_interval(values, function, resamples=resamples, seed=seed)))
-    return entry
 
 
 def _paired(metric: SweepMetric, report: dict[str, Any], name: str, base_report: dict[str, Any],
