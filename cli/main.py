@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import click
@@ -138,7 +139,8 @@ def record_command(out, episodes, seed, policy, config, workers, resume, overwri
             progress.advance(", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
 
         rows = record_dataset(out, config, episodes=episodes, seed=seed, policy=policy, workers=workers,
-                              resume=resume, overwrite=overwrite, on_episode=advance)
+                              resume=resume, overwrite=overwrite, on_episode=advance,
+                              on_note=lambda note: click.echo(note, err=True))
     new = sum(outcomes.values())
     click.echo(f"{out}: {len(rows)} episodes ({new} new, {steps} steps), "
                f"success {sum(r['outcome'] == 'success' for r in rows) / len(rows):.0%}")
@@ -170,6 +172,8 @@ def info_command(path: str, as_json: bool) -> None:
             click.echo(f"INVALID: {len(report.problems)} problem(s)")
             for problem in report.problems:
                 click.echo(f"  {problem}")
+        for note in getattr(report, "notes", []):
+            click.echo(f"note: {note}")
     if not report.ok:
         raise SystemExit(1)
 
@@ -396,18 +400,24 @@ def verify_command(path: str) -> None:
     """
 
     from qrkit.errors import QrkitError
-    from qrkit.log.dataset import read_rows
-    from qrkit.log.verify import verify_episode
+    from qrkit.log.dataset import open_dataset
+    from qrkit.log.reader import read_episode
+    from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
 
     root = Path(path)
-    files = [root / row["file"] for row in read_rows(root)] if root.is_dir() else [root]
-    if root.is_dir() and not files:
-        raise click.ClickException(f"{root}: no episodes to verify")
+    if root.is_dir():
+        dataset = open_dataset(root)
+        if not dataset.rows:
+            raise click.ClickException(f"{root}: no episodes to verify")
+        episodes = [(root / row["file"], functools.partial(dataset.read, row, VERIFIED_TOPICS))
+                    for row in dataset.rows]
+    else:
+        episodes = [(root, functools.partial(read_episode, root, VERIFIED_TOPICS))]
     failures = 0
-    with Progress("verify", len(files), "episodes") as progress:
-        for file in files:
+    with Progress("verify", len(episodes), "episodes") as progress:
+        for file, read in episodes:
             try:
-                divergence = verify_episode(file)
+                divergence = verify_episode(read())
             except QrkitError as exc:
                 divergence = exc
             progress.advance()
@@ -415,11 +425,11 @@ def verify_command(path: str) -> None:
                 click.echo(f"{file}: identical")
             else:
                 failures += 1
-                click.echo(f"{divergence}" if not isinstance(divergence, QrkitError) else f"{file}: {divergence}")
+                click.echo(f"{divergence}")
     if failures:
-        click.echo(f"{failures} of {len(files)} episodes differ or could not be checked", err=True)
+        click.echo(f"{failures} of {len(episodes)} episodes differ or could not be checked", err=True)
         raise SystemExit(1)
-    click.echo(f"all {len(files)} episodes identical")
+    click.echo(f"all {len(episodes)} episodes identical")
 
 
 @cli.command("view")

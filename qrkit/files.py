@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
@@ -68,3 +70,83 @@ def write_atomically(path: Path, data: bytes) -> None:
     """Replace `path` with `data` (see `replacing`)."""
     with replacing(path) as stream:
         stream.write(data)
+
+
+def read_regular(path: str | Path, *, limit: int, inside: Path | None = None,
+                 error: type[QrkitError] = QrkitError) -> bytes:
+    """The bytes of `path`, which must be a regular file of at most `limit` bytes; else `error`, in one line.
+
+    Files qrkit reads may come from a stranger: a FIFO would block the read forever, a device such as
+    /dev/zero never ends, and a symlink can lead anywhere. With `inside`, the path (symlinks
+    followed) must lie in that folder: a dataset's rows and a run's pointers cannot name other files.
+    """
+    path = Path(path)
+    if inside is not None:
+        try:
+            real, folder = path.resolve(), Path(inside).resolve()
+        except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop
+            raise error(f"{path}: cannot resolve ({exc})") from None
+        if not real.is_relative_to(folder):
+            raise error(f"{path}: leads outside {inside}; refusing to read it")
+    try:
+        # O_NONBLOCK: opening a FIFO for reading would otherwise wait for a writer.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f"{path}: not a regular file")
+        if info.st_size > limit:
+            raise error(f"{path}: {info.st_size} bytes, more than the {limit} qrkit reads from such a file")
+        with os.fdopen(os.dup(fd), "rb") as stream:
+            data = stream.read(limit + 1)
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:  # it grew while being read
+        raise error(f"{path}: more than the {limit} bytes qrkit reads from such a file")
+    return data
+
+
+LOCK_FILE = ".lock"
+"""The file in a folder that qrkit writes that holds its exclusive lock and the writer's pid."""
+
+
+@contextlib.contextmanager
+def exclusive(folder: Path, what: str) -> Iterator[None]:
+    """Hold `folder`'s lock for the block; another holder gives one line naming its pid.
+
+    Two writers in one folder (two `record --resume`, two `train --resume`) would interleave their
+    files. flock is released by the kernel when the process dies, so a killed writer leaves no
+    stale lock, only the file (ignored, and taken over by the next writer); a clean exit removes it,
+    so shared folders carry no trace of it.
+    """
+    path = folder / LOCK_FILE
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise QrkitError(f"{path}: cannot create the lock file ({exc.strerror or exc})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise QrkitError(f"{folder}: {what} is writing there (pid {holder}); wait for it or stop it") from None
+        try:
+            same = os.stat(path, follow_symlinks=False).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # locked a file that its holder removed on leaving: lock the one there now
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        with contextlib.suppress(FileNotFoundError):  # before unlocking: the next holder locks a file that is there
+            os.unlink(path)
+        os.close(fd)

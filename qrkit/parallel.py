@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 
-def ordered_map(
+def pool_map(
     function: Callable[[Any], Any],
     items: Iterable[Any],
     *,
@@ -22,8 +22,10 @@ def ordered_map(
     initializer: Callable[..., None],
     initargs: tuple = (),
     cleanup: Callable[[], None] = lambda: None,
+    in_order: bool = True,
 ) -> Iterator[Any]:
-    """`function(item)` for each item, results in item order whatever the number of workers.
+    """`function(item)` for each item: results in item order whatever the number of workers, or with
+    `in_order=False` as they finish (a result then never waits for a slower item before it).
 
     With one worker (or one item) everything runs here and `cleanup` runs at the end; worker
     processes are simply ended with the pool.
@@ -39,7 +41,7 @@ def ordered_map(
     # spawn, not fork: a forked PyBullet or torch state is not safe to reuse.
     context = multiprocessing.get_context("spawn")
     with context.Pool(min(workers, len(items)), initializer=_in_worker, initargs=(initializer, initargs)) as pool:
-        yield from pool.imap(function, items)
+        yield from (pool.imap if in_order else pool.imap_unordered)(function, items)
 
 
 def unordered_map(function: Callable[[Any], Any], items: Iterable[Any], *, workers: int) -> Iterator[Any]:

@@ -7,6 +7,7 @@ uninterrupted one would have.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ from typing import Any
 from qrkit.config import SimConfig
 from qrkit.eval.rollout import drive, open_recording, records_quantiles, start_episode
 from qrkit.log.recorder import EpisodeFile
-from qrkit.parallel import ordered_map
+from qrkit.parallel import pool_map
 from qrkit.policies import make_policy
 from qrkit.provenance import provenance
 from qrkit.seeding import episode_seed
@@ -32,18 +33,29 @@ def record_dataset(
     resume: bool = False,
     overwrite: bool = False,
     on_episode: Callable[[dict[str, Any]], None] | None = None,
+    on_note: Callable[[str], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Record until the dataset holds `episodes` episodes; returns all rows, old and new."""
+    """Record until the dataset holds episodes 0..`episodes`-1; returns all rows, old and new, by episode.
+
+    `on_note` hears what resuming did to data/ (an unlisted finished episode listed, a stranger's
+    file moved aside)."""
     probe = make_policy(policy, config)  # fails early on a bad name or checkpoint
     stamp = provenance()
     index = open_recording(root, config, probe, {"seed": seed, "policy": policy}, stamp, resume=resume,
-                           overwrite=overwrite)
-    job = (config, policy, seed, str(index.root), stamp, records_quantiles(probe))
-    for row in ordered_map(_record_one, range(len(index.rows), episodes), workers=workers,
-                           initializer=_init_worker, initargs=(job,), cleanup=_close_worker):
-        index.append(row)
-        if on_episode is not None:
-            on_episode(row)
+                           overwrite=overwrite, episode_seed=functools.partial(episode_seed, seed))
+    try:
+        for note in index.notes:
+            if on_note is not None:
+                on_note(note)
+        job = (config, policy, seed, str(index.root), stamp, records_quantiles(probe))
+        # Each episode is listed as soon as it is finished, so a kill loses only those in flight.
+        for row in pool_map(_record_one, index.missing(episodes), workers=workers, initializer=_init_worker,
+                            initargs=(job,), cleanup=_close_worker, in_order=False):
+            index.append(row)
+            if on_episode is not None:
+                on_episode(row)
+    finally:
+        index.close()
     return index.rows
 
 

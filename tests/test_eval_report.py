@@ -16,7 +16,7 @@ from qrkit.eval.report import ReportError, build_report, read_report, write_repo
 from qrkit.log.dataset import read_rows
 from qrkit.log.reader import read_episode
 from qrkit.log.validate import inspect_dataset
-from qrkit.log.verify import verify_episode
+from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
 from qrkit.sim.world import World, seeded_world
@@ -133,7 +133,7 @@ def test_eval_record_writes_valid_datasets_with_the_agents_quantiles(agent, tmp_
     assert log.quantiles.values.shape == (steps, 11, train_preset("fast").agent.quantiles)
     assert np.array_equal(log.quantiles.values.mean(-1).argmax(-1), log.quantiles.chosen)
     assert read_episode(sorted((scripted / "data").glob("*.mcap"))[0]).quantiles is None
-    assert verify_episode(files[0]) is None
+    assert verify_episode(read_episode(files[0], VERIFIED_TOPICS)) is None
     again = run("eval", "scripted", "--preset", "small", "--episodes", "1", "--record", str(tmp_path / "rec"))
     assert again.exit_code == 2 and "exists and is not empty" in again.output and "--overwrite" in again.output
 

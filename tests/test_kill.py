@@ -12,6 +12,7 @@ import pytest
 from killing import kill_when
 from qrkit.config import preset
 from qrkit.log.dataset import EPISODES, read_rows
+from qrkit.log.validate import inspect_dataset
 from qrkit.record import record_dataset
 
 QRKIT = Path(sys.executable).parent / "qrkit"
@@ -25,14 +26,17 @@ def _rows_on_disk(root: Path) -> int:
         return 0
 
 
-def _kill_after(root: Path, rows: int, *extra: str) -> None:
+def _kill_after(root: Path, rows: int, *extra: str, after: float = 0.0) -> None:
     command = [str(QRKIT), "record", "--out", str(root), "--preset", "small", "--policy", "random",
                "--episodes", str(EPISODES_TOTAL), "--seed", "7", *extra]
-    kill_when(command, lambda: _rows_on_disk(root) >= rows, what="recording", poll=0.005)
+    kill_when(command, lambda: _rows_on_disk(root) >= rows, what="recording", poll=0.005, after=after)
 
 
 def _check_complete_files(root: Path) -> list[dict]:
-    rows = read_rows(root)
+    """The rows, by episode, after checking each file against its row and the dataset as `qrkit info` does."""
+    report = inspect_dataset(root)
+    assert report.ok, report.problems  # a kill never leaves an INVALID dataset, only notes
+    rows = sorted(read_rows(root), key=lambda row: row["episode"])
     for row in rows:
         data = (root / row["file"]).read_bytes()
         assert hashlib.sha256(data).hexdigest() == row["sha256"]
@@ -45,13 +49,16 @@ def uninterrupted(tmp_path_factory) -> list[dict]:
     return record_dataset(root, preset("small"), episodes=EPISODES_TOTAL, seed=7, policy="random")
 
 
-@pytest.mark.parametrize("workers", ["1", "2"])
-def test_sigkill_then_resume_equals_an_uninterrupted_recording(tmp_path, uninterrupted, workers):
+@pytest.mark.parametrize("workers, after", [("1", 0.0), ("2", 0.0), ("2", 0.02), ("2", 0.05)])
+def test_sigkill_then_resume_equals_an_uninterrupted_recording(tmp_path, uninterrupted, workers, after):
+    """Killed at different moments: with 2 workers a later episode often finishes first, and is listed
+    at once, so the dataset can have a gap but never an unlisted finished episode for long."""
     root = tmp_path / "killed"
-    _kill_after(root, 3, "--workers", workers)
+    _kill_after(root, 3, "--workers", workers, after=after)
     survivors = _check_complete_files(root)  # every indexed episode is whole
     assert 3 <= len(survivors) < EPISODES_TOTAL
-    assert survivors == uninterrupted[: len(survivors)]
+    by_episode = {row["episode"]: row for row in uninterrupted}
+    assert survivors == [by_episode[row["episode"]] for row in survivors]
 
     result = subprocess.run(
         [str(QRKIT), "record", "--out", str(root), "--preset", "small", "--policy", "random",

@@ -24,9 +24,8 @@ def library_payloads(data: bytes, start_ns=None, end_ns=None) -> dict[int, list[
 
 
 def fast_payloads(data: bytes, start_ns=None, end_ns=None) -> dict[int, list[bytes]]:
-    stream = io.BytesIO(data)
-    summary = make_reader(stream).get_summary()
-    found = channel_payloads(stream, summary.chunk_indexes, set(summary.channels), start_ns, end_ns)
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    found = channel_payloads(data, summary.chunk_indexes, set(summary.channels), start_ns, end_ns)
     return {channel: items for channel, items in found.items() if items}
 
 
@@ -59,7 +58,7 @@ def test_a_flipped_byte_in_a_chunk_is_a_clear_error(tmp_path):
     data[index.chunk_start_offset + index.chunk_length - 100] ^= 0xFF  # inside the compressed records
     damaged = tmp_path / "damaged.mcap"
     damaged.write_bytes(bytes(data))
-    with pytest.raises(LogError, match="not a readable MCAP file"):
+    with pytest.raises(LogError, match="not a readable qrkit episode"):
         read_episode(damaged)
 
 

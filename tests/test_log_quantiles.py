@@ -24,7 +24,7 @@ from qrkit.log.reader import LogError, read_episode
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.log.schema import schema_text
 from qrkit.log.validate import inspect_dataset, inspect_episode
-from qrkit.log.verify import verify_episode
+from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
 from qrkit.policies import ScriptedPolicy
 from qrkit.provenance import GIT_REVISION_ENV, git_revision, provenance
 from qrkit.sim import NavEnv
@@ -222,7 +222,7 @@ def test_without_the_topic_the_file_is_todays_to_the_byte(tmp_path, monkeypatch)
 
 
 def test_verify_says_identical(good):
-    assert verify_episode(good.path) is None
+    assert verify_episode(read_episode(good.path, VERIFIED_TOPICS)) is None
 
 
 # -- validation ---------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ from qrkit.errors import QrkitError
 from qrkit.log.dataset import DatasetError
 from qrkit.log.messages import TOPIC_TYPES
 from qrkit.log.reader import read_episode
+from qrkit.log.validate import inspect_dataset
 from qrkit.provenance import provenance
 from qrkit.record import record_dataset
 from qrkit.seeding import episode_seed
@@ -298,26 +299,52 @@ def test_resume_after_a_crash_equals_an_uninterrupted_recording(base, copy_of_ba
     root = copy_of_base
     data = root / "data"
     lines = (root / "meta/episodes.jsonl").read_text().splitlines(keepends=True)
-    # killed while appending row 2: rows 0 and 1 complete, row 2 torn (no newline)
+    # killed while appending row 2: rows 0 and 1 complete, row 2 torn (no newline); episode 2's file
+    # is finished (renamed, not listed), episode 3 was in flight
     (root / "meta/episodes.jsonl").write_text(lines[0] + lines[1] + lines[2][:25])
-    (data / "episode_000002.mcap").write_bytes(b"renamed but never indexed")
     (data / "episode_000003.mcap").unlink()
     (data / "episode_000003.mcap.partial").write_bytes(b"half an episode")
-    (data / "episode_000005.mcap").write_bytes(b"a later episode that finished first")
     (root / "meta/info.json.partial").write_bytes(b"{")
-    seen = []
-    rows = record(root, resume=True, on_episode=seen.append)
-    assert [r["episode"] for r in seen] == [2, 3]
+    seen, notes = [], []
+    rows = record(root, resume=True, on_episode=seen.append, on_note=notes.append)
+    assert [r["episode"] for r in seen] == [3]  # episode 2 was checked and listed, not recorded again
+    assert len(notes) == 1 and "episode_000002.mcap: finished but not listed" in notes[0]
     assert rows == base[1]
     assert snapshot(root) == base[2]  # the stray info.json.partial is gone too
 
 
-def test_resume_cleans_up_every_stray_file(copy_of_base):
-    root = copy_of_base
-    (root / "data/episode_000009.mcap").write_bytes(b"x")
-    (root / "data/episode_000004.mcap.partial").write_bytes(b"x")
-    record(root, resume=True)
-    assert sorted(p.name for p in (root / "data").iterdir()) == [f"episode_{k:06d}.mcap" for k in range(EPISODES)]
+def test_resume_keeps_every_file_it_did_not_write(base, copy_of_base):
+    """Only qrkit's temporaries go; an unlisted file in an episode's name that is not the episode this
+    recording would write is moved aside (and recorded afresh), anything else stays untouched."""
+    root, data = copy_of_base, copy_of_base / "data"
+    rows = (root / "meta/episodes.jsonl").read_text().splitlines(keepends=True)
+    (root / "meta/episodes.jsonl").write_text("".join(rows[:2]))
+    (data / "episode_000002.mcap").write_bytes(b"a stranger's bytes")
+    (data / "episode_000003.mcap").write_bytes(base[2]["data/episode_000001.mcap"])  # another episode's file
+    (data / "episode_000009.mcap").write_bytes(b"x")
+    (data / "episode_000004.mcap.partial").write_bytes(b"x")
+    (data / "README.txt").write_text("notes of mine")
+    (data / "notes.mcap.partial").write_text("not qrkit's temporary")
+    notes = []
+    assert record(root, resume=True, on_note=notes.append) == base[1]
+    assert sorted(p.name for p in data.iterdir()) == sorted(
+        [f"episode_{k:06d}.mcap" for k in range(EPISODES)]
+        + ["episode_000002.mcap.unlisted", "episode_000003.mcap.unlisted", "episode_000009.mcap.unlisted",
+           "README.txt", "notes.mcap.partial"])
+    assert (data / "README.txt").read_text() == "notes of mine"
+    assert (data / "episode_000002.mcap.unlisted").read_bytes() == b"a stranger's bytes"
+    assert sum("moved aside" in note for note in notes) == 3
+    assert inspect_dataset(root).ok
+
+
+def test_resume_refuses_a_data_folder_that_is_a_symlink(copy_of_base, tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    (copy_of_base / "data").rename(elsewhere)
+    (copy_of_base / "data").symlink_to(elsewhere)
+    before = sorted(p.name for p in elsewhere.iterdir())
+    with pytest.raises(DatasetError, match="symlink"):
+        record(copy_of_base, resume=True)
+    assert sorted(p.name for p in elsewhere.iterdir()) == before
 
 
 def test_a_damaged_row_in_the_middle_is_an_error(copy_of_base):

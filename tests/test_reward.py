@@ -298,7 +298,8 @@ def test_success_wins_a_tie_with_collision(small_env, world_factory):
 def test_an_episode_logged_before_obstacle_mode_still_verifies(tmp_path, monkeypatch, config_factory):
     # An earlier qrkit charged the term on every step and stored configs without the field.
     import qrkit.log.writer as writer
-    from qrkit.log.verify import verify_episode
+    from qrkit.log.reader import read_episode
+    from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
     from qrkit.record import record_dataset
 
     config = config_factory("small", reward={"obstacle_mode": "per_step", "walls_are_obstacles": True})
@@ -326,4 +327,4 @@ def test_an_episode_logged_before_obstacle_mode_still_verifies(tmp_path, monkeyp
     monkeypatch.undo()
     path = tmp_path / "old" / rows[0]["file"]
     assert '"obstacle_mode"' not in path.read_bytes().decode("latin-1")
-    assert verify_episode(path) is None
+    assert verify_episode(read_episode(path, VERIFIED_TOPICS)) is None

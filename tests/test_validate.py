@@ -396,14 +396,30 @@ def test_a_changed_metadata_byte_fails_the_data_crc(dataset, tmp_path):
     assert inspect_episode(plain).ok
 
 
-def test_a_stray_file_in_data(dataset):
-    stray, partial = dataset / "data" / "notes.txt", dataset / "data" / "episode_000003.mcap.partial"
-    stray.write_text("hello")
-    partial.write_bytes(b"")
+def test_files_a_stopped_recording_leaves_are_notes_not_problems(dataset):
+    """What a kill leaves (an episode in flight, a gap where a later episode finished first, a finished
+    file not yet listed) and a user's own files keep the dataset valid, each said in a note."""
+    data, index = dataset / "data", dataset / "meta/episodes.jsonl"
+    (data / "notes.txt").write_text("hello")
+    (data / "episode_000004.mcap.partial").write_bytes(b"")
+    lines = index.read_text().splitlines(keepends=True)
+    index.write_text("".join(lines[:1] + lines[2:]))  # episode 1 lost, later ones listed
+    unlisted = data / "episode_000001.mcap"
+    info = json.loads((dataset / INFO).read_text())
+    rows = [json.loads(line) for line in lines[:1] + lines[2:]]
+    info["totals"] = {**info["totals"], "episodes": len(rows), "steps": sum(r["steps"] for r in rows),
+                      "bytes": sum(r["bytes"] for r in rows)}
+    info["totals"]["outcomes"] = {name: sum(r["outcome"] == name for r in rows) for name in info["totals"]["outcomes"]}
+    info["totals"]["success_rate"] = info["totals"]["outcomes"]["success"] / len(rows)
+    (dataset / INFO).write_text(json.dumps(info))
     report = inspect_dataset(dataset)
-    assert_problem(report, stray, "not listed")
-    assert_problem(report, partial, "interrupted")
-    assert len(report.problems) == 2
+    assert report.ok, report.problems
+    text = "\n".join(report.notes)
+    assert "1 episode(s) in flight were lost when a recording stopped (episode 4)" in text and "--resume" in text
+    assert f"{unlisted.name} finished but not listed" in text
+    assert "notes.txt not part of the dataset (left alone)" in text
+    unlisted.unlink()
+    assert "2 episode(s) in flight were lost when a recording stopped (episode 1, 4)" in "\n".join(inspect_dataset(dataset).notes)
 
 
 def test_info_totals_that_do_not_match(dataset):

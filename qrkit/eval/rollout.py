@@ -19,7 +19,7 @@ from qrkit.config import SimConfig
 from qrkit.errors import QrkitError
 from qrkit.eval.metrics import EpisodeResult, rounds_within, shortest_path_length
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
-from qrkit.parallel import ordered_map
+from qrkit.parallel import pool_map
 from qrkit.policies import BUILTIN_POLICIES, Policy, make_policy
 from qrkit.provenance import provenance
 from qrkit.seeding import episode_seed
@@ -69,13 +69,14 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
 
 
 def open_recording(root: str | Path, config: SimConfig, policy: Policy, recording: dict[str, Any],
-                   stamp: dict[str, str], *, resume: bool, overwrite: bool) -> DatasetAppender:
+                   stamp: dict[str, str], *, resume: bool, overwrite: bool,
+                   episode_seed: Callable[[int], int] | None = None) -> DatasetAppender:
     """The dataset a policy's episodes are recorded into; agents' datasets carry /qrkit/quantiles,
     the distributions behind their actions."""
     if hasattr(policy, "sha256"):
         recording = {**recording, "policy_sha256": policy.sha256}
     return DatasetAppender(root, config, recording, stamp, resume=resume, overwrite=overwrite,
-                           quantiles=records_quantiles(policy))
+                           quantiles=records_quantiles(policy), episode_seed=episode_seed)
 
 
 def records_quantiles(policy: Policy) -> bool:
@@ -141,7 +142,7 @@ def evaluate(
             job.record_quantiles.append(records_quantiles(probe))
 
     def run(items):
-        for (index, _), (result, row) in zip(items, ordered_map(
+        for (index, _), (result, row) in zip(items, pool_map(
                 _evaluate_one, items, workers=workers, initializer=_init_worker, initargs=(job,),
                 cleanup=_close_worker)):
             evaluations[index].results.append(result)
@@ -150,18 +151,22 @@ def evaluate(
             if on_episode is not None:
                 on_episode(policies[index], result)
 
-    run([(i, k) for i in range(len(policies)) for k in range(episodes)])
-    while step_budget is not None:
-        more = []
-        for i, evaluation in enumerate(evaluations):
-            missing = step_budget - evaluation.steps_run
-            if missing > 0:  # guess from the steps per round so far; repeat until covered
-                per_round = max(evaluation.steps_run / len(evaluation.results), 1.0)
-                start = len(evaluation.results)
-                more += [(i, k) for k in range(start, start + math.ceil(missing / per_round) + 1)]
-        if not more:
-            break
-        run(more)
+    try:
+        run([(i, k) for i in range(len(policies)) for k in range(episodes)])
+        while step_budget is not None:
+            more = []
+            for i, evaluation in enumerate(evaluations):
+                missing = step_budget - evaluation.steps_run
+                if missing > 0:  # guess from the steps per round so far; repeat until covered
+                    per_round = max(evaluation.steps_run / len(evaluation.results), 1.0)
+                    start = len(evaluation.results)
+                    more += [(i, k) for k in range(start, start + math.ceil(missing / per_round) + 1)]
+            if not more:
+                break
+            run(more)
+    finally:
+        for dataset in datasets:
+            dataset.close()
     if step_budget is not None:
         for evaluation in evaluations:
             evaluation.rounds = rounds_within(evaluation.results, step_budget)

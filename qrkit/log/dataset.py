@@ -1,26 +1,43 @@
 """The dataset folder people share: meta/info.json, meta/episodes.jsonl and one MCAP per episode.
 
 Crash safety: an episode is written under a temporary name, fsynced and renamed when complete, and
-only then is its row appended to episodes.jsonl (and fsynced). A killed recording loses at most
-the episodes in flight; the rows present always describe complete files.
+only then is its row appended to episodes.jsonl (and fsynced), as soon as it is complete: with
+several workers rows can come out of order, and a finished recording sorts them. A killed recording
+loses at most the episodes in flight; the rows present always describe complete files.
+
+Every file here may come from a stranger, so `open_dataset` is the one way in for the commands that
+read a dataset: rows are checked and confined to data/, files are opened only if regular and within
+the folder, with sizes bounded before reading (`qrkit.files.read_regular`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
-import shutil
+import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from qrkit.errors import QrkitError, check_format
-from qrkit.files import TEMP_SUFFIX
+from qrkit.files import LOCK_FILE, TEMP_SUFFIX, read_regular
+from qrkit.log.reader import MAX_EPISODE_BYTES, EpisodeLog, LogError, parse_episode
+from qrkit.sim import OUTCOMES
 
 DATASET_FORMAT = "qrkit-dataset"
 DATASET_FORMAT_VERSION = 1
 INFO = Path("meta/info.json")
 EPISODES = Path("meta/episodes.jsonl")
 DATA = Path("data")
+MAX_INFO_BYTES = 1 << 24  # 16 MiB: a config, an action table and totals
+MAX_INDEX_BYTES = 1 << 28  # 256 MiB: about a million rows
+ROW_FIELDS: dict[str, tuple[type, ...]] = {
+    "episode": (int,), "file": (str,), "seed": (int,), "steps": (int,), "return": (int, float),
+    "outcome": (str,), "path_length": (int, float), "start_goal_distance": (int, float), "bytes": (int,),
+    "sha256": (str,),
+}
+_EPISODE_NAME = re.compile(r"episode_(\d{6,})\.mcap")
 
 
 class DatasetError(QrkitError):
@@ -31,35 +48,113 @@ def episode_file(index: int) -> Path:
     return DATA / f"episode_{index:06d}.mcap"
 
 
+def episode_number(name: str) -> int | None:
+    """k for the name `episode_file(k)` gives (without its folder), None for any other name."""
+    match = _EPISODE_NAME.fullmatch(name)
+    return int(match.group(1)) if match and match.group(0) == episode_file(int(match.group(1))).name else None
+
+
 def read_info(root: Path) -> dict[str, Any]:
+    if not os.path.lexists(root / INFO):
+        raise DatasetError(f"{root}: not a qrkit dataset (no {INFO})")
+    data = read_regular(root / INFO, limit=MAX_INFO_BYTES, inside=root, error=DatasetError)
     try:
-        info = json.loads((root / INFO).read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{root}: not a qrkit dataset (no {INFO})") from None
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{root / INFO}: unreadable ({exc})") from None
+        info = json.loads(data)
+    except (ValueError, RecursionError) as exc:
+        raise DatasetError(f"{root / INFO}: not JSON ({exc})") from None
     check_format(info, root / INFO, "dataset info file", DATASET_FORMAT, DATASET_FORMAT_VERSION, DatasetError)
+    if not isinstance(info.get("config"), dict):
+        raise DatasetError(f"{root / INFO}: no 'config' object")
     return info
 
 
-def read_rows(root: Path) -> list[dict[str, Any]]:
-    """The episode rows; a torn last line (a crash mid-append) is ignored."""
-    try:
-        text = (root / EPISODES).read_text()
-    except FileNotFoundError:
+def read_rows(root: Path) -> list[Any]:
+    """The episode rows as parsed, unchecked (see `row_problems`); a torn last line (a crash mid-append)
+    is ignored."""
+    if not os.path.lexists(root / EPISODES):
         return []
+    data = read_regular(root / EPISODES, limit=MAX_INDEX_BYTES, inside=root, error=DatasetError)
     rows = []
-    lines = text.split("\n")
+    lines = data.split(b"\n")
     for number, line in enumerate(lines, start=1):
         if not line.strip():
             continue
         try:
             rows.append(json.loads(line))
-        except ValueError:
+        except (ValueError, RecursionError):
             if number == len(lines):  # no trailing newline: the append was cut short
                 break
             raise DatasetError(f"{root / EPISODES}: line {number} is not JSON") from None
     return rows
+
+
+def row_problems(row: Any) -> list[str]:
+    """What is wrong with one index row: a missing field, a wrong type, a file that is not its
+    episode's in data/ (so no row can name a file elsewhere); [] for a good row."""
+    if not isinstance(row, dict):
+        return ["not a JSON object"]
+    problems = []
+    for key, types in ROW_FIELDS.items():
+        if key not in row:
+            problems.append(f"no {key!r}")
+        elif not isinstance(row[key], types) or isinstance(row[key], bool):
+            problems.append(f"{key!r} is {row[key]!r}")
+    if problems:
+        return problems
+    if row["episode"] < 0 or row["seed"] < 0 or row["steps"] < 0 or row["bytes"] < 0:
+        problems.append("a negative episode, seed, steps or bytes")
+    elif row["file"] != str(episode_file(row["episode"])):
+        problems.append(f"file {row['file']!r}, expected {str(episode_file(row['episode']))!r} "
+                        f"(episode {row['episode']}'s file in {DATA}/)")
+    if row["outcome"] not in OUTCOMES:
+        problems.append(f"outcome {row['outcome']!r} is not one of {', '.join(OUTCOMES)}")
+    return problems
+
+
+@dataclass
+class Dataset:
+    """A dataset folder whose info.json and rows check out; `read` opens an episode against its row."""
+
+    root: Path
+    info: dict[str, Any]
+    rows: list[dict[str, Any]]
+    """Sorted by episode number."""
+
+    def read(self, row: dict[str, Any], topics=None) -> EpisodeLog:
+        """The row's episode, which must be the very file the row describes (size, sha256, episode, seed)."""
+        path = self.root / row["file"]
+        data = read_regular(path, limit=MAX_EPISODE_BYTES, inside=self.root, error=LogError)
+        if len(data) != row["bytes"] or hashlib.sha256(data).hexdigest() != row["sha256"]:
+            raise LogError(f"{path}: not the file {EPISODES} lists (its size or sha256 differs); "
+                           f"`qrkit info {self.root}` says more")
+        log = parse_episode(path, data, topics)
+        if (log.episode, log.episode_seed) != (row["episode"], row["seed"]):
+            raise LogError(f"{path}: holds episode {log.episode} seed {log.episode_seed}, {EPISODES} says "
+                           f"episode {row['episode']} seed {row['seed']}")
+        return log
+
+
+def open_dataset(root: str | Path) -> Dataset:
+    """The dataset at `root`, its index checked; one `DatasetError` line for the first problem.
+
+    What `qrkit verify`, `train --dataset` and `view` read through: rows are well-formed, name their
+    own episode's file in data/, and no episode is listed twice.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: {'not a folder' if root.exists() else 'no such folder'}")
+    info = read_info(root)
+    rows = read_rows(root)
+    seen: set[int] = set()
+    for number, row in enumerate(rows, start=1):
+        problems = row_problems(row)
+        if not problems and row["episode"] in seen:
+            problems = [f"episode {row['episode']} is listed twice"]
+        if problems:
+            raise DatasetError(f"{root / EPISODES}: row {number}: {problems[0]}; `qrkit info {root}` lists "
+                               "every problem")
+        seen.add(row["episode"])
+    return Dataset(root, info, sorted(rows, key=lambda row: row["episode"]))
 
 
 def append_row(root: Path, row: dict[str, Any]) -> None:
@@ -69,43 +164,71 @@ def append_row(root: Path, row: dict[str, Any]) -> None:
         os.fsync(stream.fileno())
 
 
+def make_folder(root: Path) -> None:
+    """Create the dataset folder `root` (and its parents) unless it exists; one line if it cannot be."""
+    if os.path.lexists(root) and not root.is_dir():
+        raise DatasetError(f"{root}: exists and is not a folder")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DatasetError(f"{root}: cannot create the folder ({exc.strerror or exc})") from None
+
+
 def prepare(root: Path, *, resume: bool, overwrite: bool) -> None:
-    """Make `root` ready for recording; refuses to touch a non-empty folder without consent."""
+    """Make the folder `root` ready for recording; refuses to touch a non-empty folder without consent.
+
+    `overwrite` removes only what a recording writes (meta/info.json, meta/episodes.jsonl, the files
+    its rows list and qrkit's temporaries); anything else in the folder stays.
+    """
     if resume and overwrite:
         raise DatasetError("give either --resume or --overwrite, not both")
-    if root.exists() and not root.is_dir():
-        raise DatasetError(f"{root}: exists and is not a folder")
-    non_empty = root.exists() and any(root.iterdir())
+    for part in (DATA, INFO.parent):
+        if os.path.lexists(root / part) and ((root / part).is_symlink() or not (root / part).is_dir()):
+            raise DatasetError(f"{root / part}: is a symlink or not a folder; qrkit records only into a folder "
+                               "of its own")
+    non_empty = any(entry.name != LOCK_FILE for entry in root.iterdir())
     if non_empty and overwrite:
         if not (root / INFO).exists():
             raise DatasetError(f"{root}: not a qrkit dataset; refusing to delete it for --overwrite")
-        for part in (DATA, INFO.parent):
-            shutil.rmtree(root / part, ignore_errors=True)
+        _remove_recording(root)
     elif non_empty and not resume:
         raise DatasetError(
             f"{root}: exists and is not empty; pass --resume to continue it or --overwrite to replace it"
         )
     elif non_empty and not (root / INFO).exists() and not _only_partials(root):
         raise DatasetError(f"{root}: not a qrkit dataset (no {INFO}); refusing to resume into it")
-    (root / DATA).mkdir(parents=True, exist_ok=True)
-    (root / INFO.parent).mkdir(parents=True, exist_ok=True)
+    try:
+        (root / DATA).mkdir(exist_ok=True)
+        (root / INFO.parent).mkdir(exist_ok=True)
+    except OSError as exc:
+        raise DatasetError(f"{root}: cannot create its folders ({exc.strerror or exc})") from None
+
+
+def _remove_recording(root: Path) -> None:
+    """What a recording wrote: its index, the files the index lists, and its temporaries."""
+    try:
+        rows = read_rows(root)
+    except DatasetError:
+        rows = []
+    listed = {row["file"] for row in rows if not row_problems(row)}
+    for path in (root / DATA).iterdir() if (root / DATA).is_dir() else ():
+        ours = str(path.relative_to(root)) in listed or (
+            path.name.endswith(TEMP_SUFFIX) and episode_number(path.name.removesuffix(TEMP_SUFFIX)) is not None)
+        if ours and not path.is_symlink() and path.is_file():
+            path.unlink()
+    for part in (EPISODES, INFO):
+        (root / part).unlink(missing_ok=True)
 
 
 def _only_partials(root: Path) -> bool:
-    """What a recording killed before writing its first info.json leaves: empty folders and temporaries."""
+    """What a recording killed before writing its first info.json leaves: empty folders, temporaries, the lock."""
     for path in root.rglob("*"):
         relative = path.relative_to(root)
+        if relative == Path(LOCK_FILE):
+            continue
         if path.is_dir():
             if relative not in (DATA, INFO.parent):
                 return False
         elif relative.parent not in (DATA, INFO.parent) or not path.name.endswith(TEMP_SUFFIX):
             return False
     return True
-
-
-def remove_strays(root: Path, rows: list[dict[str, Any]]) -> None:
-    """Delete files no row describes: temporaries, and episodes renamed but never indexed."""
-    indexed = {row["file"] for row in rows}
-    for path in (root / DATA).iterdir():
-        if str(path.relative_to(root)) not in indexed:
-            path.unlink()

@@ -2,20 +2,21 @@
 
 from __future__ import annotations
 
+import io
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import zstandard
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError
+from qrkit.files import read_regular
 from qrkit.log import messages as msg
-from qrkit.log.chunks import channel_payloads
+from qrkit.log.chunks import DATA_ERRORS, channel_payloads
+from qrkit.log.values import value_problems
 from qrkit.log.writer import METADATA_NAME, WORLD_ATTACHMENT
 from qrkit.sim.reward import TERMS
 from qrkit.sim.world import World
@@ -23,6 +24,8 @@ from qrkit.sim.world import World
 
 # What `EpisodeLog.transitions` needs; reading only these skips decoding the rest.
 TRANSITION_TOPICS = (msg.IMAGE, msg.SCAN, msg.STEP)
+MAX_EPISODE_BYTES = 1 << 29
+"""The largest episode file read (512 MiB; a Table III episode is a few MB): a bound before allocating."""
 
 
 class LogError(QrkitError):
@@ -50,6 +53,7 @@ class EpisodeLog:
     path: Path
     metadata: dict[str, str]
     world: World
+    config: SimConfig
     steps: np.ndarray | None = None  # (T,) uint32, from /qrkit/step
     times_ns: np.ndarray | None = None  # (T,) int64
     actions: np.ndarray | None = None  # (T,) int64, -1 in row 0
@@ -65,10 +69,6 @@ class EpisodeLog:
     poses: np.ndarray | None = None  # (T, 7) float64 x, y, z, qx, qy, qz, qw, from /odom
     twists: np.ndarray | None = None  # (T, 2) float64 v, ω, from /odom
     quantiles: ActionQuantileLog | None = None  # from /qrkit/quantiles; also None in files without it
-
-    @property
-    def config(self) -> SimConfig:
-        return stored_sim_config(json.loads(self.metadata["config"]))
 
     @property
     def episode(self) -> int:
@@ -128,37 +128,53 @@ def read_episode(
     topics: Iterable[str] | None = None,
     start_ns: int | None = None,
     end_ns: int | None = None,
+    *,
+    inside: Path | None = None,
 ) -> EpisodeLog:
-    """Read one episode file; `topics` and the [start_ns, end_ns) window filter what is decoded."""
+    """Read one episode file; `topics` and the [start_ns, end_ns) window filter what is decoded.
+
+    The file may come from a stranger: it must be a regular file (within the folder `inside`, when
+    given) of at most `MAX_EPISODE_BYTES`, and anything damaged in it raises one `LogError` line.
+    """
     path = Path(path)
+    return parse_episode(path, read_regular(path, limit=MAX_EPISODE_BYTES, inside=inside, error=LogError),
+                         topics, start_ns, end_ns)
+
+
+def parse_episode(path: Path, data: bytes, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                  end_ns: int | None = None) -> EpisodeLog:
+    """`read_episode` on `data`, the bytes of the file at `path` (which errors name)."""
     wanted = set(msg.ALL_TOPIC_TYPES if topics is None else topics)
     unknown = wanted - set(msg.ALL_TOPIC_TYPES)
     if unknown:
         raise LogError(f"unknown topic {sorted(unknown)[0]!r} (known: {', '.join(msg.ALL_TOPIC_TYPES)})")
     try:
-        with path.open("rb") as stream:
-            reader = make_reader(stream)
-            metadata, world = _read_context(reader, path)
-            payloads = _payloads(reader, stream, wanted, start_ns, end_ns)
-    except OSError as exc:
-        raise LogError(f"{path}: cannot read ({exc.strerror})") from None
-    except (McapError, ValueError, EOFError, zstandard.ZstdError, RuntimeError) as exc:
-        raise LogError(f"{path}: not a readable MCAP file ({exc})") from None
-    log = EpisodeLog(path=path, metadata=metadata, world=world)
+        # From memory: a damaged length in the file can then never make the mcap library allocate it.
+        reader = make_reader(io.BytesIO(data))
+        log = _read_context(reader, path)
+        payloads = _payloads(reader, data, wanted, start_ns, end_ns)
+    except DATA_ERRORS + (AttributeError,) as exc:
+        if isinstance(exc, LogError):
+            raise
+        raise LogError(f"{path}: not a readable qrkit episode ({type(exc).__name__}: {exc})") from None
     try:
         _decode_columns(log, payloads)
-    except (QrkitError, ValueError) as exc:
-        raise LogError(f"{path}: {exc}") from None
+    except DATA_ERRORS as exc:
+        raise LogError(f"{path}: a message does not decode ({type(exc).__name__}: {exc})") from None
+    problems = _shape_problems(log, windowed=start_ns is not None or end_ns is not None) or value_problems(
+        log.config, actions=log.actions, rewards=log.rewards, goals=log.goals, scans=log.scans)
+    if problems:
+        raise LogError(f"{path}: {problems[0]}")
     return log
 
 
-def _payloads(reader, stream, wanted: set[str], start_ns: int | None, end_ns: int | None) -> dict[str, list[bytes]]:
+def _payloads(reader, data: bytes, wanted: set[str], start_ns: int | None, end_ns: int | None) -> dict[str, list[bytes]]:
     """Each wanted topic's message payloads, in file order."""
     payloads: dict[str, list[bytes]] = {topic: [] for topic in wanted}
     summary = reader.get_summary()
     if summary is not None and summary.chunk_indexes:  # every file qrkit writes: the fast path
         topics = {channel.id: channel.topic for channel in summary.channels.values() if channel.topic in wanted}
-        for channel, items in channel_payloads(stream, summary.chunk_indexes, set(topics), start_ns, end_ns).items():
+        for channel, items in channel_payloads(data, summary.chunk_indexes, set(topics), start_ns, end_ns).items():
             payloads[topics[channel]] += items
         return payloads
     for _, channel, message in reader.iter_messages(
@@ -168,14 +184,54 @@ def _payloads(reader, stream, wanted: set[str], start_ns: int | None, end_ns: in
     return payloads
 
 
-def _read_context(reader, path: Path) -> tuple[dict[str, str], World]:
+def _read_context(reader, path: Path) -> EpisodeLog:
+    """The log with its metadata, config and world, and no columns yet."""
     metadata = next((m.metadata for m in reader.iter_metadata() if m.name == METADATA_NAME), None)
     if metadata is None:
         raise LogError(f"{path}: no '{METADATA_NAME}' metadata record: not a qrkit episode")
     world = next((a for a in reader.iter_attachments() if a.name == WORLD_ATTACHMENT), None)
     if world is None:
         raise LogError(f"{path}: no '{WORLD_ATTACHMENT}' attachment: not a qrkit episode")
-    return dict(metadata), World.from_dict(json.loads(world.data))
+    metadata = dict(metadata)
+    for key in ("episode", "episode_seed"):
+        if not metadata.get(key, "").isdigit():
+            raise LogError(f"{path}: metadata {key!r} is {metadata.get(key)!r}, not a whole number")
+    if "config" not in metadata:
+        raise LogError(f"{path}: metadata has no 'config'")
+    try:
+        config = stored_sim_config(json.loads(metadata["config"]))
+    except (QrkitError, ValueError, TypeError, RecursionError) as exc:
+        raise LogError(f"{path}: metadata 'config' is not a valid qrkit config ({exc})") from None
+    try:
+        world = World.from_dict(json.loads(world.data))
+    except (ValueError, RecursionError) as exc:
+        raise LogError(f"{path}: the {WORLD_ATTACHMENT!r} attachment is not a qrkit world ({exc})") from None
+    return EpisodeLog(path=path, metadata=metadata, world=world, config=config)
+
+
+def _shape_problems(log: EpisodeLog, *, windowed: bool) -> list[str]:
+    """Per-step columns of one length, numbered steps, and images and scans of the config's sizes."""
+    columns = {msg.STEP: log.steps, msg.IMAGE: log.frames, msg.SCAN: log.scans, msg.ODOM: log.poses}
+    lengths = {topic: len(column) for topic, column in columns.items() if column is not None}
+    if len(set(lengths.values())) > 1:
+        return ["per-step topics of different lengths (" +
+                ", ".join(f"{topic} {count}" for topic, count in lengths.items()) + ")"]
+    if log.steps is not None:
+        if not windowed and not len(log.steps):
+            return [f"no {msg.STEP} messages"]
+        first = int(log.steps[0]) if len(log.steps) else 0
+        if not np.array_equal(log.steps, first + np.arange(len(log.steps))) or (not windowed and first):
+            return [f"{msg.STEP}: steps are not numbered 0, 1, 2, …"]
+    camera, beams = log.config.camera, log.config.lidar.beams
+    if log.frames is not None and len(log.frames) and log.frames.shape[1:] != (camera.height, camera.width):
+        return [f"{msg.IMAGE}: images of {log.frames.shape[1:]} (height, width), "
+                f"the config says ({camera.height}, {camera.width})"]
+    if log.scans is not None and len(log.scans) and log.scans.shape[1] != beams:
+        return [f"{msg.SCAN}: scans of {log.scans.shape[1]} beams, the config says {beams}"]
+    if log.quantiles is not None and log.steps is not None and not windowed \
+            and len(log.quantiles.step) != len(log.steps) - 1:
+        return [f"{msg.QUANTILES}: {len(log.quantiles.step)} estimates for {len(log.steps) - 1} steps"]
+    return []
 
 
 def _decode_columns(log: EpisodeLog, payloads: dict[str, list[bytes]]) -> None:

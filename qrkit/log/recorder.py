@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from qrkit.config import SimConfig
-from qrkit.files import TEMP_SUFFIX, fsync_directory, write_atomically
+from qrkit.errors import QrkitError
+from qrkit.files import TEMP_SUFFIX, exclusive, fsync_directory, read_regular, write_atomically
 from qrkit.log import dataset as ds
+from qrkit.log import messages as msg
 from qrkit.log.messages import topic_types
+from qrkit.log.reader import MAX_EPISODE_BYTES, EpisodeLog, LogError, parse_episode
 from qrkit.log.writer import FORMAT_VERSION, EpisodeWriter
 from qrkit.sim import OUTCOMES
 from qrkit.sim.records import StepRecord
@@ -61,48 +66,140 @@ class EpisodeFile:
         fsync_directory(self._final.parent)
         data = self._final.read_bytes()
         record = self._last
-        return {
-            "episode": self.index,
-            "file": str(self._relative),
-            "seed": self.seed,
-            "steps": record.step,
-            "return": self._return,
-            "outcome": record.outcome,
-            "path_length": record.path_length,
-            "start_goal_distance": self.world.start_goal_distance,
-            "bytes": len(data),
-            "sha256": hashlib.sha256(data).hexdigest(),
-        }
+        return episode_row(self.index, self.seed, record.step, self._return, record.outcome, record.path_length,
+                           self.world.start_goal_distance, data)
+
+
+def episode_row(index: int, seed: int, steps: int, episode_return: float, outcome: str, path_length: float,
+                start_goal_distance: float, data: bytes) -> dict[str, Any]:
+    """The episodes.jsonl row of the episode file `data`."""
+    return {
+        "episode": index,
+        "file": str(ds.episode_file(index)),
+        "seed": seed,
+        "steps": steps,
+        "return": episode_return,
+        "outcome": outcome,
+        "path_length": path_length,
+        "start_goal_distance": start_goal_distance,
+        "bytes": len(data),
+        "sha256": hashlib.sha256(data).hexdigest(),
+    }
+
+
+def _row_of(data: bytes, log: EpisodeLog) -> dict[str, Any]:
+    """The row `EpisodeFile.close` gave for the file `data` (read as `log`): its return summed in the
+    same order, step by step."""
+    episode_return = 0.0
+    for reward in log.rewards.tolist():
+        episode_return += reward
+    return episode_row(log.episode, log.episode_seed, int(log.steps[-1]), episode_return, log.outcomes[-1],
+                       float(log.path_lengths[-1]), log.world.start_goal_distance, data)
 
 
 class DatasetAppender:
     """The dataset folder's index: rows of complete episodes, and info.json kept in step with them.
 
-    Opening with `resume` keeps the first `keep_rows` complete episodes (all by default) and removes
-    everything else, so a resumed producer rewrites exactly what comes next. `quantiles` says whether
-    the episodes have the /qrkit/quantiles topic, for info.json's topic list.
+    It holds the folder's lock until `close`. Rows are appended as episodes finish, in any order
+    (with several workers a later episode can finish first), so that a kill loses only the episodes
+    in flight; `close` sorts them by episode. Opening with `resume` keeps the complete episodes (the
+    first `keep_rows` ones when given: a resumed training rewinds to its checkpoint) and tidies
+    data/: qrkit's own temporaries are removed, a finished episode that was never listed is checked
+    and listed (when `episode_seed` says which seed it must have) or else moved aside, and files
+    that are not episodes are left alone. `missing` lists the episodes to record next.
+    `quantiles` says whether the episodes have the /qrkit/quantiles topic, for info.json's topic list.
     """
 
     def __init__(self, root: str | Path, config: SimConfig, recording: dict[str, Any], stamp: dict[str, str], *,
-                 resume: bool, overwrite: bool, keep_rows: int | None = None, quantiles: bool = False):
+                 resume: bool, overwrite: bool, keep_rows: int | None = None, quantiles: bool = False,
+                 episode_seed: Callable[[int], int] | None = None):
         self.root, self._config, self._recording, self._stamp = Path(root), config, recording, stamp
         self._topics = topic_types(quantiles)
-        ds.prepare(self.root, resume=resume, overwrite=overwrite)
-        self.rows: list[dict[str, Any]] = []
-        if (self.root / ds.INFO).exists():
-            _check_resumable(self.root, config, recording, self._topics)
-            self.rows = ds.read_rows(self.root)[:keep_rows]
-            if [row["episode"] for row in self.rows] != list(range(len(self.rows))):
-                raise ds.DatasetError(f"{self.root / ds.EPISODES}: episodes are not numbered 0, 1, 2, …")
-            rewrite = "".join(json.dumps(row, sort_keys=True) + "\n" for row in self.rows)
-            write_atomically(self.root / ds.EPISODES, rewrite.encode())  # drops a torn last line
-        ds.remove_strays(self.root, self.rows)
-        self._write_info()
+        self.notes: list[str] = []
+        self._lock = contextlib.ExitStack()
+        ds.make_folder(self.root)
+        self._lock.enter_context(exclusive(self.root, "a qrkit recording"))
+        try:
+            ds.prepare(self.root, resume=resume, overwrite=overwrite)
+            self.rows: list[dict[str, Any]] = []
+            if (self.root / ds.INFO).exists():
+                _check_resumable(self.root, config, recording, self._topics)
+                self.rows = ds.open_dataset(self.root).rows
+                if keep_rows is not None:
+                    dropped, self.rows = self.rows[keep_rows:], self.rows[:keep_rows]
+                    if [row["episode"] for row in self.rows] != list(range(len(self.rows))):
+                        raise ds.DatasetError(f"{self.root / ds.EPISODES}: episodes 0..{keep_rows - 1} are not all "
+                                              "there; this run cannot resume its recording")
+                    for row in dropped:  # listed, so qrkit's: recorded after the checkpoint, recorded again
+                        (self.root / row["file"]).unlink(missing_ok=True)
+            self._tidy(episode_seed if keep_rows is None else None)
+            self._write_index()
+            self._write_info()
+        except BaseException:
+            self._lock.close()
+            raise
+
+    def missing(self, episodes: int) -> list[int]:
+        """The episodes below `episodes` that no row lists, in order."""
+        listed = {row["episode"] for row in self.rows}
+        return [k for k in range(episodes) if k not in listed]
 
     def append(self, row: dict[str, Any]) -> None:
         ds.append_row(self.root, row)
         self.rows.append(row)
         self._write_info()
+
+    def close(self) -> None:
+        """Sort the rows by episode (an uninterrupted recording gives the same bytes whatever the number
+        of workers) and release the folder."""
+        try:
+            if [row["episode"] for row in self.rows] != sorted(row["episode"] for row in self.rows):
+                self.rows.sort(key=lambda row: row["episode"])
+                self._write_index()
+        finally:
+            self._lock.close()
+
+    def _tidy(self, episode_seed: Callable[[int], int] | None) -> None:
+        listed = {row["episode"] for row in self.rows}
+        data = self.root / ds.DATA
+        for path in sorted(data.iterdir()):
+            number = ds.episode_number(path.name.removesuffix(TEMP_SUFFIX))
+            if number is None or number in listed or path.is_symlink() or not path.is_file():
+                continue  # not qrkit's, or listed
+            if path.name.endswith(TEMP_SUFFIX):
+                path.unlink()  # an episode that was in flight: qrkit's own temporary
+                continue
+            row = self._finished_row(path, number, episode_seed)
+            if row is not None:
+                self.rows.append(row)
+                self.notes.append(f"{path}: finished but not listed (the recording stopped before listing it); "
+                                  "checked and listed")
+                continue
+            aside = path.with_name(path.name + ".unlisted")
+            os.replace(path, aside)
+            self.notes.append(f"{path}: not listed and not the episode this recording would write there; "
+                              f"moved aside to {aside.name}")
+        self.rows.sort(key=lambda row: row["episode"])
+
+    def _finished_row(self, path: Path, number: int, episode_seed: Callable[[int], int] | None) -> dict | None:
+        """The row of a complete, unlisted episode file that this recording wrote; None for anything else."""
+        if episode_seed is None:
+            return None
+        try:
+            data = read_regular(path, limit=MAX_EPISODE_BYTES, inside=self.root, error=LogError)
+            log = parse_episode(path, data)
+        except QrkitError:
+            return None
+        complete = bool(log.terminated[-1] or log.truncated[-1]) and log.outcomes[-1] in OUTCOMES
+        if not complete or log.episode != number or log.episode_seed != episode_seed(number) \
+                or log.config.to_dict() != self._config.to_dict() or (msg.QUANTILES in self._topics) != (
+                    log.quantiles is not None):
+            return None
+        return _row_of(data, log)
+
+    def _write_index(self) -> None:
+        rewrite = "".join(json.dumps(row, sort_keys=True) + "\n" for row in self.rows)
+        write_atomically(self.root / ds.EPISODES, rewrite.encode())  # also drops a torn last line
 
     def _write_info(self) -> None:
         info = _info(self._config, self._recording, self._stamp, self._topics, self.rows)

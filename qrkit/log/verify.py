@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from qrkit.log import messages as msg
-from qrkit.log.reader import EpisodeLog, read_episode
+from qrkit.log.reader import EpisodeLog
 from qrkit.sim import NavEnv, StepRecord
 from qrkit.sim.reward import TERMS
 
@@ -29,9 +29,14 @@ class Divergence:
                 f"recorded {self.recorded}, re-simulated {self.simulated}")
 
 
-def verify_episode(path: str | Path) -> Divergence | None:
-    """Replay the recorded actions from the recorded config and seed; None when identical."""
-    log = read_episode(path, topics=msg.TOPIC_TYPES)  # /qrkit/quantiles is the agent's, nothing to re-simulate
+VERIFIED_TOPICS = tuple(msg.TOPIC_TYPES)
+"""What `verify_episode` needs read: /qrkit/quantiles is the agent's, nothing to re-simulate."""
+
+
+def verify_episode(log: EpisodeLog) -> Divergence | None:
+    """Replay the recorded actions from the recorded config and seed; None when identical.
+
+    `log` must hold `VERIFIED_TOPICS`."""
     env = NavEnv(log.config)
     try:
         env.reset(seed=log.episode_seed)

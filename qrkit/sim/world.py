@@ -72,15 +72,48 @@ class World:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> World:
+        """The world that `to_dict` gave; ValueError (naming the field) for anything else: it may be a stranger's."""
+        if not isinstance(data, dict):
+            raise ValueError("a world is a JSON object")
+        missing = [key for key in _WORLD_FIELDS if key not in data]
+        if missing:
+            raise ValueError(f"the world has no {missing[0]!r}")
+        arrays = {}
+        for key in _WORLD_FIELDS:
+            try:
+                arrays[key] = np.asarray(data[key], dtype=np.float64)
+            except (TypeError, ValueError, OverflowError):
+                raise ValueError(f"the world's {key!r} is not numbers") from None
+        for key, shape in _WORLD_FIELDS.items():
+            value = arrays[key]
+            if shape is not None and value.shape != shape:
+                raise ValueError(f"the world's {key!r} has shape {value.shape}, not {shape}")
+            if not np.isfinite(value).all():
+                raise ValueError(f"the world's {key!r} is not finite")
+        obstacles = arrays["obstacles"]
+        if obstacles.ndim != 2 or obstacles.shape[1] != 2:
+            if obstacles.size:
+                raise ValueError(f"the world's 'obstacles' has shape {obstacles.shape}, not (N, 2)")
+            obstacles = obstacles.reshape(0, 2)
+        for key in ("size", "obstacle_size", "goal_radius"):
+            if arrays[key] <= 0:
+                raise ValueError(f"the world's {key!r} is {float(arrays[key])}, not positive")
         return cls(
-            size=float(data["size"]),
-            obstacle_size=float(data["obstacle_size"]),
-            obstacles=np.asarray(data["obstacles"], dtype=np.float64).reshape(-1, 2),
-            goal=np.asarray(data["goal"], dtype=np.float64),
-            goal_radius=float(data["goal_radius"]),
-            start=np.asarray(data["start"], dtype=np.float64),
-            wall_thickness=float(data["wall_thickness"]),
+            size=float(arrays["size"]),
+            obstacle_size=float(arrays["obstacle_size"]),
+            obstacles=obstacles,
+            goal=arrays["goal"],
+            goal_radius=float(arrays["goal_radius"]),
+            start=arrays["start"],
+            wall_thickness=float(arrays["wall_thickness"]),
         )
+
+
+# Each field of a stored world and its shape (None: the obstacle list, (N, 2)).
+_WORLD_FIELDS: dict[str, tuple[int, ...] | None] = {
+    "size": (), "obstacle_size": (), "obstacles": None, "goal": (2,), "goal_radius": (), "start": (3,),
+    "wall_thickness": (),
+}
 
 
 def generate_world(config: WorldConfig, rng: np.random.Generator) -> World:

@@ -9,10 +9,8 @@ the same on any backend and with any number of workers.
 
 from __future__ import annotations
 
-import fcntl
 import functools
 import json
-import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -20,14 +18,13 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.errors import ConfigError, QrkitError, check_format
-from qrkit.files import write_atomically
+from qrkit.files import LOCK_FILE, exclusive, write_atomically
 from qrkit.parallel import unordered_map
 from qrkit.sweep.cell import is_finished, read_json, run_cell
 from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, cells, check_resolved, spec_changes
 
 SPEC_FILE = "spec.json"
 LOG_FILE = "sweep.log"
-LOCK_FILE = ".lock"
 BACKENDS = ("local", "ray")
 
 
@@ -56,7 +53,7 @@ def run_sweep(spec: dict[str, Any], root: str | Path, *, backend: str = "local",
         raise SweepError("--address names a Ray cluster: it needs --backend ray")
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    with _locked(root):
+    with exclusive(root, "a qrkit sweep"):
         _store_spec(root, spec)
         every = cells(spec)
         todo = [cell for cell in every if not is_finished(root, cell)]
@@ -107,24 +104,6 @@ def _store_spec(root: Path, spec: dict[str, Any]) -> None:
     elif any(entry.name != LOCK_FILE for entry in root.iterdir()):
         raise SweepError(f"{root}: exists, is not empty and holds no sweep; choose another --out")
     write_atomically(path, (json.dumps(spec, indent=1, sort_keys=True) + "\n").encode())
-
-
-class _locked:
-    """One sweep at a time in a folder: two would train the same cell into one run folder."""
-
-    def __init__(self, root: Path):
-        self._path = root / LOCK_FILE
-
-    def __enter__(self) -> None:
-        self._fd = os.open(self._path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
-        try:
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(self._fd)
-            raise SweepError(f"{self._path.parent}: another qrkit sweep is running there") from None
-
-    def __exit__(self, *exc_info) -> None:
-        os.close(self._fd)  # closing releases the lock; the empty file stays, harmless
 
 
 def _log(root: Path, line: str) -> None:

@@ -171,6 +171,8 @@ def train(
             log.discard()  # the episode in flight when the budget ran out is incomplete
     finally:
         metrics.close()
+        if log is not None:
+            log.close()
         if env is not None:
             env.close()
     return {**state, "agent": agent, "replay": replay}
@@ -202,6 +204,9 @@ class _EpisodeLog:
         if self._file is not None:
             self._file.discard()
             self._file = None
+
+    def close(self) -> None:
+        self._index.close()
 
 
 def _frame(observation: dict[str, np.ndarray], replay) -> np.ndarray | None:

@@ -7,8 +7,8 @@ from pathlib import Path
 from qrkit.agents.replay import ReplayBuffer
 from qrkit.config import SimConfig
 from qrkit.errors import QrkitError
-from qrkit.log.dataset import read_info, read_rows
-from qrkit.log.reader import TRANSITION_TOPICS, read_episode
+from qrkit.log.dataset import open_dataset
+from qrkit.log.reader import TRANSITION_TOPICS
 
 # Config fields that must match between a log and the agent: what the actions mean and what the
 # observations look like. Rewards may differ (they are recorded values, the log's own task).
@@ -28,7 +28,8 @@ def check_compatible(source: Path, recorded: dict, sim: SimConfig) -> None:
     """Refuse `source` (a dataset or checkpoint made with config `recorded`) unless it fits `sim`."""
     ours = sim.to_dict()
     for section, key in _MUST_MATCH:
-        theirs = recorded.get(section, {}).get(key)
+        part = recorded.get(section) if isinstance(recorded, dict) else None
+        theirs = part.get(key) if isinstance(part, dict) else None
         if theirs != ours[section][key]:
             raise DatasetMismatchError(
                 f"{source}: made with {section}.{key} = {theirs!r}, but here it is {ours[section][key]!r}; "
@@ -40,9 +41,11 @@ def prefill(replay: ReplayBuffer, roots: list[str | Path], sim: SimConfig) -> in
     """Add every episode of every dataset to `replay`; returns the number of transitions added."""
     added = 0
     for root in map(Path, roots):
-        check_compatible(root, read_info(root)["config"], sim)
-        for row in read_rows(root):
-            log = read_episode(root / row["file"], TRANSITION_TOPICS)
+        dataset = open_dataset(root)
+        check_compatible(root, dataset.info["config"], sim)
+        for row in dataset.rows:
+            log = dataset.read(row, TRANSITION_TOPICS)
+            check_compatible(log.path, log.config.to_dict(), sim)  # a stranger's file may not match its info.json
             replay.add_episode(log.frames if replay.use_frames else None, log.scans, log.goals,
                                log.actions[1:], log.rewards[1:], log.terminated[1:])
             added += len(log.actions) - 1

@@ -30,7 +30,6 @@ import rerun as rr
 
 from qrkit.config import SimConfig
 from qrkit.log import messages as msg
-from qrkit.log.reader import read_episode
 from qrkit.sim.world import World
 from qrkit.view import style
 from qrkit.view.blueprint import RunPanels, WorldTab, build_blueprint
@@ -105,8 +104,8 @@ class _Drawing:
     def draw(self, source: Source, on_episode: Callable[[str], None]) -> None:
         if isinstance(source, Episodes):
             colour = self.next_colour()
-            for file in source.files:
-                log = read_episode(file, topics=DRAWN_TOPICS)
+            for index, file in enumerate(source.files):
+                log = source.read(index, DRAWN_TOPICS)
                 config = log.config
                 tab = self.world(log.world, config, log.episode_seed)
                 run = self.run(tab, source.label, colour, logged=True, quantiles=log.quantiles is not None)

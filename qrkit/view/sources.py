@@ -9,7 +9,8 @@ from typing import Any
 
 from qrkit.config import SimConfig
 from qrkit.errors import QrkitError
-from qrkit.log.dataset import INFO, read_info, read_rows
+from qrkit.log.dataset import INFO, Dataset, open_dataset
+from qrkit.log.reader import EpisodeLog, read_episode
 from qrkit.view.report import ReportEpisode, report_episodes
 from qrkit.view.training import is_run_dir, read_metrics
 
@@ -20,11 +21,18 @@ class ViewError(QrkitError):
 
 @dataclass
 class Episodes:
-    """Logged episodes: a dataset's files in index order, or one file."""
+    """Logged episodes: a dataset's files in episode order, or one file."""
 
     path: Path
     files: list[Path]
+    dataset: Dataset | None = None
     label: str = ""
+
+    def read(self, index: int, topics) -> EpisodeLog:
+        """Episode `index` of `files`; a dataset's is checked against its row."""
+        if self.dataset is None:
+            return read_episode(self.files[index], topics=topics)
+        return self.dataset.read(self.dataset.rows[index], topics)
 
 
 @dataclass
@@ -55,11 +63,10 @@ def open_source(path: str | Path) -> Source:
         raise ViewError(f"{path}: no such file or folder")
     if path.is_dir():
         if (path / INFO).is_file():
-            read_info(path)  # refuses a damaged or foreign info.json with its own message
-            files = [path / row["file"] for row in read_rows(path)]
-            if not files:
+            dataset = open_dataset(path)  # refuses a damaged or foreign index with its own message
+            if not dataset.rows:
                 raise ViewError(f"{path}: dataset has no episodes")
-            return Episodes(path, files)
+            return Episodes(path, [path / row["file"] for row in dataset.rows], dataset)
         if is_run_dir(path):
             return TrainingRun(path, read_metrics(path))
         raise ViewError(f"{path}: not a qrkit dataset folder ({INFO}) or training run folder "

@@ -20,8 +20,10 @@ from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError
 from qrkit.log import messages as msg
 from qrkit.log.schema import schema_text
-from qrkit.log.validate.records import DATA_ERRORS, ChannelState, RecordScan
+from qrkit.log.chunks import DATA_ERRORS
+from qrkit.log.validate.records import ChannelState, RecordScan
 from qrkit.log.validate.reports import EpisodeReport
+from qrkit.log.values import value_problems
 from qrkit.log.writer import FORMAT_VERSION, METADATA_NAME, WORLD_ATTACHMENT
 from qrkit.sim import OUTCOMES, World
 
@@ -225,6 +227,12 @@ class ContentCheck:
             beams = {len(row) for row in lidar["ranges"]}
             if beams != {self.config.lidar.beams}:
                 self.problem(f"{msg.SCAN}: scans of {sorted(beams)} beams, the config says {self.config.lidar.beams}")
+                lidar = None
+        goals = None if step is None else np.stack([step["goal_distance"], step["goal_angle"]], axis=1)
+        for text in value_problems(self.config, actions=None if step is None else step["action"],
+                                   rewards=None if step is None else step["reward"], goals=goals,
+                                   scans=None if lidar is None else np.asarray(lidar["ranges"])):
+            self.problem(text)
 
     def _check_quantiles(self, step: dict[str, Any]) -> None:
         """An estimate for each state before the last, in order, over the config's actions, naming the action

@@ -10,23 +10,18 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
-from qrkit.files import TEMP_SUFFIX
+from qrkit.errors import QrkitError
+from qrkit.files import TEMP_SUFFIX, read_regular
 from qrkit.log import dataset as ds
 from qrkit.log import messages as msg
+from qrkit.log.reader import MAX_EPISODE_BYTES
 from qrkit.log.validate.episode import inspect_bytes, inspect_episode
 from qrkit.log.validate.reports import DatasetReport, EpisodeReport, TopicStats
 from qrkit.log.writer import FORMAT_VERSION
-from qrkit.sim import OUTCOMES
-
-_ROW_FIELDS: dict[str, tuple[type, ...]] = {
-    "episode": (int,), "file": (str,), "seed": (int,), "steps": (int,), "return": (int, float),
-    "outcome": (str,), "path_length": (int, float), "start_goal_distance": (int, float), "bytes": (int,),
-    "sha256": (str,),
-}
-
 
 def inspect_dataset(root: str | Path) -> DatasetReport:
     root = Path(root)
@@ -41,23 +36,23 @@ def inspect_dataset(root: str | Path) -> DatasetReport:
         problems.append(str(exc))
     try:
         rows = ds.read_rows(root)
-        text = (root / ds.EPISODES).read_text() if (root / ds.EPISODES).exists() else ""
-        if text and not text.endswith("\n"):
-            problems.append(f"{root / ds.EPISODES}: the last line is cut short (an interrupted append)")
-    except (ds.DatasetError, OSError, UnicodeDecodeError) as exc:
-        problems.append(str(exc) if isinstance(exc, ds.DatasetError) else f"{root / ds.EPISODES}: unreadable ({exc})")
+        if os.path.lexists(root / ds.EPISODES):
+            text = read_regular(root / ds.EPISODES, limit=ds.MAX_INDEX_BYTES, inside=root)
+            if text and not text.endswith(b"\n"):
+                problems.append(f"{root / ds.EPISODES}: the last line is cut short (an interrupted append)")
+    except QrkitError as exc:
+        problems.append(str(exc))
         rows = []
-    listed: set[str] = set()
+    listed: set[int] = set()
     for index, row in enumerate(rows):
-        good = _check_row(root, index, row, listed, problems)
-        if good:
+        if _check_row(root, index, row, listed, problems):
             _check_row_file(root, row, report)
         _add_to_totals(report, row)
     report.episodes = len(rows)
     report.success_rate = report.outcomes["success"] / len(rows) if rows else None
-    _check_strays(root, listed, bool(rows), problems)
+    _check_data_folder(root, listed, bool(rows), report)
     if report.info is not None:
-        _check_info(root, report)
+        _check_info(root, report, rows)
     return report
 
 
@@ -67,50 +62,29 @@ def inspect_path(path: str | Path) -> DatasetReport | EpisodeReport:
     return inspect_dataset(path) if path.is_dir() else inspect_episode(path)
 
 
-def _check_row(root: Path, index: int, row: Any, listed: set[str], problems: list[str]) -> bool:
-    """Whether the row has every field, of the right type, and names a file in data/."""
+def _check_row(root: Path, index: int, row: Any, listed: set[int], problems: list[str]) -> bool:
+    """Whether the row is well-formed and its episode not listed before (then its file is checked)."""
     where = f"{root / ds.EPISODES}: row {index + 1}"
-    if not isinstance(row, dict):
-        problems.append(f"{where}: not a JSON object")
+    mine = ds.row_problems(row)
+    problems.extend(f"{where}: {text}" for text in mine)
+    if mine:
         return False
-    if isinstance(row.get("file"), str):
-        if row["file"] in listed:
-            problems.append(f"{where}: file {row['file']!r} is listed twice")
-            return False
-        listed.add(row["file"])
-    good = True
-    for key, types in _ROW_FIELDS.items():
-        value = row.get(key)
-        if key not in row:
-            problems.append(f"{where}: no {key!r}")
-            good = False
-        elif not isinstance(value, types) or isinstance(value, bool):
-            problems.append(f"{where}: {key!r} is {value!r}")
-            good = False
-    if not good:
+    if row["episode"] in listed:
+        problems.append(f"{where}: episode {row['episode']} is listed twice")
         return False
-    if row["episode"] != index:
-        problems.append(f"{where}: episode {row['episode']}, expected {index} (rows number the episodes 0, 1, 2, …)")
-    if row["outcome"] not in OUTCOMES:
-        problems.append(f"{where}: outcome {row['outcome']!r} is not one of {', '.join(OUTCOMES)}")
-    file = Path(row["file"])
-    if file.is_absolute() or file.parent != ds.DATA or file.suffix != ".mcap":
-        problems.append(f"{where}: file {row['file']!r} is not an .mcap file in {ds.DATA}/")
-        return False
-    if row["file"] != str(ds.episode_file(row["episode"])):
-        problems.append(f"{where}: file {row['file']!r}, expected {str(ds.episode_file(row['episode']))!r}")
+    listed.add(row["episode"])
     return True
 
 
 def _check_row_file(root: Path, row: dict[str, Any], report: DatasetReport) -> None:
     path = root / row["file"]
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        text = f"missing (listed in {ds.EPISODES})" if isinstance(exc, FileNotFoundError) else \
-            f"cannot read ({exc.strerror or exc})"
-        report.episode_reports.append(EpisodeReport(path=path, problems=[f"{path}: {text}"]))
-        report.problems.append(f"{path}: {text}")
+        if not os.path.lexists(path):
+            raise QrkitError(f"{path}: missing (listed in {ds.EPISODES})")
+        data = read_regular(path, limit=MAX_EPISODE_BYTES, inside=root)
+    except QrkitError as exc:
+        report.episode_reports.append(EpisodeReport(path=path, problems=[str(exc)]))
+        report.problems.append(str(exc))
         return
     mine: list[str] = []
     if len(data) != row["bytes"]:
@@ -155,23 +129,47 @@ def _add_to_totals(report: DatasetReport, row: Any) -> None:
         report.outcomes[row["outcome"]] += 1
 
 
-def _check_strays(root: Path, listed: set[str], have_rows: bool, problems: list[str]) -> None:
+def _check_data_folder(root: Path, listed: set[int], have_rows: bool, report: DatasetReport) -> None:
+    """Files in data/ that no row lists, and episodes missing between the listed ones.
+
+    A stopped recording leaves unfinished episodes (temporaries, or gaps where a later episode
+    finished first); resuming it records them. That is a note, not a problem: the rows present
+    still describe complete files. A finished episode file that no row lists (stopped between the
+    rename and the append) is one too: resuming checks it and lists it. Other files are not the
+    dataset's; qrkit leaves them alone.
+    """
     data = root / ds.DATA
-    if not data.is_dir():
-        if have_rows:
-            problems.append(f"{data}: missing")
+    if not data.is_dir() or data.is_symlink():
+        if have_rows or os.path.lexists(data):
+            report.problems.append(f"{data}: {'a symlink, not a folder' if data.is_symlink() else 'missing'}")
         return
+    lost, unlisted, foreign = set(range(max(listed) + 1 if listed else 0)) - listed, [], []
     for path in sorted(data.iterdir()):
-        if str(path.relative_to(root)) in listed:
+        name = path.name.removesuffix(TEMP_SUFFIX)
+        number = ds.episode_number(name)
+        if number is None or number in listed:
+            if number is None:
+                foreign.append(path.name)
             continue
         if path.name.endswith(TEMP_SUFFIX):
-            problems.append(f"{path}: unfinished episode file left by an interrupted recording "
-                            f"(resuming the recording removes it)")
+            lost.add(number)
         else:
-            problems.append(f"{path}: not listed in {ds.EPISODES}")
+            unlisted.append(path.name)
+            lost.discard(number)
+    if lost:
+        shown = ", ".join(map(str, sorted(lost)[:5])) + (", …" if len(lost) > 5 else "")
+        report.notes.append(f"{root}: {len(lost)} episode(s) in flight were lost when a recording stopped "
+                            f"(episode {shown}); `qrkit record --resume` records them")
+    if unlisted:
+        report.notes.append(f"{data}: {', '.join(unlisted[:3])}{', …' if len(unlisted) > 3 else ''} finished but "
+                            f"not listed (a recording stopped before listing it); `qrkit record --resume` checks "
+                            "and lists it")
+    if foreign:
+        report.notes.append(f"{data}: {', '.join(foreign[:3])}{', …' if len(foreign) > 3 else ''} "
+                            "not part of the dataset (left alone)")
 
 
-def _check_info(root: Path, report: DatasetReport) -> None:
+def _check_info(root: Path, report: DatasetReport, rows: list[Any]) -> None:
     info, where, problems = report.info, root / ds.INFO, report.problems
     if info.get("episode_format_version") != FORMAT_VERSION:
         problems.append(f"{where}: episode format version {info.get('episode_format_version')!r} "
@@ -184,11 +182,31 @@ def _check_info(root: Path, report: DatasetReport) -> None:
         return
     found = {"episodes": report.episodes, "steps": report.steps, "outcomes": report.outcomes,
              "success_rate": report.success_rate, "bytes": report.bytes}
+    wrong = _differences(totals, found)
+    if wrong and rows and not _differences(totals, _totals(rows[:-1])):
+        report.notes.append(f"{where}: the totals lag the last row (a recording stopped between listing an "
+                            "episode and updating them); `qrkit record --resume` rewrites them")
+        return
+    problems.extend(f"{where}: totals.{key} is {totals.get(key)!r}, the rows give {value!r}" for key, value in wrong)
+
+
+def _totals(rows: list[Any]) -> dict[str, Any]:
+    """What info.json's totals should say for `rows` (as `inspect_dataset` counts them)."""
+    report = DatasetReport(root=Path())
+    for row in rows:
+        _add_to_totals(report, row)
+    return {"episodes": len(rows), "steps": report.steps, "outcomes": report.outcomes,
+            "success_rate": report.outcomes["success"] / len(rows) if rows else None, "bytes": report.bytes}
+
+
+def _differences(stated: dict[str, Any], found: dict[str, Any]) -> list[tuple[str, Any]]:
+    wrong = []
     for key, value in found.items():
-        stated = totals.get(key)
-        if key == "success_rate" and isinstance(stated, (int, float)) and value is not None:
-            same = math.isclose(stated, value, rel_tol=1e-9, abs_tol=1e-12)
+        said = stated.get(key)
+        if key == "success_rate" and isinstance(said, (int, float)) and value is not None:
+            same = math.isclose(said, value, rel_tol=1e-9, abs_tol=1e-12)
         else:
-            same = stated == value
+            same = said == value
         if not same:
-            problems.append(f"{where}: totals.{key} is {stated!r}, the rows give {value!r}")
+            wrong.append((key, value))
+    return wrong

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from qrkit.errors import QrkitError
+from qrkit.files import read_regular
+from qrkit.log.reader import MAX_EPISODE_BYTES
 from qrkit.log.validate.content import ContentCheck, decodable
 from qrkit.log.validate.records import RecordScan
 from qrkit.log.validate.reports import EpisodeReport, TopicStats
@@ -13,9 +16,9 @@ from qrkit.log.validate.summary import check_summary
 def inspect_episode(path: str | Path) -> EpisodeReport:
     path = Path(path)
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        return EpisodeReport(path=path, problems=[f"{path}: cannot read ({exc.strerror or exc})"])
+        data = read_regular(path, limit=MAX_EPISODE_BYTES)
+    except QrkitError as exc:
+        return EpisodeReport(path=path, problems=[str(exc)])
     return inspect_bytes(path, data)
 
 

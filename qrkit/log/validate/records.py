@@ -16,21 +16,18 @@ import struct
 import zlib
 from collections.abc import Callable
 
-import zstandard
 from mcap import records as rec
 from mcap.data_stream import ReadDataStream, RecordBuilder
-from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 
-from qrkit.errors import QrkitError
-from qrkit.log.validate.chunks import Chunk, UnreadableChunk, decompress
+from qrkit.log.chunks import CHUNK_HEADER, DATA_ERRORS, MESSAGE_HEADER, RECORD_HEADER, UnreadableChunk, chunk_records, \
+    decompress
+from qrkit.log.validate.chunks import Chunk
 
 MAGIC = b"\x89MCAP0\r\n"
 
 _FOOTER_RECORD_LENGTH = 1 + 8 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc
 _FOOTER_PREFIX = bytes([Opcode.FOOTER]) + struct.pack("<Q", 20)
-# What a damaged payload or record can raise while being parsed; anything else is a bug.
-DATA_ERRORS = (McapError, QrkitError, ValueError, EOFError, struct.error, zstandard.ZstdError, OverflowError)
 
 
 class Fatal(Exception):
@@ -246,9 +243,9 @@ class RecordScan:
         self.states[channel.id] = ChannelState(channel.topic, self.decodable(channel, schema))
 
     def _message(self, pos: int, body: memoryview, chunk: Chunk | None = None) -> None:
-        if len(body) < 22:
+        if len(body) < MESSAGE_HEADER.size:
             raise _DecodeFailure(f"message record at offset {pos} is too short")
-        channel_id, sequence, log_time, publish_time = struct.unpack_from("<HIQQ", body)
+        channel_id, sequence, log_time, publish_time = MESSAGE_HEADER.unpack_from(body)
         if chunk is not None:
             chunk.entries.setdefault(channel_id, []).append((log_time, pos))
         state = self.states.get(channel_id)
@@ -269,19 +266,20 @@ class RecordScan:
         if self.max_time is None or log_time > self.max_time:
             self.max_time = log_time
         if state.decodable:
-            state.payloads.append(bytes(body[22:]))
+            state.payloads.append(bytes(body[MESSAGE_HEADER.size:]))
             state.times.append(log_time)
 
     def _chunk(self, pos: int, end: int, body: memoryview) -> None:
         try:
-            start_ns, end_ns, usize, crc, clen = struct.unpack_from("<QQQII", body)
-            compression = bytes(body[32 : 32 + clen]).decode()
-            (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
+            start_ns, end_ns, usize, crc, clen = CHUNK_HEADER.unpack_from(body)
+            compression = bytes(body[CHUNK_HEADER.size : CHUNK_HEADER.size + clen]).decode()
+            (dlen,) = struct.unpack_from("<Q", body, CHUNK_HEADER.size + clen)
         except (struct.error, UnicodeDecodeError) as exc:
             raise Fatal(f"malformed chunk record at offset {pos} ({exc})") from None
-        if 40 + clen + dlen > len(body):
+        start = CHUNK_HEADER.size + clen + 8
+        if start + dlen > len(body):
             raise Fatal(f"malformed chunk record at offset {pos} (its data overruns the record)")
-        compressed = body[40 + clen : 40 + clen + dlen]
+        compressed = body[start : start + dlen]
         chunk = Chunk(pos, end - pos, start_ns, end_ns, usize, compression, dlen)
         self.chunks.append(chunk)
         self.last_chunk = chunk
@@ -313,31 +311,26 @@ class RecordScan:
                 self.problem(f"{where} says its messages span {start_ns}..{end_ns} ns, they span "
                              f"{chunk.message_times[0]}..{chunk.message_times[1]} ns")
 
-    def _chunk_records(self, chunk: _Chunk, raw: bytes) -> None:
-        view, pos, size = memoryview(raw), 0, len(raw)
-        while pos < size:
-            if pos + 9 > size:
-                raise _DecodeFailure(f"a record header at chunk offset {pos} runs past the chunk's end")
-            opcode = raw[pos]
-            (length,) = struct.unpack_from("<Q", raw, pos + 1)
-            end = pos + 9 + length
-            if end > size:
-                raise _DecodeFailure(f"the {opcode_name(opcode)} record at chunk offset {pos} runs past its end")
-            body = view[pos + 9 : end]
-            if opcode == Opcode.MESSAGE:
-                self._message(pos, body, chunk)
-            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-                try:
-                    if opcode == Opcode.SCHEMA:
-                        self._schema(self._read(rec.Schema, pos, body, "chunk offset"), pos)
-                    else:
-                        self._channel(self._read(rec.Channel, pos, body, "chunk offset"), pos)
-                except Fatal as exc:
-                    raise _DecodeFailure(str(exc)) from None
-            else:
-                raise _DecodeFailure(f"a {opcode_name(opcode)} record at chunk offset {pos} (chunks hold only "
-                                     "schemas, channels and messages)")
-            pos = end
+    def _chunk_records(self, chunk: Chunk, raw: bytes) -> None:
+        view = memoryview(raw)
+        try:
+            for opcode, pos, end in chunk_records(raw):
+                body = view[pos + RECORD_HEADER.size : end]
+                if opcode == Opcode.MESSAGE:
+                    self._message(pos, body, chunk)
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                    try:
+                        if opcode == Opcode.SCHEMA:
+                            self._schema(self._read(rec.Schema, pos, body, "chunk offset"), pos)
+                        else:
+                            self._channel(self._read(rec.Channel, pos, body, "chunk offset"), pos)
+                    except Fatal as exc:
+                        raise _DecodeFailure(str(exc)) from None
+                else:
+                    raise _DecodeFailure(f"a {opcode_name(opcode)} record at chunk offset {pos} (chunks hold only "
+                                         "schemas, channels and messages)")
+        except ValueError as exc:
+            raise _DecodeFailure(str(exc)) from None
 
     def _message_index(self, index: rec.MessageIndex, pos: int, end: int) -> None:
         chunk = self.last_chunk

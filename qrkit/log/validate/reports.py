@@ -90,6 +90,9 @@ class DatasetReport:
     episode_reports: list[EpisodeReport] = field(default_factory=list)
     """One per well-formed row, in row order; a missing file's has only its problem."""
     problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    """What is worth knowing but leaves the dataset valid: episodes a stopped recording lost (resuming
+    records them), files in data/ that are not the dataset's (left alone)."""
 
     @property
     def ok(self) -> bool:
@@ -108,4 +111,5 @@ class DatasetReport:
             "info": self.info,
             "episode_reports": [report.to_dict() for report in self.episode_reports],
             "problems": list(self.problems),
+            "notes": list(self.notes),
         }
