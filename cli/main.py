@@ -278,7 +278,8 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
             progress.update(row["step"], _train_status(row), rate=row["steps_per_s"])
 
         result = train(out, config, seed=seed, datasets=list(datasets), offline=offline, resume=resume,
-                       overwrite=overwrite, record_dir=record_dir, device=device, on_progress=report)
+                       overwrite=overwrite, record_dir=record_dir, device=device, on_progress=report,
+                       on_note=lambda note: click.echo(note, err=True))
     status = f"; {_train_status(last)}, {last['steps_per_s']:.0f} steps/s" if last else ""
     click.echo(f"{out}: {result['step']} steps, {result['updates']} updates, {result['episodes']} episodes{status}; "
                f"last checkpoint in {out}/last")

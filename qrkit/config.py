@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.errors import ConfigError
+from qrkit.files import read_regular
 
 # Table I of the paper: (linear m/s, angular rad/s) for actions 1..11, here ids 0..10.
 PAPER_ACTIONS: tuple[tuple[float, float], ...] = (
@@ -196,11 +197,41 @@ class SimConfig(ConfigData):
         for name, ok, message in checks:
             if not ok:
                 raise ConfigError(f"{name}: {message}, got {_get(self, name)!r}")
+        check_limits(self, SIM_LIMITS)
+        if len(r.actions) > MAX_ACTIONS:
+            raise ConfigError(f"robot.actions: at most {MAX_ACTIONS} actions (a discrete head, not a grid), "
+                              f"got {len(r.actions)}")
         for i, pair in enumerate(r.actions):
             if len(pair) != 2 or not all(math.isfinite(x) for x in pair):
                 raise ConfigError(f"robot.actions[{i}]: must be a finite (v, w) pair, got {pair!r}")
         return self
 
+
+
+# Upper bounds on what is allocated or simulated, each with its reason: a config may come from a
+# stranger, and 10^8 lidar beams or a 100000² camera would crash or hang long after loading.
+SIM_LIMITS: dict[str, tuple[float, str]] = {
+    "world.size": (1000.0, "the planner and the sim are sized for worlds up to 1 km"),
+    "world.num_obstacles": (10000, "each cube is a PyBullet body"),
+    "world.obstacle_size": (100.0, "a cube larger than 100 m is a wall"),
+    "camera.width": (1024, "frames are stored and stacked for every step"),
+    "camera.height": (1024, "frames are stored and stacked for every step"),
+    "camera.frame_stack": (64, "each observation holds this many frames"),
+    "camera.far": (10000.0, "a far plane beyond 10 km only loses depth precision"),
+    "lidar.beams": (10000, "every step casts this many rays and logs this many ranges"),
+    "lidar.range_max": (10000.0, "ranges are float32 metres"),
+    "episode.max_steps": (1_000_000, "an episode file holds every step"),
+}
+MAX_ACTIONS = 256
+
+
+def check_limits(config: Any, limits: dict[str, tuple[float, str]]) -> None:
+    """Raise `ConfigError` for the first dotted field above its limit, with the limit's reason."""
+    for name, (limit, reason) in limits.items():
+        value = _get(config, name)
+        values = value if isinstance(value, tuple) else (value,)
+        if any(item > limit for item in values):
+            raise ConfigError(f"{name}: at most {limit:g} ({reason}), got {str(value)[:40]}")
 
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -239,19 +270,28 @@ def preset(name: str) -> SimConfig:
     return SimConfig.from_dict(copy.deepcopy(PRESETS[name]))
 
 
+MAX_CONFIG_BYTES = 1 << 20
+"""A config file is a few kB; a larger one is not a config (and YAML parses about 1 MB/s)."""
+
+
 def read_config_data(path: str | Path) -> Any:
-    """The data of a YAML (.yaml/.yml) or JSON (.json) file; errors name the file."""
+    """The data of a YAML (.yaml/.yml) or JSON (.json) file; errors name the file.
+
+    The file may be a stranger's: its size is bounded, YAML aliases are refused (an alias bomb
+    expands a small file into gigabytes) and nesting too deep for the parser is one line.
+    """
     path = Path(path)
+    raw = read_regular(path, limit=MAX_CONFIG_BYTES, error=ConfigError)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config file ({exc.strerror})") from None
+        text = raw.decode()
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file (expected UTF-8 YAML or JSON)") from None
     try:
         data = _parse_text(text, path.suffix.lower())
     except ValueError as exc:
         raise ConfigError(f"{path}: not valid {path.suffix.lstrip('.').upper()}: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to be a config") from None
     return {} if data is None else data
 
 
@@ -283,8 +323,12 @@ def _parse_text(text: str, suffix: str) -> Any:
     if suffix in (".yaml", ".yml"):
         import yaml
 
+        class NoAliases(yaml.SafeLoader):
+            def fetch_alias(self):  # a config never needs one; an alias bomb is all aliases
+                raise yaml.YAMLError(f"aliases (*name) are not allowed in a qrkit config ({self.get_mark()})")
+
         try:
-            return yaml.safe_load(text)
+            return yaml.load(text, Loader=NoAliases)  # noqa: S506 (a SafeLoader)
         except yaml.YAMLError as exc:
             raise ValueError(str(exc).replace("\n", " ")) from None
     raise ValueError(f"unknown extension {suffix!r} (use .yaml, .yml or .json)")

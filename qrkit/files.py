@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import os
 import stat
 from collections.abc import Iterator
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from qrkit.errors import QrkitError
 
@@ -72,9 +73,9 @@ def write_atomically(path: Path, data: bytes) -> None:
         stream.write(data)
 
 
-def read_regular(path: str | Path, *, limit: int, inside: Path | None = None,
-                 error: type[QrkitError] = QrkitError) -> bytes:
-    """The bytes of `path`, which must be a regular file of at most `limit` bytes; else `error`, in one line.
+def open_regular(path: str | Path, *, limit: int, inside: Path | None = None,
+                 error: type[QrkitError] = QrkitError) -> BinaryIO:
+    """`path` opened for reading, if it is a regular file of at most `limit` bytes; else `error`, in one line.
 
     Files qrkit reads may come from a stranger: a FIFO would block the read forever, a device such as
     /dev/zero never ends, and a symlink can lead anywhere. With `inside`, the path (symlinks
@@ -99,15 +100,33 @@ def read_regular(path: str | Path, *, limit: int, inside: Path | None = None,
             raise error(f"{path}: not a regular file")
         if info.st_size > limit:
             raise error(f"{path}: {info.st_size} bytes, more than the {limit} qrkit reads from such a file")
-        with os.fdopen(os.dup(fd), "rb") as stream:
-            data = stream.read(limit + 1)
-    except OSError as exc:
-        raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
-    finally:
+        return os.fdopen(fd, "rb")
+    except BaseException:
         os.close(fd)
+        raise
+
+
+def read_regular(path: str | Path, *, limit: int, inside: Path | None = None,
+                 error: type[QrkitError] = QrkitError) -> bytes:
+    """The bytes of `path`, checked as `open_regular` checks it."""
+    with open_regular(path, limit=limit, inside=inside, error=error) as stream:
+        try:
+            data = stream.read(limit + 1)
+        except OSError as exc:
+            raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
     if len(data) > limit:  # it grew while being read
         raise error(f"{path}: more than the {limit} bytes qrkit reads from such a file")
     return data
+
+
+def read_json(path: str | Path, *, limit: int, what: str, inside: Path | None = None,
+              error: type[QrkitError] = QrkitError) -> Any:
+    """A JSON file read as `read_regular` reads it; every failure is one `error` line naming `what` it should be."""
+    data = read_regular(path, limit=limit, inside=inside, error=error)
+    try:
+        return json.loads(data)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise error(f"{path}: not a readable {what} ({exc})") from None
 
 
 LOCK_FILE = ".lock"

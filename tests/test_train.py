@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -240,7 +241,14 @@ def test_exported_weights_act_as_the_checkpoint_does(uninterrupted, tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     (run / "config.json").write_text((uninterrupted / "config.json").read_text())
-    (run / "last").write_text(str(out) + "\n")
+    (run / "checkpoints").mkdir()
+    shutil.copy(out, run / "checkpoints/step_000000100.pt")
+    (run / "last").write_text("checkpoints/step_000000100.pt\n")
     result = CliRunner().invoke(cli, ["train", "--out", str(run), *RUN, "--record", str(uninterrupted / "episodes"),
                                       "--resume"])
     assert result.exit_code == 2 and "weights alone" in result.output, result.output
+    # Nor from a file outside its folder that `last` names.
+    (run / "last").write_text(str(out) + "\n")
+    result = CliRunner().invoke(cli, ["train", "--out", str(run), *RUN, "--record", str(uninterrupted / "episodes"),
+                                      "--resume"])
+    assert result.exit_code == 2 and "not a checkpoint in checkpoints/" in result.output, result.output

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from qrkit.config import check_limits
 from qrkit.errors import ConfigError
 
 # Each algorithm is a combination of three switches (PER is a fourth, independent one).
@@ -116,4 +117,21 @@ class AgentConfig:
         for name, ok in checks:
             if not ok:
                 raise ConfigError(f"{name}: impossible value {getattr(self, name.split('.')[1])!r}")
+        check_limits(self, AGENT_LIMITS)
         return self
+
+
+# Upper bounds on what is allocated up front, each with its reason (see qrkit.config.SIM_LIMITS).
+AGENT_LIMITS: dict[str, tuple[float, str]] = {
+    "quantiles": (1024, "the head has actions × quantiles outputs"),
+    "batch_size": (65536, "each update holds a batch of observations"),
+    "replay_size": (10_000_000, "the replay buffer is allocated up front"),
+    "hidden": (16384, "a dense layer is hidden² weights"),
+    "lstm_hidden": (16384, "an LSTM layer is 4 × lstm_hidden² weights"),
+    "conv_channels": (4096, "a convolution is channels² × kernel weights"),
+    "scan_chunk": (10000, "no lidar has more beams"),
+    "target_update": (10**10, "a step count"),
+    "epsilon_decay_steps": (10**10, "a step count"),
+    "learning_starts": (10**10, "a step count"),
+    "train_freq": (10**10, "a step count"),
+}

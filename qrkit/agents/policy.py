@@ -10,18 +10,28 @@ import torch
 
 from qrkit.agents.agent import autocast, build_network
 from qrkit.config import SimConfig
-from qrkit.train.checkpoint import CheckpointError, checkpoint_config, load_checkpoint
+from qrkit.files import open_regular
+from qrkit.train.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError, checkpoint_config, load_checkpoint
 from qrkit.train.prefill import check_compatible
-from qrkit.train.run import LAST
+from qrkit.train.run import LAST, RunDir
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open_regular(path, limit=MAX_CHECKPOINT_BYTES, error=CheckpointError) as stream:
+        while block := stream.read(1 << 20):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
     """A checkpoint file, or a run folder meaning its last checkpoint."""
     path = Path(path)
     if path.is_dir():
-        if not (path / LAST).is_file():
+        checkpoint = RunDir(path).last_checkpoint()
+        if checkpoint is None:
             raise CheckpointError(f"{path}: a folder without a `{LAST}` pointer, not a run folder")
-        return path / (path / LAST).read_text().strip()
+        return checkpoint
     return path
 
 
@@ -37,12 +47,17 @@ class CheckpointPolicy:
         trained = checkpoint_config(payload)
         check_compatible(path, trained.sim.to_dict(), config)
         self.name = str(path)
-        self.sha256 = hashlib.sha256(path.read_bytes()).hexdigest()
-        self.algo, self.step = trained.agent.algo, int(payload["step"])
+        self.sha256 = _sha256(path)
+        self.algo = trained.agent.algo
         self._uses_camera = trained.agent.uses_camera
         self._precision = trained.agent.precision  # act as the agent acted in training
         self._network = build_network(trained.agent, trained.sim)
-        self._network.load_state_dict(payload["agent"]["online"])
+        try:
+            self.step = int(payload["step"])
+            self._network.load_state_dict(payload["agent"]["online"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{path}: not the weights of the network it describes "
+                                  f"({type(exc).__name__}: {str(exc)[:120]})") from None
         self._network.eval()
 
     def reset(self, seed: int) -> None:

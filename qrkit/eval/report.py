@@ -17,13 +17,14 @@ from qrkit.errors import QrkitError, check_format
 from qrkit.eval.compare import CONFIDENCE, RESAMPLES, compare
 from qrkit.eval.metrics import summarize
 from qrkit.eval.rollout import PolicyEvaluation
-from qrkit.files import write_atomically
+from qrkit.files import read_json, write_atomically
 from qrkit.provenance import provenance
 from qrkit.seeding import episode_seed
 from qrkit.sim.world import seeded_world
 
 REPORT_FORMAT = "qrkit-eval-report"
 REPORT_VERSION = 1
+MAX_REPORT_BYTES = 1 << 28  # 256 MiB: a bound on what is read, well above the reports qrkit writes
 
 
 class ReportError(QrkitError):
@@ -65,10 +66,7 @@ def write_report(path: str | Path, report: dict[str, Any]) -> None:
 
 def read_report(path: str | Path) -> dict[str, Any]:
     path = Path(path)
-    try:
-        report = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ReportError(f"{path}: not a readable eval report ({exc})") from None
+    report = read_json(path, limit=MAX_REPORT_BYTES, what="eval report", error=ReportError)
     check_format(report, path, "eval report", REPORT_FORMAT, REPORT_VERSION, ReportError)
     return report
 

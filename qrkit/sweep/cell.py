@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.errors import QrkitError, check_format
-from qrkit.files import write_atomically
+from qrkit.files import read_json as read_json_file, write_atomically
 from qrkit.sweep.spec import Cell, curve_steps, train_config
 
 CELLS = "cells"
@@ -149,14 +149,7 @@ def _is_point(point: Any) -> bool:
 
 def read_json(path: Path, kind: str) -> Any:
     """A JSON file qrkit wrote, read with its size bounded; every failure is one line."""
-    try:
-        if not path.is_file():
-            raise QrkitError(f"{path}: missing, or not a regular file")
-        if path.stat().st_size > MAX_JSON_BYTES:
-            raise QrkitError(f"{path}: larger than any {kind} qrkit writes")
-        return json.loads(path.read_bytes())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise QrkitError(f"{path}: not a readable {kind} ({exc})") from None
+    return read_json_file(path, limit=MAX_JSON_BYTES, what=kind)
 
 
 def _brief(summary: dict[str, Any]) -> str:

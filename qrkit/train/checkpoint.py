@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -11,10 +12,12 @@ import torch
 
 import qrkit
 from qrkit.errors import QrkitError, check_format
-from qrkit.files import output_file, replacing
+from qrkit.files import open_regular, output_file, replacing
 
 CHECKPOINT_FORMAT = "qrkit-checkpoint"
 CHECKPOINT_VERSION = 1
+MAX_CHECKPOINT_BYTES = 1 << 33
+"""8 GiB: a Table III camera run's checkpoint, replay included, is about 300 MB."""
 
 
 class CheckpointError(QrkitError):
@@ -38,13 +41,17 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
         torch.save(payload, stream)
 
 
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """The checkpoint's contents; anything but a readable qrkit checkpoint raises CheckpointError."""
+def load_checkpoint(path: str | Path, *, inside: Path | None = None) -> dict[str, Any]:
+    """The checkpoint's contents; anything but a readable qrkit checkpoint (a regular file within the
+    folder `inside`, when given) raises CheckpointError."""
     path = Path(path)
+    if not os.path.lexists(path):
+        raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise CheckpointError(f"{path}: no such checkpoint") from None
+        with open_regular(path, limit=MAX_CHECKPOINT_BYTES, inside=inside, error=CheckpointError) as stream:
+            payload = torch.load(stream, map_location="cpu", weights_only=True)
+    except CheckpointError:
+        raise
     except Exception as exc:  # torch raises many types for damaged or foreign files
         raise CheckpointError(f"{path}: not a loadable checkpoint ({type(exc).__name__}: {str(exc)[:120]})") from None
     check_format(payload, path, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION, CheckpointError)
@@ -56,7 +63,10 @@ def checkpoint_config(payload: dict[str, Any]):
     from qrkit.config import stored_sim_config
     from qrkit.train.config import TrainConfig
 
-    data = json.loads(payload["config"])
+    try:
+        data = json.loads(payload["config"])
+    except (KeyError, TypeError, ValueError, RecursionError) as exc:
+        raise CheckpointError(f"a checkpoint without a readable config ({type(exc).__name__}: {exc})") from None
     if isinstance(data, dict) and "sim" in data:
         data = {**data, "sim": stored_sim_config(data["sim"]).to_dict()}
     return TrainConfig.from_dict(data)

@@ -40,25 +40,36 @@ def train(
     record_dir: str | Path | None = None,
     device: str = "cpu",
     on_progress: Callable[[dict[str, Any]], None] | None = None,
+    on_note: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Train to `config.steps` env steps (offline: gradient updates); returns the final state.
 
     With `record_dir`, every live episode is also written there as a dataset (`qrkit record`'s
-    format), so a run's experience can be shared and trained from.
+    format), so a run's experience can be shared and trained from. The run folder is locked while
+    training; `on_note` hears what resuming had to do (fall back past a damaged checkpoint).
     """
-    cfg, agent_cfg = config, config.agent
+    cfg = config
     datasets = [str(Path(d)) for d in datasets]
     if offline and not datasets:
         raise QrkitError("--offline trains from logs alone: give at least one --dataset")
     if offline and record_dir is not None:
         raise QrkitError("--record logs live episodes; --offline has none")
-    run = RunDir(run_dir)
     record_dir = None if record_dir is None else str(Path(record_dir))
     if resume and overwrite:
         raise QrkitError("--resume continues a run, --overwrite replaces it: give one")
-    run.start(settings_of(cfg, seed=seed, datasets=datasets, offline=offline, record=record_dir), resume=resume,
-              overwrite=overwrite)
-    checkpoint = run.load_last() if resume else None
+    run = RunDir(run_dir)
+    with run.locked():
+        run.start(settings_of(cfg, seed=seed, datasets=datasets, offline=offline, record=record_dir), resume=resume,
+                  overwrite=overwrite)
+        checkpoint = run.load_last(on_note) if resume else None
+        return _train(run, cfg, checkpoint, seed=seed, datasets=datasets, offline=offline, resume=resume,
+                      record_dir=record_dir, device=device, on_progress=on_progress)
+
+
+def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, seed: int, datasets: list[str],
+           offline: bool, resume: bool, record_dir: str | None, device: str,
+           on_progress: Callable[[dict[str, Any]], None] | None) -> dict[str, Any]:
+    agent_cfg = cfg.agent
 
     # ---- set-up: agent, replay, exploration RNG -----------------------------------------------
     keep_freed_memory()  # each update's tensors reuse the last one's memory instead of faulting in anew

@@ -5,13 +5,14 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from qrkit.config import changed_fields
 from qrkit.errors import QrkitError
-from qrkit.files import TEMP_SUFFIX, write_atomically
-from qrkit.train.checkpoint import load_checkpoint, save_checkpoint
+from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, read_json, read_regular, write_atomically
+from qrkit.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from qrkit.train.config import TrainConfig
 
 RUN_CONFIG = "config.json"
@@ -28,6 +29,16 @@ class RunError(QrkitError):
 class RunDir:
     def __init__(self, root: str | Path):
         self.root = Path(root)
+
+    def locked(self):
+        """The run folder, created if need be and locked: two trainings in one folder would interleave."""
+        if os.path.lexists(self.root) and not self.root.is_dir():
+            raise RunError(f"{self.root}: exists and is not a folder")
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunError(f"{self.root}: cannot create the run folder ({exc.strerror or exc})") from None
+        return exclusive(self.root, "a qrkit training run")
 
     @property
     def metrics_path(self) -> Path:
@@ -54,7 +65,7 @@ class RunDir:
                 raise RunError(f"{self.root}: started with a different {shown}; resume with the same options "
                                "(only a larger --steps may change)")
             return
-        if self.root.exists() and any(self.root.iterdir()):
+        if self.root.exists() and any(entry.name != LOCK_FILE for entry in self.root.iterdir()):
             if not overwrite:
                 raise RunError(f"{self.root}: exists and is not empty; pass --resume to continue the run there, or "
                                "--overwrite to replace it")
@@ -68,7 +79,7 @@ class RunDir:
             raise RunError(f"{self.root}: not a run folder (no {RUN_CONFIG}); --overwrite replaces only runs")
         ours = {RUN_CONFIG, METRICS, LAST, CHECKPOINTS} | {name + TEMP_SUFFIX for name in (RUN_CONFIG, LAST)}
         checkpoints = self.root / CHECKPOINTS
-        others = [entry.name for entry in self.root.iterdir() if entry.name not in ours]
+        others = [entry.name for entry in self.root.iterdir() if entry.name not in ours | {LOCK_FILE}]
         if checkpoints.is_dir() and not checkpoints.is_symlink():
             others += [f"{CHECKPOINTS}/{entry.name}" for entry in checkpoints.iterdir()
                        if not (_CHECKPOINT_NAME.fullmatch(entry.name) and entry.is_file() and not entry.is_symlink())]
@@ -85,16 +96,39 @@ class RunDir:
                 (self.root / name).unlink()
 
     def last_checkpoint(self) -> Path | None:
+        """The checkpoint `last` points at; the pointer may only name a checkpoint of this run's own."""
         pointer = self.root / LAST
-        if not pointer.exists():
+        if not os.path.lexists(pointer):
             return None
-        return self.root / pointer.read_text().strip()
+        text = read_regular(pointer, limit=256, inside=self.root, error=RunError).decode(errors="replace").strip()
+        relative = Path(text)
+        if relative.parent != Path(CHECKPOINTS) or not _CHECKPOINT_NAME.fullmatch(relative.name) \
+                or relative.name.endswith(TEMP_SUFFIX):
+            raise RunError(f"{pointer}: names {text[:80]!r}, not a checkpoint in {CHECKPOINTS}/")
+        return self.root / relative
 
-    def load_last(self) -> dict[str, Any] | None:
+    def load_last(self, on_note: Callable[[str], None] | None = None) -> dict[str, Any] | None:
+        """The newest intact checkpoint: the one `last` names, or when that one is damaged (a disk
+        that filled up, a copy cut short), the newest older one that loads, with a note saying so."""
         path = self.last_checkpoint()
         if path is None:
             return None
-        payload = load_checkpoint(path)
+        try:
+            payload = load_checkpoint(path, inside=self.root)
+        except CheckpointError as exc:
+            older = sorted((p for p in (self.root / CHECKPOINTS).glob("step_*.pt") if p.name < path.name), reverse=True)
+            payload = None
+            for candidate in older:
+                try:
+                    payload = load_checkpoint(candidate, inside=self.root)
+                except CheckpointError:
+                    continue
+                if on_note is not None:
+                    on_note(f"{exc}; resuming from {candidate.name}, the newest intact checkpoint")
+                path = candidate
+                break
+            if payload is None:
+                raise RunError(f"{exc}; and no older checkpoint in {self.root / CHECKPOINTS} loads") from None
         if payload.get("weights_only"):
             raise RunError(f"{path}: weights alone (qrkit export-weights); a run resumes only from its own checkpoints")
         return payload
@@ -133,10 +167,7 @@ class Metrics:
 
 
 def _read_settings(path: Path) -> dict[str, Any]:
-    try:
-        settings = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RunError(f"{path}: not a readable run config ({exc})") from None
+    settings = read_json(path, limit=1 << 20, what="run config", error=RunError)
     if not isinstance(settings, dict) or not isinstance(settings.get("config"), dict):
         raise RunError(f"{path}: not a run config")
     return settings

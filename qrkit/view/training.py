@@ -15,6 +15,7 @@ import numpy as np
 import rerun as rr
 
 from qrkit.errors import QrkitError
+from qrkit.files import read_regular
 from qrkit.train.run import METRICS, RUN_CONFIG
 
 TIMELINE = "train_step"
@@ -35,8 +36,8 @@ def read_metrics(root: Path) -> list[dict[str, Any]]:
     """The rows of `root`/metrics.jsonl; a torn last line (a run killed mid-write) is ignored."""
     path = root / METRICS
     try:
-        lines = path.read_text().split("\n")
-    except (OSError, UnicodeDecodeError) as exc:
+        lines = read_regular(path, limit=1 << 28, inside=root).decode().split("\n")
+    except UnicodeDecodeError as exc:
         raise QrkitError(f"{path}: cannot read ({exc})") from None
     rows = []
     for number, line in enumerate(lines, start=1):
