@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 
 import click
@@ -18,13 +19,26 @@ class UserError(click.ClickException):
 
 
 class QrkitGroup(click.Group):
-    """Turns every `QrkitError` raised below it into a `UserError`."""
+    """Turns every `QrkitError` raised below it into a `UserError`, and so every `OSError` too: a full
+    disk, a read-only folder or a vanished file is the machine's state, not a bug, and deserves one
+    line naming the file rather than a traceback (the work done so far is kept: files are replaced
+    atomically and `--resume` continues)."""
 
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
         except QrkitError as exc:
             raise UserError(str(exc)) from None
+        except OSError as exc:
+            raise UserError(os_error_line(exc)) from None
+
+
+def os_error_line(exc: OSError) -> str:
+    where = f"{exc.filename}: " if exc.filename else ""
+    line = f"{where}{exc.strerror or exc}"
+    if exc.errno == errno.ENOSPC:
+        line += " (free some space, then rerun with --resume where the command has it)"
+    return line
 
 
 def config_options(command):

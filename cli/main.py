@@ -70,7 +70,12 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     """
     from qrkit.eval import evaluate
     from qrkit.eval.report import build_report, write_report
+    from qrkit.files import output_file
 
+    # Checked before the evaluation runs: a bad path must not cost its hours.
+    for option, path in (("--out", out), ("--plot", plot)):
+        if path is not None:
+            output_file(path, overwrite=True, option=option)
     if _task_not_chosen():
         trained = next((spec for spec in policies if spec not in BUILTIN_POLICIES), None)
         if trained is not None and Path(trained).exists():  # else make_policy says what is wrong

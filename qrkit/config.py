@@ -225,13 +225,14 @@ SIM_LIMITS: dict[str, tuple[float, str]] = {
 MAX_ACTIONS = 256
 
 
-def check_limits(config: Any, limits: dict[str, tuple[float, str]]) -> None:
+def check_limits(config: Any, limits: dict[str, tuple[float, str]], prefix: str = "") -> None:
     """Raise `ConfigError` for the first dotted field above its limit, with the limit's reason."""
     for name, (limit, reason) in limits.items():
         value = _get(config, name)
         values = value if isinstance(value, tuple) else (value,)
         if any(item > limit for item in values):
-            raise ConfigError(f"{name}: at most {limit:g} ({reason}), got {str(value)[:40]}")
+            shown = f"{limit:g}" if isinstance(limit, float) else str(limit)
+            raise ConfigError(f"{prefix}{name}: at most {shown} ({reason}), got {str(value)[:40]}")
 
 
 PRESETS: dict[str, dict[str, Any]] = {

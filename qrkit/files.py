@@ -26,6 +26,8 @@ def output_file(path: str | Path, *, overwrite: bool, option: str = "--out") -> 
         raise QrkitError(f"{option} {str(path)!r}: not a file name")
     if not path.parent.is_dir():
         raise QrkitError(f"{path}: no folder {path.parent} to write into")
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise QrkitError(f"{path}: cannot write into {path.parent} (no permission, or a read-only file system)")
     if os.path.lexists(path):
         if path.is_symlink() or not path.is_file():
             raise QrkitError(f"{path}: exists and is not a regular file; choose another {option}")

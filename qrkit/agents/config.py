@@ -117,7 +117,7 @@ class AgentConfig:
         for name, ok in checks:
             if not ok:
                 raise ConfigError(f"{name}: impossible value {getattr(self, name.split('.')[1])!r}")
-        check_limits(self, AGENT_LIMITS)
+        check_limits(self, AGENT_LIMITS, prefix="agent.")
         return self
 
 

@@ -112,8 +112,8 @@ class ContentCheck:
             self.config = stored_sim_config(json.loads(metadata["config"]))
         except KeyError:
             self.problem("metadata has no 'config'")
-        except (ValueError, QrkitError) as exc:
-            self.problem(f"metadata 'config' is not a valid qrkit config ({exc})")
+        except (ValueError, QrkitError, RecursionError) as exc:
+            self.problem(f"metadata 'config' is not a valid qrkit config ({str(exc)[:200]})")
         qrkit_version = metadata.get("qrkit_version")
         if qrkit_version is None:
             self.problem("metadata has no 'qrkit_version'")
@@ -130,7 +130,7 @@ class ContentCheck:
             self.problem(f"{len(worlds)} {WORLD_ATTACHMENT!r} attachments")
         try:
             World.from_dict(json.loads(worlds[0].data))
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        except (ValueError, RecursionError) as exc:
             self.problem(f"the {WORLD_ATTACHMENT!r} attachment is not a qrkit world ({type(exc).__name__}: {exc})")
 
     def decode_messages(self) -> None:

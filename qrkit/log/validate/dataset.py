@@ -102,7 +102,7 @@ def _check_row_file(root: Path, row: dict[str, Any], report: DatasetReport) -> N
     if report.info is not None and "config" in episode.metadata:
         try:
             same = json.loads(episode.metadata["config"]) == report.info.get("config")
-        except ValueError:
+        except (ValueError, RecursionError):
             same = True  # already reported by the episode check
         if not same:
             mine.append(f"{path}: recorded with a different config than {ds.INFO} describes")
