@@ -50,8 +50,9 @@ def config_command(config: SimConfig, fmt: str) -> None:
                    "round) and count rounds and goals (the paper: 6000).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
               help="Write the full report: per_episode, aggregate, comparison, provenance (docs/eval-report.md).")
-@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, metavar="FILE.png",
-              help="Draw every policy's path on the first worlds (up to 4), like the paper's Fig. 5.")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="Draw every policy's path on the first worlds (up to 4), like the paper's Fig. 5: a .png, or "
+                   ".svg / .pdf for papers.")
 @click.option("--record", "record_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Write each policy's evaluation episodes as a dataset DIR/<policy> (qrkit record's format; "
                    "agents add /qrkit/quantiles, their per-step return distributions).")
@@ -69,6 +70,8 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     states them, with bootstrap 95% confidence intervals and a plain verdict.
     """
     from qrkit.eval import evaluate
+    from qrkit.errors import QrkitError
+    from qrkit.eval.plot import FORMATS as PLOT_FORMATS
     from qrkit.eval.report import build_report, write_report
     from qrkit.files import output_file
 
@@ -76,6 +79,8 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     for option, path in (("--out", out), ("--plot", plot)):
         if path is not None:
             output_file(path, overwrite=True, option=option)
+    if plot is not None and Path(plot).suffix.lower() not in PLOT_FORMATS:
+        raise QrkitError(f"--plot {plot}: give a .png, .svg or .pdf file")
     if _task_not_chosen():
         trained = next((spec for spec in policies if spec not in BUILTIN_POLICIES), None)
         if trained is not None and Path(trained).exists():  # else make_policy says what is wrong
@@ -101,14 +106,13 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
         write_report(out, report)
         click.echo(f"\nreport: {out}")
     if plot is not None:
-        from qrkit.eval.plot import write_path_png
-
-        write_path_png(plot, report, list(range(min(4, episodes))))
+        from qrkit.eval.plot import write_path_plot
+        write_path_plot(plot, report, list(range(min(4, episodes))))
         click.echo(f"path plot: {plot}")
     if record_dir is not None:
-        from qrkit.eval.rollout import recording_labels
+        from qrkit.policies import policy_labels
 
-        for label in recording_labels(list(policies)):
+        for label in policy_labels(list(policies)):
             click.echo(f"episodes: {record_dir}/{label}")
 
 

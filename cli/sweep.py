@@ -61,27 +61,32 @@ def run_command(spec_path: str, out: str, backend: str, workers: int, address: s
 @sweep.command("report")
 @click.argument("root", type=click.Path(exists=True, file_okay=False), metavar="DIR")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON instead of tables.")
-@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, metavar="FILE.png",
-              help="Draw the learning curves (IQM over seeds with 95% bands), replacing FILE.png.")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="Draw the learning curves (IQM over seeds with 95% bands) into FILE, replacing it: a .png, "
+                   "or .svg / .pdf for papers.")
 def report_command(root: str, as_json: bool, plot: str | None) -> None:
     """Per algorithm and metric across seeds: mean and IQM with 95% bootstrap intervals; each algorithm
     against the first: probability of improvement and the paired per-seed differences. Uses only
     DIR's spec.json, eval.json and curve.json files, so a committed sweep reports without its
     checkpoints."""
+    from qrkit.errors import QrkitError
+    from qrkit.eval.plot import FORMATS as PLOT_FORMATS
     from qrkit.files import output_file
     from qrkit.sweep.report import sweep_report
 
     if plot is not None:
         plot = output_file(plot, overwrite=True, option="--plot")
+        if plot.suffix.lower() not in PLOT_FORMATS:
+            raise QrkitError(f"--plot {plot}: give a .png, .svg or .pdf file")
     report = sweep_report(root)
     if as_json:
         click.echo(json.dumps(report, indent=1, sort_keys=True, allow_nan=False))
     else:
         click.echo(report_text(report))
     if plot is not None:
-        from qrkit.sweep.plot import write_curve_png
+        from qrkit.sweep.plot import write_curve_plot
 
-        write_curve_png(plot, report)
+        write_curve_plot(plot, report)
         click.echo(f"learning curves: {plot}", err=True)  # stdout stays the report alone
 
 

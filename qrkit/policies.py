@@ -7,6 +7,7 @@ and against recorded logs.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -110,3 +111,17 @@ def make_policy(spec: str, config: SimConfig) -> Policy:
     from qrkit.agents.policy import CheckpointPolicy  # torch, only when a checkpoint is asked for
 
     return CheckpointPolicy(spec, config)
+
+
+def policy_labels(policies: list[str]) -> list[str]:
+    """A short name for each policy spec, distinct among them: its own name, or a checkpoint's or run
+    folder's stem (folders for recorded episodes, legends of the path plots)."""
+    labels = []
+    for spec in policies:
+        path = Path(spec)
+        base = (path.stem if path.suffix else path.name) or "policy"
+        label, n = base, 2
+        while label in labels:
+            label, n = f"{base}-{n}", n + 1
+        labels.append(label)
+    return labels

@@ -17,6 +17,7 @@ from qrkit.log.dataset import read_rows
 from qrkit.log.reader import read_episode
 from qrkit.log.validate import inspect_dataset
 from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
+from qrkit.palette import RUN_COLOURS
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
 from qrkit.sim.world import World, seeded_world
@@ -112,11 +113,24 @@ def test_eval_cli_prints_the_comparison_and_writes_report_and_plot(tmp_path):
     assert report["aggregate"]["scripted"]["rounds"]["step_budget"] == 200
     image = cv2.imread(str(plot))
     assert image is not None and image.shape[0] > 400 and image.shape[1] > 400
-    colours = {tuple(c) for c in image.reshape(-1, 3)[::7]}
-    assert (178, 114, 0) in colours and (0, 94, 213) in colours  # both policies' path colours
+    colours = {tuple(int(v) for v in c[::-1]) for c in image.reshape(-1, 3)}  # BGR → RGB
+    assert RUN_COLOURS[0] in colours and RUN_COLOURS[1] in colours  # both policies' paths, in the viewer's colours
     first = plot.read_bytes()
     run("eval", "random", "scripted", "--preset", "small", "--episodes", "6", "--seed", "1", "--plot", str(plot))
     assert plot.read_bytes() == first
+
+
+def test_the_path_plot_comes_as_vector_graphics_for_papers(tmp_path):
+    for suffix, start in ((".svg", b"<?xml"), (".pdf", b"%PDF")):
+        plot = tmp_path / f"paths{suffix}"
+        assert run("eval", "scripted", "--preset", "small", "--episodes", "2", "--plot", str(plot)).exit_code == 0
+        data = plot.read_bytes()
+        assert data.startswith(start)
+        run("eval", "scripted", "--preset", "small", "--episodes", "2", "--plot", str(plot))
+        assert plot.read_bytes() == data  # no dates, no random ids
+    assert b"x (m)" in (tmp_path / "paths.svg").read_bytes() and b"scripted" in (tmp_path / "paths.svg").read_bytes()
+    result = run("eval", "scripted", "--preset", "paper", "--episodes", "100", "--plot", str(tmp_path / "paths.jpg"))
+    assert result.exit_code == 2 and ".png, .svg or .pdf" in result.output
 
 
 def test_eval_record_writes_valid_datasets_with_the_agents_quantiles(agent, tmp_path):

@@ -22,7 +22,7 @@ from qrkit.sim import NavEnv
 from qrkit.sim.geometry import distances_to_boxes
 from qrkit.sim.reward import TERMS
 from qrkit.view import DEFAULT_SAVE, Outputs, choose_outputs, view
-from qrkit.view.style import RUN_COLOURS
+from qrkit.palette import RUN_COLOURS
 
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample-small"
 EPISODES = sorted((SAMPLE / "data").glob("episode_*.mcap"))

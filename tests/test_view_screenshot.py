@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from qrkit.view import Outputs, view
-from qrkit.view.style import CUBE, GOAL, RUN_COLOURS
+from qrkit.palette import RUN_COLOURS
+from qrkit.view.style import CUBE, GOAL
 
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample-small"
 WIDTH, HEIGHT = 1280, 800

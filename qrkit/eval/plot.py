@@ -1,102 +1,101 @@
-"""A static picture of several policies' paths on the same worlds (the paper's Fig. 5), as a PNG.
+"""Several policies' paths on the same worlds (the paper's Fig. 5), from an eval report alone.
 
-Drawn with OpenCV from an eval report alone, so a saved report can be plotted again later. Same
-report, same bytes.
+Drawn with matplotlib: axes in metres, a legend of short policy names, a marker where each path
+ended (× a collision, ○ a timeout; a success ends at the goal), and PNG, SVG or PDF by the file's
+suffix, so that a figure can go into a paper as vector graphics. Hand-drawn OpenCV text could do
+none of that legibly. A saved report can be plotted again later; same report, same bytes.
 """
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
-import cv2
-import numpy as np
-
 from qrkit.errors import QrkitError
+from qrkit.files import write_atomically
+from qrkit.palette import RUN_COLOURS, unit_rgb
+from qrkit.policies import policy_labels
 
-# Distinct, colour-blind-friendly line colours (Okabe-Ito), as BGR for OpenCV.
-PALETTE = [(178, 114, 0), (0, 94, 213), (115, 158, 0), (167, 121, 204), (0, 159, 230), (233, 180, 86),
-           (66, 228, 240), (0, 0, 0)]
-_FLOOR, _WALL, _CUBE, _GOAL, _TEXT = (255, 255, 255), (60, 60, 60), (120, 120, 120), (80, 175, 76), (30, 30, 30)
+FORMATS = (".png", ".svg", ".pdf")
+_FLOOR, _WALL, _CUBE, _GOAL, _TEXT = "white", "0.25", "0.55", (0.31, 0.69, 0.30), "0.1"
+_END_MARKERS = {"collision": ("X", "collision"), "timeout": ("o", "timeout")}
 
 
-def path_figure(report: dict[str, Any], episodes: list[int], panel: int = 420) -> np.ndarray:
-    """BGR image: one panel per episode's world, every policy's path on it, a legend on top."""
+def write_path_plot(path: str | Path, report: dict[str, Any], episodes: list[int]) -> None:
+    """One panel per episode's world with every policy's path on it; the format follows the suffix."""
+    save_figure(path, path_figure(report, episodes))
+
+
+def save_figure(path: str | Path, figure) -> None:
+    """Write a matplotlib Figure as PNG, SVG or PDF by `path`'s suffix, with no dates or random ids
+    in the file: the same figure gives the same bytes."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in FORMATS:
+        raise QrkitError(f"{path}: a plot is {', '.join(FORMATS)}, not {suffix or 'a file without a suffix'!r}")
+    import matplotlib
+
+    metadata = {"png": {"Software": None}, "svg": {"Date": None}, "pdf": {"CreationDate": None, "ModDate": None}}
+    buffer = io.BytesIO()
+    with matplotlib.rc_context({"svg.hashsalt": "qrkit", "svg.fonttype": "none"}):
+        figure.savefig(buffer, format=suffix[1:], dpi=150, metadata=metadata[suffix[1:]])
+    write_atomically(path, buffer.getvalue())
+
+
+def path_figure(report: dict[str, Any], episodes: list[int]):
+    """The matplotlib Figure (not drawn on screen: no pyplot, no backend)."""
+    from matplotlib.figure import Figure
+
     names = [p["name"] for p in report["policies"]]
-    if len(names) > len(PALETTE):
-        raise QrkitError(f"a path plot shows at most {len(PALETTE)} policies, got {len(names)}")
+    if len(names) > len(RUN_COLOURS):
+        raise QrkitError(f"a path plot shows at most {len(RUN_COLOURS)} policies, got {len(names)}")
     worlds = {w["episode"]: w["world"] for w in report["worlds"]}
     missing = [k for k in episodes if k not in worlds or k >= report["episodes"]]
     if missing:
         raise QrkitError(f"the report has no evaluation episode {missing[0]}")
-    legend = _legend(names, width=panel * min(len(episodes), 2))
-    panels = [_panel(worlds[k], k, [report["per_episode"][name][k] for name in names], panel) for k in episodes]
-    while len(panels) % 2 and len(panels) > 1:
-        panels.append(np.full_like(panels[0], 255))
-    rows = [np.hstack(panels[i:i + 2]) for i in range(0, len(panels), 2)]
-    return np.vstack([legend, *rows])
+    columns = min(len(episodes), 2)
+    rows = -(-len(episodes) // columns)
+    figure = Figure(figsize=(4.2 * columns, 4.4 * rows + 0.5), layout="constrained")
+    axes = figure.subplots(rows, columns, squeeze=False).ravel()
+    labels = policy_labels(names)
+    for ax, episode in zip(axes, episodes):
+        _panel(ax, worlds[episode], episode, [report["per_episode"][name][episode] for name in names], labels)
+    for ax in axes[len(episodes):]:
+        ax.set_visible(False)
+    from matplotlib.lines import Line2D
+
+    handles = [line for line in axes[0].get_lines() if not line.get_label().startswith("_")]
+    handles += [Line2D([], [], marker=marker, color=_TEXT, markerfacecolor="none" if marker == "o" else _TEXT,
+                       linestyle="none", label=f"{name} here") for marker, name in _END_MARKERS.values()]
+    figure.legend(handles=handles, loc="outside upper center", ncols=min(len(handles), 4), frameon=False)
+    return figure
 
 
-def write_path_png(path: str | Path, report: dict[str, Any], episodes: list[int]) -> None:
-    ok, data = cv2.imencode(".png", path_figure(report, episodes))
-    if not ok:
-        raise QrkitError(f"{path}: could not encode the path plot")
-    Path(path).write_bytes(data.tobytes())
+def _panel(ax, world: dict[str, Any], episode: int, rows: list[dict[str, Any]], labels: list[str]) -> None:
+    from matplotlib.patches import Circle, Rectangle
 
-
-def _legend(names: list[str], width: int) -> np.ndarray:
-    line = 26
-    image = np.full((10 + line * len(names), width, 3), 255, np.uint8)
-    for i, name in enumerate(names):
-        y = 22 + i * line
-        cv2.line(image, (12, y - 5), (48, y - 5), PALETTE[i], 4, cv2.LINE_AA)
-        cv2.putText(image, _shorten(name, width // 10), (58, y), cv2.FONT_HERSHEY_SIMPLEX, 0.55, _TEXT, 1, cv2.LINE_AA)
-    return image
-
-
-def _panel(world: dict[str, Any], episode: int, rows: list[dict[str, Any]], size: int) -> np.ndarray:
-    margin, line = 12, 18
-    # A title line, then each policy's length and outcome in its colour, two to a line.
-    title = line * (1 + (len(rows) + 1) // 2) + 6
-    extent = world["size"] + 2 * world["wall_thickness"]
-    scale = (size - 2 * margin) / extent
-
-    def px(xy) -> np.ndarray:  # world metres → pixels, y up
-        xy = np.asarray(xy, dtype=np.float64)
-        u = margin + (xy[..., 0] + extent / 2) * scale
-        v = title + margin + (extent / 2 - xy[..., 1]) * scale
-        return np.stack([u, v], axis=-1)
-
-    image = np.full((size + title, size, 3), 255, np.uint8)
-    h, t = world["size"] / 2, world["wall_thickness"]
-    cv2.rectangle(image, _point(px((-h - t, h + t))), _point(px((h + t, -h - t))), _WALL, -1)
-    cv2.rectangle(image, _point(px((-h, h))), _point(px((h, -h))), _FLOOR, -1)
-    half = world["obstacle_size"] / 2
+    half, wall = world["size"] / 2, world["wall_thickness"]
+    ax.add_patch(Rectangle((-half - wall, -half - wall), 2 * (half + wall), 2 * (half + wall), color=_WALL, zorder=0))
+    ax.add_patch(Rectangle((-half, -half), 2 * half, 2 * half, color=_FLOOR, zorder=0))
+    side = world["obstacle_size"]
     for x, y in world["obstacles"]:
-        cv2.rectangle(image, _point(px((x - half, y + half))), _point(px((x + half, y - half))), _CUBE, -1)
-    goal = px(world["goal"])
-    cv2.circle(image, _point(goal), max(2, round(world["goal_radius"] * scale)), _GOAL, -1, cv2.LINE_AA)
-    start = px(world["start"][:2])
-    cv2.drawMarker(image, _point(start), _TEXT, cv2.MARKER_TRIANGLE_UP, 12, 2, cv2.LINE_AA)
-    for i, row in enumerate(rows):
-        points = np.round(px(np.asarray(row["path"])[:, :2]) * 16).astype(np.int32)  # 4 fractional bits
-        cv2.polylines(image, [points.reshape(-1, 1, 2)], False, PALETTE[i], 2, cv2.LINE_AA, shift=4)
-        if row["outcome"] == "collision":
-            cv2.drawMarker(image, _point(points[-1] / 16), PALETTE[i], cv2.MARKER_TILTED_CROSS, 12, 2, cv2.LINE_AA)
-    _text(image, f"episode {episode}", (margin, line - 2), _TEXT)
-    for i, row in enumerate(rows):
-        position = (margin + (i % 2) * (size // 2), line * (2 + i // 2) - 2)
-        _text(image, f"{row['path_length']:.1f} m, {row['outcome']}", position, PALETTE[i])
-    return image
-
-
-def _text(image: np.ndarray, text: str, origin: tuple[int, int], colour) -> None:
-    cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
-
-
-def _point(xy) -> tuple[int, int]:
-    return int(round(float(xy[0]))), int(round(float(xy[1])))
-
-
-def _shorten(text: str, limit: int) -> str:
-    return text if len(text) <= limit else "..." + text[-(limit - 3):]  # Hershey fonts are ASCII only
+        ax.add_patch(Rectangle((x - side / 2, y - side / 2), side, side, color=_CUBE, zorder=1))
+    ax.add_patch(Circle(world["goal"], world["goal_radius"], color=_GOAL, zorder=2))
+    ax.plot(*world["start"][:2], marker="^", color=_TEXT, markersize=8, linestyle="none", zorder=4,
+            label="start")
+    for i, (row, label) in enumerate(zip(rows, labels)):
+        x, y = zip(*((p[0], p[1]) for p in row["path"]))
+        colour = unit_rgb(i)
+        ax.plot(x, y, color=colour, linewidth=1.8, zorder=3, label=label)
+        marker = _END_MARKERS.get(row["outcome"])
+        if marker is not None:
+            ax.plot(x[-1], y[-1], marker=marker[0], markersize=9, markerfacecolor="none" if marker[0] == "o" else colour,
+                    markeredgecolor=colour, markeredgewidth=2, linestyle="none", zorder=5)
+    lines = "\n".join(f"{label}: {row['path_length']:.1f} m, {row['outcome']}" for row, label in zip(rows, labels))
+    ax.set_title(f"episode {episode}\n{lines}", fontsize=8, color=_TEXT)
+    limit = half + wall
+    ax.set(xlim=(-limit, limit), ylim=(-limit, limit), aspect="equal", xlabel="x (m)", ylabel="y (m)")
+    ax.tick_params(labelsize=7)
+    ax.xaxis.label.set_size(8)
+    ax.yaxis.label.set_size(8)

@@ -20,7 +20,7 @@ from qrkit.errors import QrkitError
 from qrkit.eval.metrics import EpisodeResult, rounds_within, shortest_path_length
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.parallel import pool_map
-from qrkit.policies import BUILTIN_POLICIES, Policy, make_policy
+from qrkit.policies import BUILTIN_POLICIES, Policy, make_policy, policy_labels
 from qrkit.provenance import provenance
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
@@ -123,7 +123,7 @@ def evaluate(
 
     With `step_budget`, each policy also drives episodes episodes, episodes+1, … until its rounds
     cover the budget (see `rounds_within`). With `record_dir`, the evaluation episodes of policy i go
-    to the dataset `record_dir/<label i>` (`recording_labels`), with quantiles for agents; `overwrite`
+    to the dataset `record_dir/<label i>` (`qrkit.policies.policy_labels`), with quantiles for agents; `overwrite`
     replaces datasets already there.
     """
     if len(set(policies)) != len(policies):
@@ -134,7 +134,7 @@ def evaluate(
     datasets: list[DatasetAppender] = []
     if record_dir is not None:
         job.stamp = provenance()
-        for label, spec, probe in zip(recording_labels(policies), policies, probes):
+        for label, spec, probe in zip(policy_labels(policies), policies, probes):
             datasets.append(open_recording(Path(record_dir) / label, config, probe,
                                            {"seed": seed, "policy": spec, "source": "qrkit eval"}, job.stamp,
                                            resume=False, overwrite=overwrite))
@@ -171,19 +171,6 @@ def evaluate(
         for evaluation in evaluations:
             evaluation.rounds = rounds_within(evaluation.results, step_budget)
     return evaluations
-
-
-def recording_labels(policies: list[str]) -> list[str]:
-    """Folder names for each policy's recorded episodes: its name or its folder / file stem."""
-    labels = []
-    for spec in policies:
-        path = Path(spec)
-        base = (path.stem if path.suffix else path.name) or "policy"
-        label, n = base, 2
-        while label in labels:
-            label, n = f"{base}-{n}", n + 1
-        labels.append(label)
-    return labels
 
 
 @dataclass

@@ -31,6 +31,7 @@ import rerun as rr
 from qrkit.config import SimConfig
 from qrkit.log import messages as msg
 from qrkit.sim.world import World
+from qrkit.palette import run_colour
 from qrkit.view import style
 from qrkit.view.blueprint import RunPanels, WorldTab, build_blueprint
 from qrkit.view.episode import draw_episode
@@ -80,7 +81,7 @@ class _Drawing:
 
     def next_colour(self) -> tuple[int, int, int]:
         self._colours += 1
-        return style.run_colour(self._colours - 1)
+        return run_colour(self._colours - 1)
 
     def world(self, world: World, config: SimConfig, seed: int) -> WorldTab:
         content = json.dumps(world.to_dict(), sort_keys=True)

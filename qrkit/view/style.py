@@ -5,12 +5,7 @@ from __future__ import annotations
 import colorsys
 import re
 
-# Okabe-Ito's colour-blind-safe hues (as in `qrkit.eval.plot`), minus its black, which would vanish
-# on the viewer's dark background. Runs beyond seven reuse the hues in order.
-RUN_COLOURS: tuple[tuple[int, int, int], ...] = (
-    (230, 159, 0), (86, 180, 233), (0, 158, 115), (240, 228, 66), (0, 114, 178), (213, 94, 0),
-    (204, 121, 167),
-)
+# Run colours come from `qrkit.palette`, shared with the path plots.
 # Reward terms keep one colour each in every run's plot, so that a term reads the same everywhere.
 TERM_COLOURS = {
     "obstacle": (213, 94, 0), "progress": (86, 180, 233), "smoothness": (204, 121, 167), "goal": (0, 158, 115),
@@ -22,10 +17,6 @@ CHOSEN = (255, 255, 255)
 OUTCOME_LEVELS = {"success": "INFO", "timeout": "WARN", "collision": "ERROR"}
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
-
-
-def run_colour(index: int) -> tuple[int, int, int]:
-    return RUN_COLOURS[index % len(RUN_COLOURS)]
 
 
 def hue(index: int, count: int) -> tuple[int, int, int]:

@@ -1,0 +1,22 @@
+"""The colours of every picture qrkit makes (Rerun views, path plots, sweep curves), so that a policy
+or an algorithm keeps its colour from one to the next.
+
+Okabe-Ito's colour-blind-safe hues without black (it would vanish on Rerun's dark background), in
+an order whose first hues read on both a dark and a white background. Runs beyond seven reuse them.
+"""
+
+from __future__ import annotations
+
+RUN_COLOURS: tuple[tuple[int, int, int], ...] = (
+    (230, 159, 0), (86, 180, 233), (0, 158, 115), (213, 94, 0), (204, 121, 167), (0, 114, 178), (240, 228, 66),
+)
+"""RGB, 0–255."""
+
+
+def run_colour(index: int) -> tuple[int, int, int]:
+    return RUN_COLOURS[index % len(RUN_COLOURS)]
+
+
+def unit_rgb(index: int) -> tuple[float, float, float]:
+    """`run_colour(index)` as matplotlib takes it."""
+    return tuple(channel / 255 for channel in run_colour(index))
