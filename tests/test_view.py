@@ -22,7 +22,6 @@ from qrkit.sim import NavEnv
 from qrkit.sim.geometry import distances_to_boxes
 from qrkit.sim.reward import TERMS
 from qrkit.view import DEFAULT_SAVE, Outputs, choose_outputs, view
-from qrkit.palette import RUN_COLOURS
 
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample-small"
 EPISODES = sorted((SAMPLE / "data").glob("episode_*.mcap"))
@@ -194,30 +193,27 @@ def test_map_is_the_world_with_the_obstacle_term_reach(sample, logs):
     assert static["start"]["Arrows2D:origins"] == [world.start[:2].astype(np.float32).tolist()]
 
 
-def test_several_inputs_on_the_same_world_overlay_in_distinct_colours(tmp_path, logs):
-    path = tmp_path / "overlay.rrd"
-    summary = view([SAMPLE, EPISODES[1]], Outputs(save=path, spawn=False))
-    assert (summary.worlds, summary.episodes) == (4, 5)  # episode 1's world is drawn once
+def test_an_episode_given_by_two_paths_is_drawn_once(tmp_path, logs):
+    path = tmp_path / "twice.rrd"
+    summary = view([SAMPLE, EPISODES[1], SAMPLE], Outputs(save=path, spawn=False))
+    assert (summary.worlds, summary.episodes) == (4, 4)  # in the dataset and on its own: once
     recording = Recording(path)
-    dataset, single = (f"/worlds/1/map/runs/{run}/trajectory" for run in ("sample-small", "episode_000001"))
-    assert colour_of(recording, dataset) == packed(RUN_COLOURS[0])
-    assert colour_of(recording, single) == packed(RUN_COLOURS[1])
-    assert recording.timed[dataset][-1]["LineStrips2D:strips"] == recording.timed[single][-1]["LineStrips2D:strips"]
-    assert not any("episode_000001" in e for e in recording.entities() if not e.startswith("/worlds/1/"))
-    assert ("2D", "/worlds/1/camera/episode_000001", "camera (episode_000001)") in recording.blueprint_views
+    assert not any("episode_000001" in e for e in recording.entities())
+    (table,) = recording.static["/overview/table"]["TextDocument:text"]
+    assert "| sample-small | 4 | 75% | 0% | 25% |" in table and "1 episodes given twice" in table
 
 
 def test_inputs_of_the_same_name_are_labelled_by_their_folder(tmp_path):
-    for folder in ("a", "b"):
+    for folder, episode in (("a", EPISODES[3]), ("b", EPISODES[2])):
         (tmp_path / folder).mkdir()
-        (tmp_path / folder / "ep.mcap").write_bytes(EPISODES[3].read_bytes())
+        (tmp_path / folder / "ep.mcap").write_bytes(episode.read_bytes())
     path = tmp_path / "labels.rrd"
     view([tmp_path / "a" / "ep.mcap", tmp_path / "b" / "ep.mcap", tmp_path / "b" / "ep.mcap"],
          Outputs(save=path, spawn=False))
     recording = Recording(path)
-    labels = [recording.timed[f"/worlds/0/map/runs/{key}/heading"][0]["Arrows2D:labels"][0]
-              for key in ("a_ep", "b_ep_1", "b_ep_2")]
-    assert labels == ["a/ep", "b/ep #1", "b/ep #2"]
+    labels = [recording.timed[f"/worlds/{k}/map/runs/{key}/heading"][0]["Arrows2D:labels"][0]
+              for k, key in ((0, "a_ep"), (1, "b_ep"))]
+    assert labels == ["a/ep", "b/ep"]  # the same PATH twice is one input
 
 
 def test_blueprint_lays_out_map_camera_series_and_log_per_world(sample):
@@ -362,12 +358,15 @@ def test_eval_report_draws_each_world_once_with_every_policys_path(tmp_path, rep
 def test_report_and_dataset_share_worlds_of_the_same_content(tmp_path, report_file):
     path = tmp_path / "both.rrd"
     summary = view([SAMPLE, report_file], Outputs(save=path, spawn=False))
-    assert (summary.worlds, summary.episodes) == (4, 8)
+    # The report's "logged" policy drove exactly the logged paths: those come from the logs, once.
+    assert (summary.worlds, summary.episodes) == (4, 6)
     recording = Recording(path)
     assert {e.split("/")[5] for e in recording.entities() if e.startswith("/worlds/0/map/runs/")} == {
-        "sample-small", "logged", "straight"}
+        "sample-small", "straight"}
     assert len({colour_of(recording, f"/worlds/0/map/runs/{run}/trajectory")
-                for run in ("sample-small", "logged", "straight")}) == 3
+                for run in ("sample-small", "straight")}) == 2
+    (outcomes,) = [rows for entity, rows in recording.timed.items() if entity == "/worlds/0/outcome/sample-small"]
+    assert len(outcomes) == 1
 
 
 # -- training runs -------------------------------------------------------------------------------

@@ -39,10 +39,19 @@ def body_outline(pose: np.ndarray, robot: RobotConfig) -> np.ndarray:
 
 
 def draw_motion(rec: rr.RecordingStream, run: Run, poses: np.ndarray, steps: np.ndarray, times_ns: np.ndarray,
-                robot: RobotConfig, scans: tuple[np.ndarray, np.ndarray, float] | None = None) -> None:
-    """Trajectory so far, footprint and heading at every row of `poses` (T, 3: x, y, yaw);
-    `scans` = (ranges (T, beams), beam angles, range max) adds the lidar hits."""
-    base = f"{run.world}/map/runs/{run.key}"
+                config: SimConfig, scans: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    """Trajectory so far, footprint and heading at every row of `poses` (T, 3: x, y, yaw), on the map
+    and in the 3D scene; `scans` = (ranges (T, beams), beam angles) adds the lidar hits.
+
+    The whole path is also logged static (thinner, under the growing trajectory, and in 3D), so every run's path shows
+    on any timeline: the overview's `train_step` as well as the episodes' `step`.
+    """
+    base, scene = f"{run.world}/map/runs/{run.key}", f"{run.world}/scene/runs/{run.key}"
+    robot, range_max = config.robot, config.lidar.range_max
+    rec.log(f"{base}/path", rr.LineStrips2D([poses[:, :2]], colors=[run.colour], radii=[0.025]), static=True)
+    rec.log(f"{scene}/path", rr.LineStrips3D([np.column_stack([poses[:, :2], np.full(len(poses), 0.02)])],
+                                             colors=[run.colour], radii=[0.03]), static=True)
+    half_sizes = [[robot.length / 2, robot.width / 2, robot.height / 2]]
     for k, pose in enumerate(poses):
         set_row_time(rec, steps[k], times_ns[k])
         rec.log(f"{base}/trajectory", rr.LineStrips2D([poses[:k + 1, :2]], colors=[run.colour], radii=[0.04]))
@@ -50,10 +59,16 @@ def draw_motion(rec: rr.RecordingStream, run: Run, poses: np.ndarray, steps: np.
         rec.log(f"{base}/heading", rr.Arrows2D(
             origins=[pose[:2]], vectors=[[_HEADING * np.cos(pose[2]), _HEADING * np.sin(pose[2])]],
             colors=[run.colour], radii=[0.03], labels=[run.label]))
+        rec.log(f"{scene}/robot", rr.Boxes3D(centers=[[pose[0], pose[1], robot.height / 2]], half_sizes=half_sizes,
+                                             rotation_axis_angles=[rr.RotationAxisAngle(axis=[0, 0, 1],
+                                                                                        radians=float(pose[2]))],
+                                             colors=[run.colour], fill_mode="solid", labels=[run.label]))
         if scans is not None:
-            ranges, angles, range_max = scans
-            rec.log(f"{base}/lidar", rr.Points2D(lidar_hits(pose, ranges[k], angles, range_max),
-                                                 colors=[(*run.colour, 170)], radii=[0.05]))
+            ranges, angles = scans
+            hits = lidar_hits(pose, ranges[k], angles, range_max)
+            rec.log(f"{base}/lidar", rr.Points2D(hits, colors=[(*run.colour, 170)], radii=[0.05]))
+            rec.log(f"{scene}/lidar", rr.Points3D(np.column_stack([hits, np.full(len(hits), config.lidar.mount_height)]),
+                                                  colors=[(*run.colour, 200)], radii=[0.04]))
     rec.reset_time()
 
 
@@ -66,8 +81,7 @@ def draw_outcome(rec: rr.RecordingStream, run: Run, step: int, time_ns: int, out
 def draw_episode(rec: rr.RecordingStream, run: Run, log: EpisodeLog, config: SimConfig) -> None:
     """Everything `qrkit view` shows of one logged episode."""
     poses = np.concatenate([log.poses[:, :2], yaws(log.poses)[:, None]], axis=1)
-    draw_motion(rec, run, poses, log.steps, log.times_ns, config.robot,
-                scans=(log.scans, Lidar(config.lidar).beam_angles, config.lidar.range_max))
+    draw_motion(rec, run, poses, log.steps, log.times_ns, config, scans=(log.scans, Lidar(config.lidar).beam_angles))
 
     camera = f"{run.world}/camera/{run.key}"
     frames = log.frames  # (T, H, W) mono8: the grayscale frames the agent sees

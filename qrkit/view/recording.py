@@ -10,9 +10,12 @@ Entity layout (every world drawn once; runs that drove the same world share its 
     /worlds/<i>/reward/<run>/<term>, /return/<run>, /goal_distance/<run>   scalars
     /worlds/<i>/quantiles/<run>/{actions,chosen}, /q_mean/<run>/a<k>       when quantiles were logged
     /worlds/<i>/outcome/<run>                                        text log at the last step
+    /worlds/<i>/map/runs/<run>/path, /worlds/<i>/scene/...           the whole path, static; the 3D scene
     /training/{return,success_rate,loss,epsilon}/<run>               scalars on train_step
+    /overview/table                                                  markdown: each run's outcomes and route
 
-"Same world" means the same world.json content. Recording contents depend on the inputs alone: no
+"Same world" means the same world.json content, and a path drawn once is not drawn again (an eval
+report's episode that `eval --record` also logged comes from the log, with its camera and rewards). Recording contents depend on the inputs alone: no
 log-time timeline, no wall-clock properties (Rerun's recording and row ids are still fresh per run,
 which is how a viewer tells recordings apart).
 """
@@ -23,9 +26,10 @@ import json
 import os
 import sys
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import rerun as rr
 
 from qrkit.config import SimConfig
@@ -33,8 +37,9 @@ from qrkit.log import messages as msg
 from qrkit.sim.world import World
 from qrkit.palette import run_colour
 from qrkit.view import style
-from qrkit.view.blueprint import RunPanels, WorldTab, build_blueprint
-from qrkit.view.episode import draw_episode
+from qrkit.sim import OUTCOMES
+from qrkit.view.blueprint import OVERVIEW_TABLE, RunPanels, WorldTab, build_blueprint
+from qrkit.view.episode import draw_episode, yaws
 from qrkit.view.report import draw_report_episode
 from qrkit.view.runs import Run
 from qrkit.view.scene import draw_world
@@ -69,25 +74,40 @@ class Summary:
     training_runs: int
 
 
+@dataclass
+class RunTally:
+    """One row of the overview table: what a run's drawn episodes ended in."""
+
+    label: str
+    outcomes: dict[str, int] = field(default_factory=lambda: dict.fromkeys(OUTCOMES, 0))
+    success_lengths: list[float] = field(default_factory=list)
+
+    def add(self, outcome: str, path_length: float) -> None:
+        self.outcomes[outcome] = self.outcomes.get(outcome, 0) + 1
+        if outcome == "success":
+            self.success_lengths.append(path_length)
+
+
 class _Drawing:
-    """What has been drawn so far: worlds by content, and the runs on each (for the blueprint)."""
+    """What has been drawn so far: worlds by content, the runs on each (for the blueprint), each run's
+    tally (for the overview), and every drawn path (a run that arrives by two PATHs is drawn once)."""
 
     def __init__(self, rec: rr.RecordingStream):
         self.rec = rec
         self.worlds: dict[str, WorldTab] = {}
         self.episodes = 0
         self.training_runs = 0
-        self._colours = 0
-
-    def next_colour(self) -> tuple[int, int, int]:
-        self._colours += 1
-        return run_colour(self._colours - 1)
+        self.training_steps: int | None = None  # the last step of any training curve
+        self.tallies: dict[str, RunTally] = {}
+        self._paths: set[tuple[str, bytes]] = set()
+        self.duplicates = 0
 
     def world(self, world: World, config: SimConfig, seed: int) -> WorldTab:
         content = json.dumps(world.to_dict(), sort_keys=True)
         if content not in self.worlds:
             index = len(self.worlds)
-            tab = WorldTab(root=f"/worlds/{index}", name=f"world {index} (seed {seed})", size=world.size)
+            tab = WorldTab(root=f"/worlds/{index}", name=f"world {index}: {world.size:g} m, "
+                           f"{len(world.obstacles)} cubes, seed {seed}", size=world.size)
             draw_world(self.rec, tab.root, world, config)
             self.worlds[content] = tab
         return self.worlds[content]
@@ -102,28 +122,79 @@ class _Drawing:
         tab.runs.append(RunPanels(run, logged=logged, quantiles=quantiles))
         return run
 
-    def draw(self, source: Source, on_episode: Callable[[str], None]) -> None:
-        if isinstance(source, Episodes):
-            colour = self.next_colour()
-            for index, file in enumerate(source.files):
-                log = source.read(index, DRAWN_TOPICS)
-                config = log.config
-                tab = self.world(log.world, config, log.episode_seed)
-                run = self.run(tab, source.label, colour, logged=True, quantiles=log.quantiles is not None)
-                draw_episode(self.rec, run, log, config)
-                self.episodes += 1
-                on_episode(f"{source.label}: {file.name}")
-        elif isinstance(source, Report):
-            colours = {policy: self.next_colour() for policy in source.policies}
-            for episode in source.episodes:
-                tab = self.world(episode.world, source.config, episode.seed)
-                run = self.run(tab, episode.policy, colours[episode.policy], logged=False)
-                draw_report_episode(self.rec, run, episode, source.config)
-                self.episodes += 1
-                on_episode(f"{source.label}: {episode.policy} episode {episode.episode}")
-        elif isinstance(source, TrainingRun):
-            draw_training(self.rec, style.entity_name(source.label), source.label, self.next_colour(), source.rows)
-            self.training_runs += 1
+    def first_time(self, world: World, poses: np.ndarray) -> bool:
+        """Whether this path on this world has not been drawn yet (positions to the micrometre)."""
+        key = (json.dumps(world.to_dict(), sort_keys=True), np.round(poses[:, :2], 6).tobytes())
+        if key in self._paths:
+            return False
+        self._paths.add(key)
+        return True
+
+    def tally(self, tab: WorldTab, label: str, outcome: str, path_length: float) -> None:
+        self.tallies.setdefault(label, RunTally(label)).add(outcome, path_length)
+        tab.outcomes.append(outcome)
+        self.episodes += 1
+
+    def draw_episodes(self, source: Episodes, colour, on_episode: Callable[[str], None]) -> None:
+        for index, file in enumerate(source.files):
+            log = source.read(index, DRAWN_TOPICS)
+            config = log.config
+            poses = np.concatenate([log.poses[:, :2], yaws(log.poses)[:, None]], axis=1)
+            if not self.first_time(log.world, poses):
+                self.duplicates += 1
+                continue
+            tab = self.world(log.world, config, log.episode_seed)
+            run = self.run(tab, source.label, colour, logged=True, quantiles=log.quantiles is not None)
+            draw_episode(self.rec, run, log, config)
+            self.tally(tab, source.label, log.outcomes[-1], float(log.path_lengths[-1]))
+            on_episode(f"{source.label}: {file.name}")
+
+    def draw_report(self, source: Report, colours: dict[str, tuple], on_episode: Callable[[str], None]) -> None:
+        for episode in source.episodes:
+            if not self.first_time(episode.world, episode.poses):  # also logged: the log's richer drawing stays
+                self.duplicates += 1
+                continue
+            tab = self.world(episode.world, source.config, episode.seed)
+            run = self.run(tab, episode.policy, colours[episode.policy], logged=False)
+            draw_report_episode(self.rec, run, episode, source.config)
+            self.tally(tab, episode.policy, episode.outcome, episode.path_length)
+            on_episode(f"{source.label}: {episode.policy} episode {episode.episode}")
+
+    def draw_all(self, sources: list[Source], on_episode: Callable[[str], None]) -> None:
+        """Logged episodes first, then reports, then training runs (so a report's path that a log also
+        holds is drawn from the log), each in the colour its PATH's position gives it."""
+        colours, count = [], 0
+        for source in sources:
+            names = source.policies if isinstance(source, Report) else [source.label]
+            colours.append({name: run_colour(count + i) for i, name in enumerate(names)})
+            count += len(names)
+        for source, colour in zip(sources, colours):
+            if isinstance(source, Episodes):
+                self.draw_episodes(source, colour[source.label], on_episode)
+        for source, colour in zip(sources, colours):
+            if isinstance(source, Report):
+                self.draw_report(source, colour, on_episode)
+        for source, colour in zip(sources, colours):
+            if isinstance(source, TrainingRun):
+                draw_training(self.rec, style.entity_name(source.label), source.label, colour[source.label],
+                              source.rows)
+                self.training_runs += 1
+                last = max((row["step"] for row in source.rows if isinstance(row.get("step"), int)), default=0)
+                self.training_steps = max(self.training_steps or 0, last)
+
+    def overview_table(self) -> str:
+        """The overview's markdown table: per run, episodes and how they ended, route over successes."""
+        lines = ["| run | episodes | success | collision | timeout | route over successes (m) |",
+                 "|---|---:|---:|---:|---:|---:|"]
+        for tally in self.tallies.values():
+            total = sum(tally.outcomes.values())
+            rates = [f"{tally.outcomes[name] / total:.0%}" for name in OUTCOMES]
+            route = f"{np.mean(tally.success_lengths):.2f}" if tally.success_lengths else "-"
+            lines.append(f"| {tally.label} | {total} | {' | '.join(rates)} | {route} |")
+        if self.duplicates:
+            lines.append(f"\n{self.duplicates} episodes given twice (a report's path that a log also holds, or the "
+                         "same PATH again) are drawn once.")
+        return "\n".join(lines) + "\n"
 
 
 def count_episodes(sources: list[Source]) -> int:
@@ -132,9 +203,10 @@ def count_episodes(sources: list[Source]) -> int:
 
 
 def view(paths: list[str | Path], outputs: Outputs, *, on_start: Callable[[int], None] | None = None,
-         on_episode: Callable[[str], None] | None = None) -> Summary:
+         on_episode: Callable[[str], None] | None = None, open_tab: int | None = None) -> Summary:
     """Draw every PATH into one recording and send it to `outputs`; `on_start(episodes)` is called once
-    the PATHs are known good, `on_episode(description)` after each episode is drawn.
+    the PATHs are known good, `on_episode(description)` after each episode is drawn. The viewer opens
+    on the overview, or on tab `open_tab` (1 is the first world).
 
     A PATH that cannot be viewed raises `ViewError` before anything is written; a file that turns
     out damaged while drawing raises its `QrkitError` and leaves no half-written --save file.
@@ -150,9 +222,11 @@ def view(paths: list[str | Path], outputs: Outputs, *, on_start: Callable[[int],
     try:
         rec.send_recording_name("qrkit view " + " ".join(s.label for s in sources))
         drawing = _Drawing(rec)
-        for source in sources:
-            drawing.draw(source, on_episode or (lambda _: None))
-        rec.send_blueprint(build_blueprint(list(drawing.worlds.values()), training=drawing.training_runs > 0))
+        drawing.draw_all(sources, on_episode or (lambda _: None))
+        if drawing.tallies:
+            rec.log(OVERVIEW_TABLE, rr.TextDocument(drawing.overview_table(), media_type="text/markdown"), static=True)
+        rec.send_blueprint(build_blueprint(list(drawing.worlds.values()), drawing.training_steps,
+                                           table=bool(drawing.tallies), active_tab=open_tab))
         rec.flush()
     except BaseException:
         rec.disconnect()

@@ -30,6 +30,7 @@ class ReportEpisode:
     poses: np.ndarray  # (steps + 1, 3) x, y, yaw
     summary: str  # outcome, steps, return, path length in words
     outcome: str
+    path_length: float
 
 
 def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
@@ -47,7 +48,7 @@ def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
                 episodes.append(ReportEpisode(policy["name"], row["episode"], entry["seed"],
                                               World.from_dict(entry["world"]),
                                               np.asarray(row["path"], np.float64).reshape(-1, 3), summary,
-                                              row["outcome"]))
+                                              row["outcome"], float(row["path_length"])))
     except ConfigError as exc:
         raise QrkitError(f"{path}: {exc}") from None
     except KeyError as exc:
@@ -60,5 +61,5 @@ def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
 def draw_report_episode(rec: rr.RecordingStream, run: Run, episode: ReportEpisode, config: SimConfig) -> None:
     steps = np.arange(len(episode.poses))
     times_ns = np.round(steps * config.robot.control_period * 1e9).astype(np.int64)
-    draw_motion(rec, run, episode.poses, steps, times_ns, config.robot)
+    draw_motion(rec, run, episode.poses, steps, times_ns, config)
     draw_outcome(rec, run, int(steps[-1]), int(times_ns[-1]), episode.outcome, f"{run.label}: {episode.summary}")

@@ -59,12 +59,35 @@ def draw_world(rec: rr.RecordingStream, root: str, world: World, config: SimConf
         inner = half - reach
         rings.append(np.array([[-inner, -inner], [inner, -inner], [inner, inner], [-inner, inner], [-inner, -inner]]))
     if rings:
-        rec.log(f"{root}/map/influence", rr.LineStrips2D(rings, colors=[style.INFLUENCE], radii=[0.015]),
+        # Thin and see-through: where the rings of neighbouring cubes overlap they must not hide the paths.
+        labels = [""] * len(cubes) + ([f"walls' reach ({reach:g} m)"] if len(rings) > len(cubes) else [])
+        rec.log(f"{root}/map/influence", rr.LineStrips2D(rings, colors=[(*style.INFLUENCE, 120)], radii=[0.01],
+                                                         labels=labels, show_labels=len(rings) > len(cubes)),
                 static=True)
     rec.log(f"{root}/map/goal", rr.Points2D([world.goal], radii=[world.goal_radius], colors=[style.GOAL],
                                             labels=["goal"]), static=True)
     rec.log(f"{root}/map/goal_zone", rr.LineStrips2D([circle(world.goal, config.reward.goal_distance)],
                                                      colors=[style.GOAL_ZONE], radii=[0.02]), static=True)
+    _draw_scene_3d(rec, f"{root}/scene", world, config)
     x, y, yaw = world.start
     rec.log(f"{root}/map/start", rr.Arrows2D(origins=[[x, y]], vectors=[[0.6 * np.cos(yaw), 0.6 * np.sin(yaw)]],
                                              colors=[style.START], radii=[0.03], labels=["start"]), static=True)
+
+
+def _draw_scene_3d(rec: rr.RecordingStream, root: str, world: World, config: SimConfig) -> None:
+    """The same world in 3D, as PyBullet builds it: walls and cubes as solid boxes, the goal cylinder."""
+    walls = world.wall_boxes
+    height = config.world.wall_height
+    rec.log(f"{root}/walls", rr.Boxes3D(mins=np.column_stack([walls[:, :2], np.zeros(len(walls))]),
+                                        sizes=np.column_stack([walls[:, 2:] - walls[:, :2], np.full(len(walls), height)]),
+                                        colors=[style.WALL], fill_mode="solid"), static=True)
+    cubes = world.obstacle_boxes
+    if len(cubes):
+        side = world.obstacle_size
+        rec.log(f"{root}/cubes", rr.Boxes3D(mins=np.column_stack([cubes[:, :2], np.zeros(len(cubes))]),
+                                            sizes=np.column_stack([cubes[:, 2:] - cubes[:, :2], np.full(len(cubes), side)]),
+                                            colors=[style.CUBE], fill_mode="solid"), static=True)
+    goal_height = config.world.goal_height
+    rec.log(f"{root}/goal", rr.Cylinders3D(lengths=[goal_height], radii=[world.goal_radius],
+                                           centers=[[*world.goal, goal_height / 2]], colors=[style.GOAL],
+                                           fill_mode="solid", labels=["goal"]), static=True)

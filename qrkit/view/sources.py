@@ -83,7 +83,10 @@ def open_sources(paths: list[str | Path]) -> list[Source]:
     """Every PATH opened and labelled: by its name, or by parent/name where names repeat."""
     if not paths:
         raise ViewError("nothing to view: give at least one PATH")
-    sources = [open_source(p) for p in paths]
+    first = {}
+    for p in paths:  # a PATH given twice is one input
+        first.setdefault(Path(p).resolve(), p)
+    sources = [open_source(p) for p in first.values()]
     names = [_name(s.path) for s in sources]
     for source, name in zip(sources, names):
         source.label = name if names.count(name) == 1 else f"{source.path.resolve().parent.name}/{name}"
