@@ -7,12 +7,16 @@ that runs but does not draw the map fails.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
 import json
 import os
 import select
 import shutil
 import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +46,8 @@ def distinct_colours(image: np.ndarray, min_pixels: int = 50) -> int:
     return int(np.count_nonzero(counts >= min_pixels))
 
 
-@pytest.fixture
-def display():
+@contextlib.contextmanager
+def xvfb_display() -> Iterator[str]:
     """A fresh Xvfb display number; Xvfb picks a free one and reports it once it accepts clients."""
     xvfb = shutil.which("Xvfb")
     if xvfb is None:
@@ -66,6 +70,12 @@ def display():
         os.close(read)
         server.terminate()
         server.wait(timeout=10)
+
+
+@pytest.fixture
+def display():
+    with xvfb_display() as number:
+        yield number
 
 
 def viewer_screen(tmp_path: Path, display: str, files: list[Path], ready) -> tuple[np.ndarray, bool]:
@@ -96,6 +106,7 @@ def viewer_screen(tmp_path: Path, display: str, files: list[Path], ready) -> tup
         deadline = time.monotonic() + DRAW_DEADLINE
         while True:
             time.sleep(0.5)
+            park_pointer(display)  # again each time: only a window that exists sees the pointer leave
             if viewer.poll() is not None:
                 tail = log_path.read_text(errors="replace").strip().splitlines()[-3:]
                 pytest.skip(f"the Rerun viewer cannot run here (exit {viewer.returncode}): {' | '.join(tail)}")
@@ -113,6 +124,26 @@ def viewer_screen(tmp_path: Path, display: str, files: list[Path], ready) -> tup
         log.close()
     Image.fromarray(screen).save(tmp_path / f"screen-{files[0].stem}.png")
     return screen, drawn
+
+
+def park_pointer(display: str) -> None:
+    """Move the pointer to the screen's bottom-right corner: Xvfb starts it mid-screen, where the viewer
+    would show a hover tooltip over whatever is drawn there."""
+    try:
+        x11 = ctypes.CDLL(ctypes.util.find_library("X11") or "libX11.so.6")
+    except OSError:
+        return
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XDefaultRootWindow.restype = ctypes.c_ulong
+    x11.XDefaultRootWindow.argtypes = [ctypes.c_void_p]
+    x11.XWarpPointer.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_ulong] + [ctypes.c_int] * 2 + \
+        [ctypes.c_uint] * 2 + [ctypes.c_int] * 2
+    x11.XFlush.argtypes = x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    connection = x11.XOpenDisplay(display.encode())
+    if connection:
+        x11.XWarpPointer(connection, 0, x11.XDefaultRootWindow(connection), 0, 0, 0, 0, WIDTH - 1, HEIGHT - 1)
+        x11.XFlush(connection)
+        x11.XCloseDisplay(connection)
 
 
 def map_area(screen: np.ndarray) -> np.ndarray:

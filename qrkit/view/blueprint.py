@@ -101,7 +101,8 @@ def _world_tab(world: WorldTab) -> rrb.Container:
     with_quantiles = [r for r in world.runs if r.quantiles]
     if with_quantiles:
         side.append(rrb.Horizontal(
-            *[rrb.BarChartView(name=f"quantiles ({r.run.label})", origin=f"{world.root}/quantiles/{r.run.key}",
+            *[rrb.BarChartView(name="quantiles" if len(with_quantiles) == 1 else f"quantiles ({r.run.label})",
+                               origin=f"{world.root}/quantiles/{r.run.key}",
                                plot_legend=rrb.PlotLegend(visible=False)) for r in with_quantiles],
             rrb.TimeSeriesView(name="Q per action", origin=f"{world.root}/q_mean",
                                plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftBottom))))

@@ -99,7 +99,7 @@ class _Drawing:
         self.training_runs = 0
         self.training_steps: int | None = None  # the last step of any training curve
         self.tallies: dict[str, RunTally] = {}
-        self._paths: set[tuple[str, bytes]] = set()
+        self._paths: dict[str, list[np.ndarray]] = {}  # world content → the paths drawn on it
         self.duplicates = 0
 
     def world(self, world: World, config: SimConfig, seed: int) -> WorldTab:
@@ -123,11 +123,12 @@ class _Drawing:
         return run
 
     def first_time(self, world: World, poses: np.ndarray) -> bool:
-        """Whether this path on this world has not been drawn yet (positions to the micrometre)."""
-        key = (json.dumps(world.to_dict(), sort_keys=True), np.round(poses[:, :2], 6).tobytes())
-        if key in self._paths:
+        """Whether this path on this world has not been drawn yet: the same positions to within a
+        millimetre (an eval report rounds the poses it stores)."""
+        drawn = self._paths.setdefault(json.dumps(world.to_dict(), sort_keys=True), [])
+        if any(len(path) == len(poses) and np.allclose(path, poses[:, :2], rtol=0, atol=1e-3) for path in drawn):
             return False
-        self._paths.add(key)
+        drawn.append(poses[:, :2])
         return True
 
     def tally(self, tab: WorldTab, label: str, outcome: str, path_length: float) -> None:
