@@ -5,3 +5,12 @@ __version__ = "0.1.0"
 from qrkit.sim.registration import register_envs as _register_envs
 
 _register_envs()
+
+
+def __getattr__(name: str):
+    # qrkit.Dataset without making `import qrkit` load the MCAP reader.
+    if name == "Dataset":
+        from qrkit.log.dataset import Dataset
+
+        return Dataset
+    raise AttributeError(f"module 'qrkit' has no attribute {name!r}")

@@ -16,13 +16,15 @@ import hashlib
 import json
 import os
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError, check_format
 from qrkit.files import LOCK_FILE, TEMP_SUFFIX, read_regular
-from qrkit.log.reader import MAX_EPISODE_BYTES, EpisodeLog, LogError, parse_episode
+from qrkit.log.reader import MAX_EPISODE_BYTES, TRANSITION_TOPICS, EpisodeLog, LogError, Transitions, parse_episode
 from qrkit.sim import OUTCOMES
 
 DATASET_FORMAT = "qrkit-dataset"
@@ -113,12 +115,60 @@ def row_problems(row: Any) -> list[str]:
 
 @dataclass
 class Dataset:
-    """A dataset folder whose info.json and rows check out; `read` opens an episode against its row."""
+    """A dataset folder whose info.json and rows check out (`qrkit.Dataset.open(path)`).
+
+    Episodes are read lazily, each checked against its row when it is read: by index
+    (`dataset[k]`), all in order (`episodes`), as transitions with frame stacks (`transitions`), or as
+    a `torch.utils.data.Dataset` of transitions for one's own training code (`torch`). `where` keeps
+    the episodes of an outcome or a seed. docs/api.md has a worked example.
+    """
 
     root: Path
     info: dict[str, Any]
     rows: list[dict[str, Any]]
     """Sorted by episode number."""
+
+    @classmethod
+    def open(cls, root: str | Path) -> Dataset:
+        return open_dataset(root)
+
+    @property
+    def config(self) -> SimConfig:
+        """The task the episodes were recorded in (info.json's config, checked when the dataset opened)."""
+        return stored_sim_config(self.info["config"])
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, index: int) -> EpisodeLog:
+        return self.read(self.rows[index])
+
+    def where(self, *, outcome: str | None = None, seed: int | None = None) -> Dataset:
+        """The episodes that ended in `outcome` and/or were drawn with episode `seed`."""
+        if outcome is not None and outcome not in OUTCOMES:
+            raise DatasetError(f"outcome {outcome!r} is not one of {', '.join(OUTCOMES)}")
+        rows = [row for row in self.rows
+                if (outcome is None or row["outcome"] == outcome) and (seed is None or row["seed"] == seed)]
+        return Dataset(self.root, self.info, rows)
+
+    def episodes(self, topics=None) -> Iterator[EpisodeLog]:
+        """Each episode in order, read (with only `topics`, when given) as it is reached."""
+        for row in self.rows:
+            yield self.read(row, topics)
+
+    def transitions(self, frame_stack: int | None = None) -> Iterator[Transitions]:
+        """Each episode's (s, a, r, s', terminated, truncated), stacks of `frame_stack` frames (the
+        recorded config's by default) rebuilt exactly as the env builds them."""
+        stack = self.config.camera.frame_stack if frame_stack is None else frame_stack
+        for log in self.episodes(TRANSITION_TOPICS):
+            yield log.transitions(stack)
+
+    def torch(self, frame_stack: int | None = None, cached_episodes: int = 8):
+        """Every transition as a map-style `torch.utils.data.Dataset` of dicts of tensors (see
+        `qrkit.log.torch_view.TransitionDataset`); episodes are read as indexes reach them."""
+        from qrkit.log.torch_view import TransitionDataset
+
+        return TransitionDataset(self, frame_stack, cached_episodes)
 
     def read(self, row: dict[str, Any], topics=None) -> EpisodeLog:
         """The row's episode, which must be the very file the row describes (size, sha256, episode, seed)."""
@@ -154,6 +204,10 @@ def open_dataset(root: str | Path) -> Dataset:
             raise DatasetError(f"{root / EPISODES}: row {number}: {problems[0]}; `qrkit info {root}` lists "
                                "every problem")
         seen.add(row["episode"])
+    try:
+        stored_sim_config(info["config"])
+    except QrkitError as exc:
+        raise DatasetError(f"{root / INFO}: its config is not a qrkit task ({exc})") from None
     return Dataset(root, info, sorted(rows, key=lambda row: row["episode"]))
 
 

@@ -43,8 +43,7 @@ def prefill(replay: ReplayBuffer, roots: list[str | Path], sim: SimConfig) -> in
     for root in map(Path, roots):
         dataset = open_dataset(root)
         check_compatible(root, dataset.info["config"], sim)
-        for row in dataset.rows:
-            log = dataset.read(row, TRANSITION_TOPICS)
+        for log in dataset.episodes(TRANSITION_TOPICS):
             check_compatible(log.path, log.config.to_dict(), sim)  # a stranger's file may not match its info.json
             replay.add_episode(log.frames if replay.use_frames else None, log.scans, log.goals,
                                log.actions[1:], log.rewards[1:], log.terminated[1:])
