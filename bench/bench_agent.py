@@ -208,7 +208,8 @@ def fill_sb3_buffer(buffer, transitions: int, seed: int) -> None:
     """Random transitions into sb3's replay buffer until it holds `transitions` (its own `add`)."""
     rng = np.random.default_rng(seed)
     shape = (1, *buffer.obs_shape)
-    frames = rng.integers(0, 256, (EPISODE_STEPS + 1, *buffer.obs_shape), dtype=np.uint8)  # reused: content is not timed
+    frames = rng.integers(0, 256, (EPISODE_STEPS + 1, *buffer.obs_shape),
+                          dtype=np.uint8)  # reused: content is not timed
     for i in range(transitions):
         t = i % EPISODE_STEPS
         buffer.add(frames[t].reshape(shape), frames[t + 1].reshape(shape), np.array([[i % 11]]),

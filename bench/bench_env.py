@@ -52,7 +52,8 @@ def build_raw_scene(client: int, world, config) -> None:
     box([0, 0, -0.01], [half, half, 0.01], [0.55, 0.55, 0.55, 1])  # the floor
     g = config.world.goal_height
     col = p.createCollisionShape(p.GEOM_CYLINDER, radius=world.goal_radius, height=g, physicsClientId=client)
-    vis = p.createVisualShape(p.GEOM_CYLINDER, radius=world.goal_radius, length=g, rgbaColor=[1, 0.85, 0, 1], physicsClientId=client)
+    vis = p.createVisualShape(p.GEOM_CYLINDER, radius=world.goal_radius, length=g, rgbaColor=[1, 0.85, 0, 1],
+                              physicsClientId=client)
     p.createMultiBody(0, col, vis, [world.goal[0], world.goal[1], g / 2], physicsClientId=client)
 
 
@@ -100,7 +101,8 @@ def main() -> None:
     env.close()
     print(f"preset {args.preset}: {args.steps} steps x {args.repeats} rounds (best per-step time of each)")
     print(f"  env (full observation, resets included): {1 / best_env:8.0f} steps/s  ({best_env * 1e3:.3f} ms/step)")
-    print(f"  raw sensor floor (rayTestBatch + 80x80 TinyRenderer): {1 / best_floor:8.0f} steps/s  ({best_floor * 1e3:.3f} ms/step)")
+    print(f"  raw sensor floor (rayTestBatch + 80x80 TinyRenderer): {1 / best_floor:8.0f} steps/s  "
+          f"({best_floor * 1e3:.3f} ms/step)")
     print(f"  ratio env / floor: {best_floor / best_env:.2f}x  (goal >= 1.5x)")
 
 

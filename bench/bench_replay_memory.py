@@ -18,8 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from qrkit.agents.agent import build_replay
 from qrkit.train.config import train_preset
 

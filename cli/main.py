@@ -8,13 +8,13 @@ from pathlib import Path
 import click
 
 import qrkit
+from qrkit.agents.config import ALGORITHMS, PRECISIONS
+from qrkit.config import SimConfig, dump_config
+from qrkit.policies import BUILTIN_POLICIES
+from qrkit.train.config import PRESET_NAMES
 from qrkit_cli.common import QrkitGroup, config_options
 from qrkit_cli.progress import Progress
 from qrkit_cli.sweep import sweep
-from qrkit.config import SimConfig, dump_config
-from qrkit.agents.config import ALGORITHMS, PRECISIONS
-from qrkit.train.config import PRESET_NAMES
-from qrkit.policies import BUILTIN_POLICIES
 
 
 @click.group(cls=QrkitGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -64,13 +64,14 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     """Run each POLICY (random, scripted, or a checkpoint / run folder, greedy) on the same seeded worlds.
 
     Without --preset or --config the task is the one the first checkpoint was trained on (the
-    paper's when every POLICY is built in). Prints success, collision and timeout rates, steps, route length and obstacle-avoidance path
-    (over successes), SPL and return per policy. With two or more policies, every policy is compared
-    with the first, paired by world: relative route length, avoidance path and rounds as the paper
-    states them, with bootstrap 95% confidence intervals and a plain verdict.
+    paper's when every POLICY is built in). Prints success, collision and timeout rates, steps, route
+    length and obstacle-avoidance path (over successes), SPL and return per policy. With two or more
+    policies, every policy is compared with the first, paired by world: relative route length,
+    avoidance path and rounds as the paper states them, with bootstrap 95% confidence intervals and a
+    plain verdict.
     """
-    from qrkit.eval import evaluate
     from qrkit.errors import QrkitError
+    from qrkit.eval import evaluate
     from qrkit.eval.plot import FORMATS as PLOT_FORMATS
     from qrkit.eval.report import build_report, write_report
     from qrkit.files import output_file
@@ -100,7 +101,7 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     click.echo(_summary_table(report))
     for comparison in report["comparison"]:
         click.echo(f"\n{comparison['policy']} vs {comparison['baseline']} (paired by world; 95% bootstrap CI):")
-        for name, entry in comparison["metrics"].items():
+        for entry in comparison["metrics"].values():
             click.echo(f"  {entry['verdict']}  [{entry['paired']} worlds]")
     if out is not None:
         write_report(out, report)

@@ -158,7 +158,7 @@ class SimConfig(ConfigData):
 
     def validate(self) -> SimConfig:
         """Raise `ConfigError` naming the first impossible value; return self for chaining."""
-        w, r, c, l, rw = self.world, self.robot, self.camera, self.lidar, self.reward
+        w, r, c, lidar, rw = self.world, self.robot, self.camera, self.lidar, self.reward
         checks = [
             ("world.size", w.size > 0, "must be > 0"),
             ("world.num_obstacles", w.num_obstacles >= 0, "must be >= 0"),
@@ -183,11 +183,11 @@ class SimConfig(ConfigData):
             ("camera.fov_deg", 0 < c.fov_deg < 180, "must be in (0, 180)"),
             ("camera.mount_height", c.mount_height > 0, "must be > 0"),
             ("camera.near", 0 < c.near < c.far, "must be > 0 and < camera.far"),
-            ("lidar.beams", l.beams >= 2, "must be >= 2"),
-            ("lidar.angle_max_deg", -180 <= l.angle_min_deg < l.angle_max_deg <= 180,
+            ("lidar.beams", lidar.beams >= 2, "must be >= 2"),
+            ("lidar.angle_max_deg", -180 <= lidar.angle_min_deg < lidar.angle_max_deg <= 180,
              "must be > lidar.angle_min_deg, both within [-180, 180]"),
-            ("lidar.range_min", 0 <= l.range_min < l.range_max, "must be >= 0 and < lidar.range_max"),
-            ("lidar.mount_height", 0 < l.mount_height < min(w.obstacle_size, w.wall_height, w.goal_height),
+            ("lidar.range_min", 0 <= lidar.range_min < lidar.range_max, "must be >= 0 and < lidar.range_max"),
+            ("lidar.mount_height", 0 < lidar.mount_height < min(w.obstacle_size, w.wall_height, w.goal_height),
              "must be > 0 and below the tops of cubes, walls and goal"),
             ("reward.obstacle_distance", rw.obstacle_distance >= 0, "must be >= 0"),
             ("reward.obstacle_mode", rw.obstacle_mode in OBSTACLE_MODES, f"must be one of {', '.join(OBSTACLE_MODES)}"),
@@ -348,7 +348,7 @@ def parse_dataclass(cls: type, data: Any, prefix: str = "") -> Any:
         raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted((str(key) for key in set(data) - names))
+    unknown = sorted(str(key) for key in set(data) - names)
     if unknown:
         raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
     values = {name: _parse_value(hints[name], value, f"{prefix}{name}") for name, value in data.items()}

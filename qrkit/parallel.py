@@ -7,6 +7,7 @@ PyBullet scene, a loaded checkpoint), so each item costs only its own work.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import ctypes
 import multiprocessing
 import signal
@@ -77,7 +78,5 @@ def _in_worker(initializer: Callable[..., None], initargs: tuple) -> None:
 
 def _die_with_parent() -> None:
     """A worker outliving a killed parent would keep writing files into its output."""
-    try:
+    with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG, Linux only
-    except (OSError, AttributeError):
-        pass

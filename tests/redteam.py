@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import random
 import subprocess
 import sys
@@ -25,10 +26,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from killing import kill_when  # noqa: E402
-from untrusted import mutations, read_everywhere  # noqa: E402
-
 from qrkit.log.dataset import EPISODES, read_rows  # noqa: E402
 from qrkit.log.validate import inspect_dataset  # noqa: E402
+from untrusted import mutations, read_everywhere  # noqa: E402
 
 QRKIT = Path(sys.executable).parent / "qrkit"
 RECORD = ["record", "--preset", "small", "--policy", "random", "--episodes", "12", "--seed", "7", "--workers", "2"]
@@ -63,12 +63,11 @@ def kills(count: int, folder: Path) -> None:
         root = folder / f"killed-{k}"
         rows = rng.randrange(0, 10)
         after = rng.uniform(0, 0.3)
-        try:
+        with contextlib.suppress(AssertionError):  # it finished before the kill: nothing to learn from this one
             kill_when([str(QRKIT), *RECORD, "--out", str(root)],
-                      lambda: (root / EPISODES).exists() and (root / EPISODES).read_text().count("\n") >= rows,
+                      lambda root=root, rows=rows: (root / EPISODES).exists()
+                      and (root / EPISODES).read_text().count("\n") >= rows,
                       what="recording", poll=0.005, after=after)
-        except AssertionError:  # it finished before the kill: nothing to learn from this one
-            pass
         if not inspect_dataset(root).ok:
             invalid += 1
             print(f"  kill {k} (after {rows} rows + {after:.2f} s): INVALID: {inspect_dataset(root).problems[:2]}")

@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qrkit.eval.compare import METRICS, MIN_PAIRED, compare, paired_bootstrap, verdict
-from qrkit.eval.compare import _difference_of_means, _relative_means
+from qrkit.eval.compare import (
+    METRICS,
+    MIN_PAIRED,
+    _difference_of_means,
+    _relative_means,
+    compare,
+    paired_bootstrap,
+    verdict,
+)
 from qrkit.eval.metrics import EpisodeResult
 
 ROUTE = next(m for m in METRICS if m.name == "route_length")

@@ -58,7 +58,8 @@ def test_the_report_holds_what_docs_eval_report_md_lists(report, agent, tmp_path
             assert len(e["path"]) == e["steps"] + 1
             assert e["avoidance_path"] == pytest.approx(e["path_length"] - e["shortest_path_length"])
         rounds = report["aggregate"][name]["rounds"]
-        assert rounds["steps"] <= 150 and rounds["rounds"] == rounds["goals"] + rounds["collisions"] + rounds["timeouts"]
+        assert rounds["steps"] <= 150
+        assert rounds["rounds"] == rounds["goals"] + rounds["collisions"] + rounds["timeouts"]
     assert [c["policy"] for c in report["comparison"]] == ["scripted", str(agent)]
     assert {c["baseline"] for c in report["comparison"]} == {"random"}
     assert set(report["comparison"][0]["metrics"]) == {"route_length", "avoidance_path", "success_rate", "spl",

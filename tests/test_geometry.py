@@ -254,7 +254,8 @@ def test_analytic_lidar_matches_pybullet_raytest(make_env, preset_name, seeds):
             assert env._scene.robot_id not in bullet_bodies
             angles = pose[2] + env._lidar.beam_angles
             unit = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-            analytic_points = np.where((analytic < range_max)[:, None], pose[None, :2] + analytic[:, None] * unit, np.nan)
+            analytic_points = np.where((analytic < range_max)[:, None], pose[None, :2] + analytic[:, None] * unit,
+                                       np.nan)
             keep = ~grazing(pose, angles, [bullet_points, analytic_points], corners, world.goal, world.goal_radius)
             total += len(angles)
             compared += int(keep.sum())

@@ -150,7 +150,7 @@ def test_data_section_crc_catches_a_flipped_byte_outside_chunks(recording):
 def test_statistics_match_the_messages(summary, file_messages, steps):
     stats = summary.statistics
     topic_of = {c.id: c.topic for c in summary.channels.values()}
-    counted = {topic: 0 for topic in msg.TOPIC_TYPES}
+    counted = dict.fromkeys(msg.TOPIC_TYPES, 0)
     for topic, *_ in file_messages:
         counted[topic] += 1
     assert {topic_of[cid]: n for cid, n in stats.channel_message_counts.items()} == counted

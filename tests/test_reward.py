@@ -14,16 +14,16 @@ CFG = RewardConfig()
 
 
 def terms(config=CFG, **overrides):
-    kwargs = dict(
-        previous_obstacle_clearance=5.0,
-        obstacle_clearance=5.0,
-        previous_goal_distance=10.0,
-        goal_distance=10.0,
-        previous_twist=(0.0, 0.0),
-        twist=(0.0, 0.0),
-        success=False,
-        collision=False,
-    )
+    kwargs = {
+        "previous_obstacle_clearance": 5.0,
+        "obstacle_clearance": 5.0,
+        "previous_goal_distance": 10.0,
+        "goal_distance": 10.0,
+        "previous_twist": (0.0, 0.0),
+        "twist": (0.0, 0.0),
+        "success": False,
+        "collision": False,
+    }
     kwargs.update(overrides)
     return reward_terms(config, **kwargs)
 
@@ -42,7 +42,8 @@ def test_the_paper_reading_is_the_default():
     assert CFG.obstacle_mode == "on_entry" and not CFG.walls_are_obstacles
 
 
-@pytest.mark.parametrize("clearance,expected", [(0.0, -1.0), (1.0, -1.0), (1.49, -1.0), (1.5, 0.0), (1.6, 0.0), (7.0, 0.0)])
+@pytest.mark.parametrize("clearance,expected", [(0.0, -1.0), (1.0, -1.0), (1.49, -1.0), (1.5, 0.0), (1.6, 0.0), (7.0,
+                                                                                                                 0.0)])
 def test_obstacle_term_on_entry_from_outside(clearance, expected):
     assert terms(previous_obstacle_clearance=1.5, obstacle_clearance=clearance)["obstacle"] == expected
 
@@ -136,7 +137,7 @@ def run(env, world, actions):
 def test_drive_straight_to_the_goal(small_env, world_factory):
     steps = run(small_env, world_factory(goal=(3.0, 0.0)), [DRIVE] * 10)
     assert len(steps) == 5
-    for reward, terminated, truncated, info in steps[:4]:
+    for _reward, terminated, truncated, info in steps[:4]:
         assert not terminated and not truncated and info["outcome"] is None
         assert info["reward_terms"]["goal"] == 0.0
         assert info["reward_terms"]["progress"] == pytest.approx(0.05, abs=1e-12)
@@ -208,7 +209,7 @@ def test_standing_next_to_a_cube_costs_the_obstacle_term_per_step(make_env, conf
     for env, expected in ((per_step, -1.0), (on_entry, 0.0)):  # on entry: it started inside, never entered
         steps = run(env, world, [STAND] * 3)
         assert len(steps) == 3
-        for reward, terminated, truncated, info in steps:
+        for _reward, terminated, truncated, info in steps:
             assert not terminated and not truncated
             assert info["reward_terms"]["obstacle"] == expected
             assert info["reward_terms"]["collision"] == 0.0
@@ -241,7 +242,7 @@ def test_step_limit_truncates(make_env, config_factory, world_factory):
     env = make_env(config=config_factory("small", episode={"max_steps": 3}))
     steps = run(env, world_factory(goal=(-3.0, 3.0)), [STAND] * 10)
     assert len(steps) == 3
-    for reward, terminated, truncated, info in steps[:2]:
+    for _reward, terminated, truncated, info in steps[:2]:
         assert not terminated and not truncated and info["outcome"] is None
     reward, terminated, truncated, info = steps[-1]
     assert truncated and not terminated
@@ -277,7 +278,7 @@ def test_standing_still_earns_no_progress(small_env, world_factory):
     distance = math.hypot(3.0, 0.5)
     assert float(np.float32(distance)) != distance  # a distance float32 does not hold exactly
     steps = run(small_env, world, [STAND] * 3)
-    for reward, terminated, truncated, info in steps:
+    for _reward, _terminated, _truncated, info in steps:
         np.testing.assert_array_equal(info["pose"][:2], world.start[:2])
         assert info["reward_terms"]["progress"] == 0.0
 

@@ -109,7 +109,8 @@ def test_lidar_config_changes_beams_and_range():
     np.testing.assert_allclose(lidar.beam_angles, np.radians([-60, -30, 0, 30, 60]))
     boxes = np.array([[2.0, -10.0, 3.0, 10.0]])
     scan = lidar.scan(np.zeros(3), boxes, np.array([100.0, 100.0]), 0.5)
-    np.testing.assert_allclose(scan, [3.0, 2 / math.cos(math.radians(30)), 2.0, 2 / math.cos(math.radians(30)), 3.0], rtol=1e-6)
+    np.testing.assert_allclose(scan, [3.0, 2 / math.cos(math.radians(30)), 2.0, 2 / math.cos(math.radians(30)), 3.0],
+                               rtol=1e-6)
 
 
 # -- camera -----------------------------------------------------------------------------------

@@ -57,10 +57,12 @@ def camera_agent(seed: int = 0):
     replay = build_replay(config, sim, seed=seed)
     rng = np.random.default_rng(seed)
     for length, terminal in ((9, True), (14, False), (6, True), (11, True), (20, False)):
-        replay.start_episode(rng.integers(0, 256, (80, 80), dtype=np.uint8), rng.uniform(0.1, 10, 180).astype(np.float32),
+        replay.start_episode(rng.integers(0, 256, (80, 80), dtype=np.uint8), rng.uniform(0.1, 10,
+                                                                                         180).astype(np.float32),
                              rng.uniform(-3, 3, 2).astype(np.float32))
         for t in range(length):
-            replay.add(int(rng.integers(11)), float(rng.standard_normal()), rng.integers(0, 256, (80, 80), dtype=np.uint8),
+            replay.add(int(rng.integers(11)), float(rng.standard_normal()), rng.integers(0, 256, (80, 80),
+                                                                                         dtype=np.uint8),
                        rng.uniform(0.1, 10, 180).astype(np.float32), rng.uniform(-3, 3, 2).astype(np.float32),
                        terminated=terminal and t == length - 1)
     return agent, replay

@@ -118,7 +118,8 @@ def test_a_dataset_with_other_sensors_is_refused(tmp_path):
     config.write_text("world: {size: 10.0, num_obstacles: 5, min_start_goal_distance: 5.0}\n"
                       "episode: {max_steps: 50}\nlidar: {beams: 90}\n")
     dataset = tmp_path / "ds"
-    assert runner.invoke(cli, ["record", "--out", str(dataset), "--config", str(config), "--episodes", "1"]).exit_code == 0
+    assert runner.invoke(cli, ["record", "--out", str(dataset), "--config", str(config), "--episodes",
+                               "1"]).exit_code == 0
     result = runner.invoke(cli, ["train", "--out", str(tmp_path / "run"), "--preset", "fast", "--steps", "5",
                                  "--dataset", str(dataset), "--offline"])
     assert result.exit_code == 2
@@ -151,7 +152,8 @@ def test_offline_without_a_dataset_and_resume_without_a_run(tmp_path):
 
 def test_a_camera_only_run_trains_and_its_checkpoint_drives(tmp_path):
     config = tmp_path / "camera.yaml"
-    config.write_text("sim: {world: {size: 10.0, num_obstacles: 5, min_start_goal_distance: 5.0}, episode: {max_steps: 40}}\n"
+    config.write_text("sim: {world: {size: 10.0, num_obstacles: 5, min_start_goal_distance: 5.0},"
+                      " episode: {max_steps: 40}}\n"
                       "agent: {observation: camera, learning_starts: 32, replay_size: 200, hidden: 32, quantiles: 4}\n"
                       "steps: 60\ncheckpoint_every: 60\nlog_every: 30\n")
     runner, run = CliRunner(), tmp_path / "run"

@@ -18,8 +18,8 @@ import torch
 from click.testing import CliRunner
 
 from qrkit.files import exclusive
-from qrkit.train.checkpoint import load_checkpoint
 from qrkit.log.validate import inspect_dataset
+from qrkit.train.checkpoint import load_checkpoint
 from qrkit_cli.main import cli
 from untrusted import SAMPLE, mutations, read_everywhere
 
@@ -189,7 +189,8 @@ def test_resume_falls_back_past_a_truncated_checkpoint_and_still_matches(tmp_pat
     assert result.exit_code == 0, result.output
     assert "resuming from step_000000200.pt, the newest intact checkpoint" in result.stderr
     assert _rows_without_timing(cut) == _rows_without_timing(whole)
-    again, first = load_checkpoint(newest)["agent"]["online"], load_checkpoint(whole / newest.relative_to(cut))["agent"]["online"]
+    again = load_checkpoint(newest)["agent"]["online"]
+    first = load_checkpoint(whole / newest.relative_to(cut))["agent"]["online"]
     assert all(torch.equal(again[name], first[name]) for name in first)  # trained again, to the bit
 
 
@@ -201,7 +202,8 @@ def _rows_without_timing(run: Path) -> list[dict]:
 @pytest.mark.parametrize("pointer", ["/etc/passwd", "../whole/checkpoints/step_000000100.pt", "checkpoints/../x.pt"])
 def test_the_last_pointer_cannot_leave_the_run_folder(tmp_path, pointer):
     run = tmp_path / "run"
-    assert cli_run("train", "--out", run, "--preset", "fast", "--steps", "100", "--checkpoint-every", "100").exit_code == 0
+    assert cli_run("train", "--out", run, "--preset", "fast", "--steps", "100", "--checkpoint-every",
+                   "100").exit_code == 0
     (run / "last").write_text(pointer + "\n")
     result = cli_run("train", "--out", run, "--preset", "fast", "--steps", "200", "--checkpoint-every", "100",
                      "--resume")

@@ -419,7 +419,8 @@ def test_files_a_stopped_recording_leaves_are_notes_not_problems(dataset):
     assert f"{unlisted.name} finished but not listed" in text
     assert "notes.txt not part of the dataset (left alone)" in text
     unlisted.unlink()
-    assert "2 episode(s) in flight were lost when a recording stopped (episode 1, 4)" in "\n".join(inspect_dataset(dataset).notes)
+    notes = "\n".join(inspect_dataset(dataset).notes)
+    assert "2 episode(s) in flight were lost when a recording stopped (episode 1, 4)" in notes
 
 
 def test_info_totals_that_do_not_match(dataset):

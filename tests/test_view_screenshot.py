@@ -25,8 +25,8 @@ import pytest
 from qrkit.config import preset
 from qrkit.eval import evaluate
 from qrkit.eval.report import build_report, write_report
-from qrkit.view import Outputs, view
 from qrkit.palette import RUN_COLOURS
+from qrkit.view import Outputs, view
 from qrkit.view.style import CUBE, GOAL
 
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample-small"

@@ -55,7 +55,8 @@ def test_installed_wheel_runs_from_outside_the_checkout(wheel, tmp_path):
     ).stdout.split()
     assert all(str(venv) in path for path in where), where
     smoke = subprocess.run(
-        [qrkit, "eval", "scripted", "--preset", "small", "--episodes", "1"], capture_output=True, text=True, cwd=tmp_path
+        [qrkit, "eval", "scripted", "--preset", "small", "--episodes",
+         "1"], capture_output=True, text=True, cwd=tmp_path
     )
     assert smoke.returncode == 0, smoke.stderr
     # Recording needs the .msg schemas, which must ship inside the wheel.

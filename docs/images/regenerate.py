@@ -37,9 +37,9 @@ def plots() -> None:
 
 
 def screenshots(folder: Path) -> None:
-    import test_view_screenshot as shots  # the viewer, Xvfb and screen grab the screenshot test uses
     from PIL import Image
 
+    import test_view_screenshot as shots  # the viewer, Xvfb and screen grab the screenshot test uses
     from qrkit.view import Outputs, view
 
     run = folder / "paper-lidar-seed0"
@@ -58,7 +58,8 @@ def screenshots(folder: Path) -> None:
         view(inputs, Outputs(save=recording, spawn=False), open_tab=tab)
         started = time.monotonic()  # a software-rendered viewer needs a while to load and draw everything
         with shots.xvfb_display() as display:
-            screen, _ = shots.viewer_screen(folder, display, [recording], lambda _: time.monotonic() - started > 30)
+            screen, _ = shots.viewer_screen(folder, display, [recording],
+                                            lambda _, started=started: time.monotonic() - started > 30)
         Image.fromarray(np.asarray(screen)).save(IMAGES / name)
         print(f"{IMAGES / name}")
 

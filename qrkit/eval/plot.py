@@ -90,7 +90,8 @@ def _panel(ax, world: dict[str, Any], episode: int, rows: list[dict[str, Any]], 
         ax.plot(x, y, color=colour, linewidth=1.8, zorder=3, label=label)
         marker = _END_MARKERS.get(row["outcome"])
         if marker is not None:
-            ax.plot(x[-1], y[-1], marker=marker[0], markersize=9, markerfacecolor="none" if marker[0] == "o" else colour,
+            ax.plot(x[-1], y[-1], marker=marker[0], markersize=9,
+                    markerfacecolor="none" if marker[0] == "o" else colour,
                     markeredgecolor=colour, markeredgewidth=2, linestyle="none", zorder=5)
     lines = "\n".join(f"{label}: {row['path_length']:.1f} m, {row['outcome']}" for row, label in zip(rows, labels))
     ax.set_title(f"episode {episode}\n{lines}", fontsize=8, color=_TEXT)

@@ -21,7 +21,6 @@ from qrkit.log.writer import METADATA_NAME, WORLD_ATTACHMENT
 from qrkit.sim.reward import TERMS
 from qrkit.sim.world import World
 
-
 # What `EpisodeLog.transitions` needs; reading only these skips decoding the rest.
 TRANSITION_TOPICS = (msg.IMAGE, msg.SCAN, msg.STEP)
 MAX_EPISODE_BYTES = 1 << 29
@@ -168,7 +167,8 @@ def parse_episode(path: Path, data: bytes, topics: Iterable[str] | None = None, 
     return log
 
 
-def _payloads(reader, data: bytes, wanted: set[str], start_ns: int | None, end_ns: int | None) -> dict[str, list[bytes]]:
+def _payloads(reader, data: bytes, wanted: set[str], start_ns: int | None, end_ns: int | None) -> dict[str,
+                                                                                                       list[bytes]]:
     """Each wanted topic's message payloads, in file order."""
     payloads: dict[str, list[bytes]] = {topic: [] for topic in wanted}
     summary = reader.get_summary()

@@ -34,7 +34,8 @@ class EpisodeWriter:
         self._episode = episode
         self._previous_time = 0
         # The data-section CRC lets a lone file show any flipped bit, metadata included.
-        self._writer = Writer(stream, compression=CompressionType.ZSTD, index_types=IndexType.ALL, enable_data_crcs=True)
+        self._writer = Writer(stream, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
+                              enable_data_crcs=True)
         self._writer.start(profile="ros2", library=f"qrkit {qrkit.__version__}")
         topics = msg.topic_types(quantiles)
         schema_ids = {}
@@ -59,7 +60,8 @@ class EpisodeWriter:
             data=json.dumps(world.to_dict(), sort_keys=True).encode(),
         )
         camera = (config.robot.length / 2, 0.0, config.camera.mount_height)
-        self._add(msg.TF_STATIC, 0, msg.encode_transform(0, msg.BASE_FRAME, msg.CAMERA_FRAME, camera, (0.0, 0.0, 0.0, 1.0)))
+        self._add(msg.TF_STATIC, 0, msg.encode_transform(0, msg.BASE_FRAME, msg.CAMERA_FRAME, camera, (0.0, 0.0, 0.0,
+                                                                                                       1.0)))
 
     def write(self, record: StepRecord) -> None:
         t = record.sim_time_ns

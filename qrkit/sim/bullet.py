@@ -7,6 +7,7 @@ descriptors 1 and 2 on /dev/null, and C's buffers are flushed there before they 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import sys
@@ -37,10 +38,8 @@ def _import_quietly():
 
 
 def _flush_c_stdio() -> None:
-    try:
+    with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None).fflush(None)
-    except (OSError, AttributeError):
-        pass
 
 
 pybullet = _import_quietly()

@@ -147,7 +147,8 @@ class NavEnv(gym.Env):
         record = self.last_record
         angles = record.pose[2] + self._lidar.beam_angles
         hits = record.pose[:2] + record.scan[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-        return render_frame(self.config, self.world, record, self._trail, hits[record.scan < self.config.lidar.range_max])
+        return render_frame(self.config, self.world, record, self._trail,
+                            hits[record.scan < self.config.lidar.range_max])
 
     def close(self):
         self._scene.close()

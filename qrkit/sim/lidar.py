@@ -14,7 +14,8 @@ class Lidar:
     def __init__(self, config: LidarConfig):
         self.config = config
         # Beams at both ends included, as a ROS LaserScan with angle_increment = span / (n - 1).
-        self.beam_angles = np.linspace(math.radians(config.angle_min_deg), math.radians(config.angle_max_deg), config.beams)
+        self.beam_angles = np.linspace(math.radians(config.angle_min_deg), math.radians(config.angle_max_deg),
+                                       config.beams)
 
     def scan(self, pose: np.ndarray, boxes: np.ndarray, goal: np.ndarray, goal_radius: float) -> np.ndarray:
         """Ranges (beams,) float32 from the robot centre; no return reads `range_max`."""

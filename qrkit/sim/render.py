@@ -75,7 +75,8 @@ def _map(config: SimConfig, world: World, record: StepRecord, trail: list[np.nda
     c, s = math.cos(yaw), math.sin(yaw)
     corners = [(x + c * dx - s * dy, y + s * dx + c * dy) for dx, dy in
                ((config.robot.length / 2, config.robot.width / 2), (-config.robot.length / 2, config.robot.width / 2),
-                (-config.robot.length / 2, -config.robot.width / 2), (config.robot.length / 2, -config.robot.width / 2))]
+                (-config.robot.length / 2, -config.robot.width / 2), (config.robot.length / 2,
+                                                                      -config.robot.width / 2))]
     cv2.fillPoly(image, [px(corners).reshape(-1, 1, 2)], _ROBOT, cv2.LINE_AA, shift=4)
     nose = (x + c * config.robot.length, y + s * config.robot.length)
     cv2.line(image, tuple(px((x, y))), tuple(px(nose)), _ROBOT, 2, cv2.LINE_AA, shift=4)

@@ -11,9 +11,9 @@ import math
 
 import cv2
 import numpy as np
-from qrkit.sim.bullet import pybullet as p
 
 from qrkit.config import SimConfig
+from qrkit.sim.bullet import pybullet as p
 from qrkit.sim.geometry import distance_to_boxes
 from qrkit.sim.world import World
 
@@ -47,7 +47,8 @@ class Scene:
             p.GEOM_CYLINDER, radius=world.goal_radius, length=world.goal_height, rgbaColor=GOAL_RGBA,
             physicsClientId=self._client,
         )
-        self._goal = p.createMultiBody(0, goal_col, goal_vis, [0, 0, world.goal_height / 2], physicsClientId=self._client)
+        self._goal = p.createMultiBody(0, goal_col, goal_vis, [0, 0, world.goal_height / 2],
+                                       physicsClientId=self._client)
         # Reaching the goal is success, never a collision.
         p.setCollisionFilterPair(self._robot, self._goal, -1, -1, 0, physicsClientId=self._client)
         self._cubes: list[int] = []
@@ -63,7 +64,8 @@ class Scene:
         self._shown = np.zeros(0, dtype=bool)
         camera = config.camera
         self._tan_half_fov = math.tan(math.radians(camera.fov_deg) / 2) * camera.width / camera.height
-        self._projection = p.computeProjectionMatrixFOV(camera.fov_deg, camera.width / camera.height, camera.near, camera.far)
+        self._projection = p.computeProjectionMatrixFOV(camera.fov_deg, camera.width / camera.height, camera.near,
+                                                        camera.far)
         # Nothing is drawn where the renderer leaves the far-plane depth: sky above the horizon,
         # floor below. Painting the flat floor this way costs nothing, while rendering it as a
         # body would triple the render time.

@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.errors import QrkitError, check_format
-from qrkit.files import read_json as read_json_file, write_atomically
+from qrkit.files import read_json as read_json_file
+from qrkit.files import write_atomically
 from qrkit.sweep.spec import Cell, curve_steps, train_config
 
 CELLS = "cells"

@@ -171,7 +171,7 @@ def _algorithms(data: Any, task: dict[str, Any]) -> dict[str, dict[str, Any]]:
             if name not in ALGORITHMS:
                 raise ConfigError(f"algorithms: unknown algorithm {name!r} (choose from: {', '.join(ALGORITHMS)}; "
                                   "or give name: overrides)")
-        data = {name: None for name in data}
+        data = dict.fromkeys(data)
     if not isinstance(data, dict) or not data:
         raise ConfigError("algorithms: expected a non-empty list of names or a mapping of name: overrides")
     if len(data) > 8:
@@ -254,7 +254,8 @@ def _mapping(data: Any, where: str, known: set[str], required: set[str] = frozen
         raise ConfigError(f"{where or 'the spec'}: expected a mapping, got {type(data).__name__}")
     unknown = sorted(str(key) for key in set(data) - known)
     if unknown:
-        raise ConfigError(f"{where + '.' if where else ''}{unknown[0]}: unknown key (known: {', '.join(sorted(known))})")
+        raise ConfigError(f"{where + '.' if where else ''}{unknown[0]}: unknown key "
+                          f"(known: {', '.join(sorted(known))})")
     missing = sorted(required - set(data))
     if missing:
         raise ConfigError(f"{where + '.' if where else ''}{missing[0]}: missing")

@@ -8,8 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.agents.config import AgentConfig
-from qrkit.config import PRESETS as SIM_PRESETS, ConfigData, SimConfig, check_limits, preset as sim_preset, \
-    read_config_data
+from qrkit.config import PRESETS as SIM_PRESETS
+from qrkit.config import ConfigData, SimConfig, check_limits, read_config_data
+from qrkit.config import preset as sim_preset
 from qrkit.errors import ConfigError
 
 
@@ -36,8 +37,8 @@ class TrainConfig(ConfigData):
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)!r}")
         if self.keep_checkpoints < 0:
             raise ConfigError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
-        check_limits(self, {name: (10**10, "a step count") for name in ("steps", "checkpoint_every", "log_every",
-                                                                         "keep_checkpoints")})
+        counts = ("steps", "checkpoint_every", "log_every", "keep_checkpoints")
+        check_limits(self, dict.fromkeys(counts, (10**10, "a step count")))
         return self
 
 

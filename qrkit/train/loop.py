@@ -120,7 +120,8 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                 epsilon = linear(agent_cfg.epsilon_start, agent_cfg.epsilon_final, step / agent_cfg.epsilon_decay_steps)
                 action = agent.act(observation, epsilon, explore)
                 observation, reward, terminated, truncated, info = env.step(action)
-                replay.add(action, reward, _frame(observation, replay), observation["scan"], observation["goal"], terminated)
+                replay.add(action, reward, _frame(observation, replay), observation["scan"], observation["goal"],
+                           terminated)
                 state["episode_actions"].append(action)
                 episode_return += reward
                 if log is not None:
@@ -170,7 +171,8 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                     on_progress(row)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
                 run.save(step, {
-                    "config": json.dumps(cfg.to_dict(), sort_keys=True), "seed": seed, "step": step, "updates": state["updates"],
+                    "config": json.dumps(cfg.to_dict(), sort_keys=True), "seed": seed, "step": step,
+                    "updates": state["updates"],
                     "episodes": state["episodes"], "prefilled": state["prefilled"],
                     "episode_actions": torch.tensor(state["episode_actions"], dtype=torch.int64),
                     "agent": agent.state_dict(), "replay": replay.state_dict(),

@@ -61,7 +61,8 @@ class RunDir:
                 write_atomically(path, _settings_bytes(settings))  # extended: the run now aims further
             elif changed:
                 shown = ", ".join(f"{field} ({_get(recorded, field)!r} then, {_get(settings, field)!r} now)"
-                                  for field in changed[:3]) + (f" and {len(changed) - 3} more" if len(changed) > 3 else "")
+                                  for field in changed[:3])
+                shown += f" and {len(changed) - 3} more" if len(changed) > 3 else ""
                 raise RunError(f"{self.root}: started with a different {shown}; resume with the same options "
                                "(only a larger --steps may change)")
             return

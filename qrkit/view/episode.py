@@ -67,7 +67,8 @@ def draw_motion(rec: rr.RecordingStream, run: Run, poses: np.ndarray, steps: np.
             ranges, angles = scans
             hits = lidar_hits(pose, ranges[k], angles, range_max)
             rec.log(f"{base}/lidar", rr.Points2D(hits, colors=[(*run.colour, 170)], radii=[0.05]))
-            rec.log(f"{scene}/lidar", rr.Points3D(np.column_stack([hits, np.full(len(hits), config.lidar.mount_height)]),
+            rec.log(f"{scene}/lidar", rr.Points3D(np.column_stack([hits, np.full(len(hits),
+                                                                                 config.lidar.mount_height)]),
                                                   colors=[(*run.colour, 200)], radii=[0.04]))
     rec.reset_time()
 

@@ -15,9 +15,10 @@ Entity layout (every world drawn once; runs that drove the same world share its 
     /overview/table                                                  markdown: each run's outcomes and route
 
 "Same world" means the same world.json content, and a path drawn once is not drawn again (an eval
-report's episode that `eval --record` also logged comes from the log, with its camera and rewards). Recording contents depend on the inputs alone: no
-log-time timeline, no wall-clock properties (Rerun's recording and row ids are still fresh per run,
-which is how a viewer tells recordings apart).
+report's episode that `eval --record` also logged comes from the log, with its camera and rewards).
+Recording contents depend on the inputs alone: no log-time timeline, no wall-clock properties
+(Rerun's recording and row ids are still fresh per run, which is how a viewer tells recordings
+apart).
 """
 
 from __future__ import annotations
@@ -34,10 +35,10 @@ import rerun as rr
 
 from qrkit.config import SimConfig
 from qrkit.log import messages as msg
-from qrkit.sim.world import World
 from qrkit.palette import run_colour
-from qrkit.view import style
 from qrkit.sim import OUTCOMES
+from qrkit.sim.world import World
+from qrkit.view import style
 from qrkit.view.blueprint import OVERVIEW_TABLE, RunPanels, WorldTab, build_blueprint
 from qrkit.view.episode import draw_episode, yaws
 from qrkit.view.report import draw_report_episode

@@ -79,13 +79,15 @@ def _draw_scene_3d(rec: rr.RecordingStream, root: str, world: World, config: Sim
     walls = world.wall_boxes
     height = config.world.wall_height
     rec.log(f"{root}/walls", rr.Boxes3D(mins=np.column_stack([walls[:, :2], np.zeros(len(walls))]),
-                                        sizes=np.column_stack([walls[:, 2:] - walls[:, :2], np.full(len(walls), height)]),
+                                        sizes=np.column_stack([walls[:, 2:] - walls[:, :2], np.full(len(walls),
+                                                                                                    height)]),
                                         colors=[style.WALL], fill_mode="solid"), static=True)
     cubes = world.obstacle_boxes
     if len(cubes):
         side = world.obstacle_size
         rec.log(f"{root}/cubes", rr.Boxes3D(mins=np.column_stack([cubes[:, :2], np.zeros(len(cubes))]),
-                                            sizes=np.column_stack([cubes[:, 2:] - cubes[:, :2], np.full(len(cubes), side)]),
+                                            sizes=np.column_stack([cubes[:, 2:] - cubes[:, :2], np.full(len(cubes),
+                                                                                                        side)]),
                                             colors=[style.CUBE], fill_mode="solid"), static=True)
     goal_height = config.world.goal_height
     rec.log(f"{root}/goal", rr.Cylinders3D(lengths=[goal_height], radii=[world.goal_radius],

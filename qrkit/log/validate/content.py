@@ -19,8 +19,8 @@ from mcap import records as rec
 from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError
 from qrkit.log import messages as msg
-from qrkit.log.schema import schema_text
 from qrkit.log.chunks import DATA_ERRORS
+from qrkit.log.schema import schema_text
 from qrkit.log.validate.records import ChannelState, RecordScan
 from qrkit.log.validate.reports import EpisodeReport
 from qrkit.log.values import value_problems

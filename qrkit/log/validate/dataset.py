@@ -23,6 +23,7 @@ from qrkit.log.validate.episode import inspect_bytes, inspect_episode
 from qrkit.log.validate.reports import DatasetReport, EpisodeReport, TopicStats
 from qrkit.log.writer import FORMAT_VERSION
 
+
 def inspect_dataset(root: str | Path) -> DatasetReport:
     root = Path(root)
     report = DatasetReport(root=root)

@@ -20,8 +20,15 @@ from mcap import records as rec
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 
-from qrkit.log.chunks import CHUNK_HEADER, DATA_ERRORS, MESSAGE_HEADER, RECORD_HEADER, UnreadableChunk, chunk_records, \
-    decompress
+from qrkit.log.chunks import (
+    CHUNK_HEADER,
+    DATA_ERRORS,
+    MESSAGE_HEADER,
+    RECORD_HEADER,
+    UnreadableChunk,
+    chunk_records,
+    decompress,
+)
 from qrkit.log.validate.chunks import Chunk
 
 MAGIC = b"\x89MCAP0\r\n"
