@@ -541,7 +541,7 @@ def time_prefill(root: Path, sim: SimConfig, observation: str) -> tuple[float, i
 
 
 def bench_prefill(episodes: int, repeats: int) -> None:
-    from qrkit.record import record_dataset
+    from qrkit.rollout.record import record_dataset
 
     sim = preset("paper")
     with tempfile.TemporaryDirectory() as tmp:

@@ -22,8 +22,8 @@ from mcap.reader import make_reader
 from qrkit.config import preset
 from qrkit.eval import run_episode
 from qrkit.log.reader import TRANSITION_TOPICS, read_episode
-from qrkit.policies import ScriptedPolicy
-from qrkit.record import record_dataset
+from qrkit.rollout.policies import ScriptedPolicy
+from qrkit.rollout.record import record_dataset
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
 

@@ -10,7 +10,7 @@ import click
 import qrkit
 from qrkit.agents.config import ALGORITHMS, PRECISIONS
 from qrkit.config import SimConfig, dump_config
-from qrkit.policies import BUILTIN_POLICIES
+from qrkit.rollout.policies import BUILTIN_POLICIES
 from qrkit.train.config import PRESET_NAMES
 from qrkit_cli.common import QrkitGroup, config_options
 from qrkit_cli.progress import Progress
@@ -85,7 +85,7 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     if _task_not_chosen():
         trained = next((spec for spec in policies if spec not in BUILTIN_POLICIES), None)
         if trained is not None and Path(trained).exists():  # else make_policy says what is wrong
-            from qrkit.agents.policy import trained_sim_config
+            from qrkit.rollout.checkpoint_policy import trained_sim_config
 
             config = trained_sim_config(trained)
             click.echo(f"task: the one {trained} was trained on (choose another with --preset or --config)")
@@ -111,7 +111,7 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
         write_path_plot(plot, report, list(range(min(4, episodes))))
         click.echo(f"path plot: {plot}")
     if record_dir is not None:
-        from qrkit.policies import policy_labels
+        from qrkit.rollout.policies import policy_labels
 
         for label in policy_labels(list(policies)):
             click.echo(f"episodes: {record_dir}/{label}")
@@ -137,7 +137,7 @@ def record_command(out, episodes, seed, policy, config, workers, resume, overwri
     Each file holds /camera/image, /scan, /odom, /tf, /tf_static, /cmd_vel and /qrkit/step, all
     stamped with sim time: the same options give byte-identical files on any machine.
     """
-    from qrkit.record import record_dataset
+    from qrkit.rollout.record import record_dataset
 
     outcomes: dict[str, int] = {}
     steps = 0
@@ -392,8 +392,7 @@ def export_weights_command(source: str, out: str, overwrite: bool) -> None:
     it wherever they take a checkpoint. It leaves out the replay, optimizer and RNG states, so it is
     small enough to share or commit, and a run cannot resume from it.
     """
-    from qrkit.agents.policy import resolve_checkpoint
-    from qrkit.train.checkpoint import save_weights
+    from qrkit.agents.checkpoint import resolve_checkpoint, save_weights
 
     checkpoint = resolve_checkpoint(source)
     path = save_weights(checkpoint, out, overwrite=overwrite)

@@ -390,3 +390,30 @@ def _parse_value(hint: Any, value: Any, name: str) -> Any:
             raise ConfigError(f"{name}: expected a list of {len(args)} values, got {value!r}")
         return tuple(_parse_value(arg, item, name) for arg, item in zip(args, value))
     raise TypeError(f"unsupported config type {hint!r} for {name}")  # a bug, not user input
+
+
+# Config fields that must match between a log and the agent: what the actions mean and what the
+# observations look like. Rewards may differ (they are recorded values, the log's own task).
+_MUST_MATCH = [
+    ("robot", "actions"), ("robot", "control_period"),
+    ("camera", "width"), ("camera", "height"), ("camera", "frame_stack"), ("camera", "fov_deg"),
+    ("camera", "mount_height"), ("lidar", "beams"), ("lidar", "angle_min_deg"), ("lidar", "angle_max_deg"),
+    ("lidar", "range_min"), ("lidar", "range_max"),
+]
+
+
+class DatasetMismatchError(ConfigError):
+    """A dataset or checkpoint was made with actions or sensors other than the ones in use."""
+
+
+def check_compatible(source: Path, recorded: dict, sim: SimConfig) -> None:
+    """Refuse `source` (a dataset or checkpoint made with config `recorded`) unless it fits `sim`."""
+    ours = sim.to_dict()
+    for section, key in _MUST_MATCH:
+        part = recorded.get(section) if isinstance(recorded, dict) else None
+        theirs = part.get(key) if isinstance(part, dict) else None
+        if theirs != ours[section][key]:
+            raise DatasetMismatchError(
+                f"{source}: made with {section}.{key} = {theirs!r}, but here it is {ours[section][key]!r}; "
+                "actions or observations would not mean the same"
+            )

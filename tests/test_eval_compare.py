@@ -14,7 +14,7 @@ from qrkit.eval.compare import (
     paired_bootstrap,
     verdict,
 )
-from qrkit.eval.metrics import EpisodeResult
+from qrkit.rollout.metrics import EpisodeResult
 
 ROUTE = next(m for m in METRICS if m.name == "route_length")
 

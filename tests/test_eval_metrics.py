@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from qrkit.eval.metrics import EpisodeResult, avoidance_path, rounds_within, shortest_path_length, spl, summarize
-from qrkit.eval.rollout import drive
-from qrkit.policies import BUILTIN_POLICIES
+from qrkit.rollout.episodes import drive
+from qrkit.rollout.metrics import EpisodeResult, avoidance_path, rounds_within, shortest_path_length, spl, summarize
+from qrkit.rollout.policies import BUILTIN_POLICIES
 
 
 def result(path_xy, goal=(10.0, 0.0), outcome="success", goal_distance=1.0, steps=None, episode=0) -> EpisodeResult:

@@ -13,7 +13,7 @@ from killing import kill_when
 from qrkit.config import preset
 from qrkit.log.dataset import EPISODES, read_rows
 from qrkit.log.validate import inspect_dataset
-from qrkit.record import record_dataset
+from qrkit.rollout.record import record_dataset
 
 QRKIT = Path(sys.executable).parent / "qrkit"
 EPISODES_TOTAL = 12

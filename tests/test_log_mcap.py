@@ -26,8 +26,8 @@ from qrkit.config import preset
 from qrkit.log import messages as msg
 from qrkit.log.schema import schema_text
 from qrkit.log.writer import EpisodeWriter
-from qrkit.policies import ScriptedPolicy
 from qrkit.provenance import provenance
+from qrkit.rollout.policies import ScriptedPolicy
 from qrkit.sim import NavEnv, StepRecord
 from qrkit.sim.reward import TERMS
 

@@ -25,8 +25,8 @@ from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.log.schema import schema_text
 from qrkit.log.validate import inspect_dataset, inspect_episode
 from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
-from qrkit.policies import ScriptedPolicy
 from qrkit.provenance import GIT_REVISION_ENV, git_revision, provenance
+from qrkit.rollout.policies import ScriptedPolicy
 from qrkit.sim import NavEnv
 
 CONFIG = preset("small")

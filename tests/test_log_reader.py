@@ -15,8 +15,8 @@ from mcap.writer import Writer
 from qrkit.config import SimConfig, preset
 from qrkit.log.reader import EpisodeLog, LogError, read_episode, stack_indices
 from qrkit.log.writer import EpisodeWriter
-from qrkit.policies import ScriptedPolicy
 from qrkit.provenance import provenance
+from qrkit.rollout.policies import ScriptedPolicy
 from qrkit.sim import NavEnv, StepRecord
 from qrkit.sim.reward import TERMS
 

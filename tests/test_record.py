@@ -18,7 +18,7 @@ from qrkit.log.messages import TOPIC_TYPES
 from qrkit.log.reader import read_episode
 from qrkit.log.validate import inspect_dataset
 from qrkit.provenance import provenance
-from qrkit.record import record_dataset
+from qrkit.rollout.record import record_dataset
 from qrkit.seeding import episode_seed
 from qrkit.sim import OUTCOMES
 

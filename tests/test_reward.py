@@ -301,7 +301,7 @@ def test_an_episode_logged_before_obstacle_mode_still_verifies(tmp_path, monkeyp
     import qrkit.log.writer as writer
     from qrkit.log.reader import read_episode
     from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
-    from qrkit.record import record_dataset
+    from qrkit.rollout.record import record_dataset
 
     config = config_factory("small", reward={"obstacle_mode": "per_step", "walls_are_obstacles": True})
 

@@ -10,7 +10,7 @@ import pytest
 from qrkit import provenance
 from qrkit.config import preset
 from qrkit.log.dataset import read_info, read_rows
-from qrkit.record import record_dataset
+from qrkit.rollout.record import record_dataset
 
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample-small"
 

@@ -13,9 +13,9 @@ import torch
 from click.testing import CliRunner
 
 from killing import kill_when
+from qrkit.agents.checkpoint import CheckpointError, load_checkpoint
 from qrkit.log.dataset import read_rows
 from qrkit.log.validate import inspect_dataset
-from qrkit.train.checkpoint import CheckpointError, load_checkpoint
 from qrkit_cli.main import cli
 
 QRKIT = Path(sys.executable).parent / "qrkit"
@@ -211,8 +211,8 @@ def test_threads_sets_torch_threads(tmp_path):
 def test_exported_weights_act_as_the_checkpoint_does(uninterrupted, tmp_path):
     import numpy as np
 
-    from qrkit.agents.policy import CheckpointPolicy
     from qrkit.config import preset
+    from qrkit.rollout.checkpoint_policy import CheckpointPolicy
 
     out = tmp_path / "weights.pt"
     result = CliRunner().invoke(cli, ["export-weights", str(uninterrupted), "--out", str(out)], catch_exceptions=False)

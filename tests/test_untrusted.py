@@ -17,9 +17,9 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from qrkit.agents.checkpoint import load_checkpoint
 from qrkit.files import exclusive
 from qrkit.log.validate import inspect_dataset
-from qrkit.train.checkpoint import load_checkpoint
 from qrkit_cli.main import cli
 from untrusted import SAMPLE, mutations, read_everywhere
 
@@ -252,12 +252,12 @@ def test_a_training_config_is_bounded_too(tmp_path):
 # ---- the machine's faults ---------------------------------------------------------------------------
 
 def test_a_full_disk_is_one_line(tmp_path, monkeypatch):
-    import qrkit.record
+    import qrkit.rollout.record
 
     def full(*_, **__):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "ds/data/episode_000000.mcap.partial"))
 
-    monkeypatch.setattr(qrkit.record, "pool_map", full)
+    monkeypatch.setattr(qrkit.rollout.record, "pool_map", full)
     result = cli_run("record", "--out", tmp_path / "ds", "--preset", "small", "--episodes", "1")
     assert result.exit_code == 2
     assert "No space left on device" in result.output and "--resume" in result.output

@@ -22,7 +22,7 @@ from qrkit.log.validate import (
     inspect_episode,
     inspect_path,
 )
-from qrkit.record import record_dataset
+from qrkit.rollout.record import record_dataset
 
 EPISODE_COUNT = 3
 

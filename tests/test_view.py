@@ -16,8 +16,8 @@ from qrkit.config import preset
 from qrkit.errors import QrkitError
 from qrkit.log.reader import read_episode
 from qrkit.log.recorder import EpisodeFile
-from qrkit.policies import ScriptedPolicy
 from qrkit.provenance import provenance
+from qrkit.rollout.policies import ScriptedPolicy
 from qrkit.sim import NavEnv
 from qrkit.sim.geometry import distances_to_boxes
 from qrkit.sim.reward import TERMS

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qrkit.eval.metrics import EpisodeResult
+from qrkit.rollout.metrics import EpisodeResult
 
 RESAMPLES = 10_000
 CONFIDENCE = 0.95

@@ -15,7 +15,7 @@ from typing import Any
 from qrkit.errors import QrkitError
 from qrkit.files import write_atomically
 from qrkit.palette import RUN_COLOURS, unit_rgb
-from qrkit.policies import policy_labels
+from qrkit.rollout.policies import policy_labels
 
 FORMATS = (".png", ".svg", ".pdf")
 _FLOOR, _WALL, _CUBE, _GOAL, _TEXT = "white", "0.25", "0.55", (0.31, 0.69, 0.30), "0.1"

@@ -15,10 +15,10 @@ from typing import Any
 from qrkit.config import SimConfig
 from qrkit.errors import QrkitError, check_format
 from qrkit.eval.compare import CONFIDENCE, RESAMPLES, compare
-from qrkit.eval.metrics import summarize
-from qrkit.eval.rollout import PolicyEvaluation
+from qrkit.eval.evaluation import PolicyEvaluation
 from qrkit.files import read_json, write_atomically
 from qrkit.provenance import provenance
+from qrkit.rollout.metrics import summarize
 from qrkit.seeding import episode_seed
 from qrkit.sim.world import seeded_world
 

@@ -5,7 +5,7 @@ nothing. For a task config this module drives the same seeded worlds with:
 
 - `still`: the robot never moves (Table I's v = ω = 0) from its start, which may lie inside a
   penalty zone; an agent that gives up in open space earns 0;
-- `scripted`: the lidar go-to-goal baseline (`qrkit.policies.ScriptedPolicy`), an ordinary route;
+- `scripted`: the lidar go-to-goal baseline (`qrkit.rollout.policies.ScriptedPolicy`), an ordinary route;
 - `oracle-direct`: a grid planner that sees the whole world and takes the shortest route on which
   the body keeps clear of every box;
 - `oracle-clear`: the same planner charging each metre inside an obstacle's penalty zone as
@@ -25,7 +25,7 @@ import numpy as np
 
 from qrkit.config import SimConfig
 from qrkit.errors import ConfigError
-from qrkit.policies import ScriptedPolicy
+from qrkit.rollout.policies import ScriptedPolicy
 from qrkit.seeding import episode_seed
 from qrkit.sim.geometry import distance_to_boxes, wrap_angle
 from qrkit.sim.kinematics import arc_poses

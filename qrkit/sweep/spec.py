@@ -28,7 +28,7 @@ from typing import Any
 from qrkit.agents.config import ALGORITHMS
 from qrkit.config import changed_fields, read_config_data
 from qrkit.errors import ConfigError
-from qrkit.policies import BUILTIN_POLICIES
+from qrkit.rollout.policies import BUILTIN_POLICIES
 from qrkit.train.config import TrainConfig, load_train_config, train_preset
 
 SPEC_FORMAT = "qrkit-sweep-spec"

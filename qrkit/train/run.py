@@ -4,22 +4,26 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from qrkit.agents.checkpoint import (
+    CHECKPOINT_NAME,
+    CHECKPOINTS,
+    LAST,
+    CheckpointError,
+    last_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from qrkit.config import changed_fields
 from qrkit.errors import QrkitError
-from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, read_json, read_regular, write_atomically
-from qrkit.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, read_json, write_atomically
 from qrkit.train.config import TrainConfig
 
 RUN_CONFIG = "config.json"
 METRICS = "metrics.jsonl"
-CHECKPOINTS = "checkpoints"
-LAST = "last"
-_CHECKPOINT_NAME = re.compile(r"step_\d{9,}\.pt(?:" + re.escape(TEMP_SUFFIX) + ")?")
 
 
 class RunError(QrkitError):
@@ -83,7 +87,7 @@ class RunDir:
         others = [entry.name for entry in self.root.iterdir() if entry.name not in ours | {LOCK_FILE}]
         if checkpoints.is_dir() and not checkpoints.is_symlink():
             others += [f"{CHECKPOINTS}/{entry.name}" for entry in checkpoints.iterdir()
-                       if not (_CHECKPOINT_NAME.fullmatch(entry.name) and entry.is_file() and not entry.is_symlink())]
+                       if not (CHECKPOINT_NAME.fullmatch(entry.name) and entry.is_file() and not entry.is_symlink())]
         elif checkpoints.exists() or checkpoints.is_symlink():
             others.append(CHECKPOINTS)
         if others:
@@ -98,15 +102,10 @@ class RunDir:
 
     def last_checkpoint(self) -> Path | None:
         """The checkpoint `last` points at; the pointer may only name a checkpoint of this run's own."""
-        pointer = self.root / LAST
-        if not os.path.lexists(pointer):
-            return None
-        text = read_regular(pointer, limit=256, inside=self.root, error=RunError).decode(errors="replace").strip()
-        relative = Path(text)
-        if relative.parent != Path(CHECKPOINTS) or not _CHECKPOINT_NAME.fullmatch(relative.name) \
-                or relative.name.endswith(TEMP_SUFFIX):
-            raise RunError(f"{pointer}: names {text[:80]!r}, not a checkpoint in {CHECKPOINTS}/")
-        return self.root / relative
+        try:
+            return last_checkpoint(self.root)
+        except CheckpointError as exc:
+            raise RunError(str(exc)) from None
 
     def load_last(self, on_note: Callable[[str], None] | None = None) -> dict[str, Any] | None:
         """The newest intact checkpoint: the one `last` names, or when that one is damaged (a disk

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -11,8 +12,10 @@ import numpy as np
 import torch
 
 import qrkit
-from qrkit.errors import QrkitError, check_format
-from qrkit.files import open_regular, output_file, replacing
+from qrkit.agents.config import AgentConfig
+from qrkit.config import SimConfig, parse_dataclass, stored_sim_config
+from qrkit.errors import ConfigError, QrkitError, check_format
+from qrkit.files import TEMP_SUFFIX, open_regular, output_file, read_regular, replacing
 
 CHECKPOINT_FORMAT = "qrkit-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -22,6 +25,37 @@ MAX_CHECKPOINT_BYTES = 1 << 33
 
 class CheckpointError(QrkitError):
     """A checkpoint is missing, damaged, foreign or from an incompatible version."""
+
+
+CHECKPOINTS = "checkpoints"
+LAST = "last"
+CHECKPOINT_NAME = re.compile(r"step_\d{9,}\.pt(?:" + re.escape(TEMP_SUFFIX) + ")?")
+"""checkpoints/step_N.pt, and its temporary while it is written."""
+
+
+def last_checkpoint(run: Path) -> Path | None:
+    """The checkpoint a run folder's `last` pointer names; the pointer may only name one of the run's
+    own checkpoints (a pointer from a stranger's folder cannot lead elsewhere)."""
+    pointer = run / LAST
+    if not os.path.lexists(pointer):
+        return None
+    text = read_regular(pointer, limit=256, inside=run, error=CheckpointError).decode(errors="replace").strip()
+    relative = Path(text)
+    if relative.parent != Path(CHECKPOINTS) or not CHECKPOINT_NAME.fullmatch(relative.name) \
+            or relative.name.endswith(TEMP_SUFFIX):
+        raise CheckpointError(f"{pointer}: names {text[:80]!r}, not a checkpoint in {CHECKPOINTS}/")
+    return run / relative
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint file, or a run folder meaning its last checkpoint."""
+    path = Path(path)
+    if path.is_dir():
+        checkpoint = last_checkpoint(path)
+        if checkpoint is None:
+            raise CheckpointError(f"{path}: a folder without a `{LAST}` pointer, not a run folder")
+        return checkpoint
+    return path
 
 
 def to_tensors(state: Any) -> Any:
@@ -58,18 +92,19 @@ def load_checkpoint(path: str | Path, *, inside: Path | None = None) -> dict[str
     return payload
 
 
-def checkpoint_config(payload: dict[str, Any]):
-    """The TrainConfig a checkpoint was trained with."""
-    from qrkit.config import stored_sim_config
-    from qrkit.train.config import TrainConfig
-
+def trained_configs(payload: dict[str, Any]) -> tuple[SimConfig, AgentConfig]:
+    """The task and the agent a checkpoint was trained with (its training config's `sim` and `agent`)."""
     try:
         data = json.loads(payload["config"])
     except (KeyError, TypeError, ValueError, RecursionError) as exc:
         raise CheckpointError(f"a checkpoint without a readable config ({type(exc).__name__}: {exc})") from None
-    if isinstance(data, dict) and "sim" in data:
-        data = {**data, "sim": stored_sim_config(data["sim"]).to_dict()}
-    return TrainConfig.from_dict(data)
+    if not isinstance(data, dict):
+        raise CheckpointError("a checkpoint whose config is not a training config")
+    try:
+        agent = parse_dataclass(AgentConfig, data.get("agent", {}), "agent.").validate()
+        return stored_sim_config(data.get("sim", {})), agent
+    except ConfigError as exc:
+        raise CheckpointError(f"a checkpoint whose config is not valid ({exc})") from None
 
 
 def save_weights(checkpoint: str | Path, out: str | Path, *, overwrite: bool = False) -> Path:
@@ -84,9 +119,9 @@ def save_weights(checkpoint: str | Path, out: str | Path, *, overwrite: bool = F
     if out.exists() and out.samefile(checkpoint):
         raise CheckpointError(f"{out}: is the checkpoint itself; write the weights to another file")
     try:
-        config = checkpoint_config(payload)
+        sim, agent = trained_configs(payload)
         online = payload["agent"]["online"]
-        build_network(config.agent, config.sim).load_state_dict(online)  # strict: every tensor, right shapes
+        build_network(agent, sim).load_state_dict(online)  # strict: every tensor, right shapes
         weights = {"config": payload["config"], "seed": int(payload["seed"]), "step": int(payload["step"]),
                    "agent": {"online": online}, "weights_only": True}
     except (KeyError, TypeError, ValueError, RuntimeError, QrkitError) as exc:

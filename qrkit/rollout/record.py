@@ -13,11 +13,11 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.config import SimConfig
-from qrkit.eval.rollout import drive, open_recording, records_quantiles, start_episode
 from qrkit.log.recorder import EpisodeFile
 from qrkit.parallel import pool_map
-from qrkit.policies import make_policy
 from qrkit.provenance import provenance
+from qrkit.rollout.episodes import drive, open_recording, records_quantiles, start_episode
+from qrkit.rollout.policies import make_policy
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
 

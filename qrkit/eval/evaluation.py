@@ -13,79 +13,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from qrkit.config import SimConfig
 from qrkit.errors import QrkitError
-from qrkit.eval.metrics import EpisodeResult, rounds_within, shortest_path_length
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.parallel import pool_map
-from qrkit.policies import BUILTIN_POLICIES, Policy, make_policy, policy_labels
 from qrkit.provenance import provenance
+from qrkit.rollout.episodes import drive, open_recording, records_quantiles, start_episode
+from qrkit.rollout.metrics import EpisodeResult, rounds_within
+from qrkit.rollout.policies import BUILTIN_POLICIES, make_policy, policy_labels
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
-
-
-def start_episode(env: NavEnv, policy: Policy, seed: int) -> dict[str, np.ndarray]:
-    """Reset env and policy for the world of `seed`; returns the first observation."""
-    observation, _ = env.reset(seed=seed)
-    policy.reset(seed)
-    return observation
-
-
-def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed: int, episode: int = 0,
-          log: EpisodeFile | None = None) -> EpisodeResult:
-    """Run a started episode to its end, logging every step (and the quantiles behind each action
-    when the policy has them) to `log` if given."""
-    record = env.last_record
-    poses, episode_return = [record.pose], 0.0
-    quantiles = log is not None and log.quantiles and records_quantiles(policy)
-    if log is not None:
-        log.write(record)
-    while not (record.terminated or record.truncated):
-        if quantiles:
-            action, z = policy.decide(observation)
-            log.write_quantiles(record.step, record.sim_time_ns, z, action)
-        else:
-            action = policy.act(observation)
-        observation, reward, *_ = env.step(action)
-        record = env.last_record
-        episode_return += reward
-        poses.append(record.pose)
-        if log is not None:
-            log.write(record)
-    straight = env.world.start_goal_distance
-    return EpisodeResult(
-        episode=episode,
-        seed=seed,
-        outcome=record.outcome,
-        steps=record.step,
-        episode_return=episode_return,
-        path_length=record.path_length,
-        straight_line_distance=straight,
-        shortest_path_length=shortest_path_length(straight, env.config.reward.goal_distance),
-        path=np.stack(poses),
-    )
-
-
-def open_recording(root: str | Path, config: SimConfig, policy: Policy, recording: dict[str, Any],
-                   stamp: dict[str, str], *, resume: bool, overwrite: bool,
-                   episode_seed: Callable[[int], int] | None = None) -> DatasetAppender:
-    """The dataset a policy's episodes are recorded into; agents' datasets carry /qrkit/quantiles,
-    the distributions behind their actions."""
-    if hasattr(policy, "sha256"):
-        recording = {**recording, "policy_sha256": policy.sha256}
-    return DatasetAppender(root, config, recording, stamp, resume=resume, overwrite=overwrite,
-                           quantiles=records_quantiles(policy), episode_seed=episode_seed)
-
-
-def records_quantiles(policy: Policy) -> bool:
-    return hasattr(policy, "decide")
-
-
-def run_episode(env: NavEnv, policy: Policy, seed: int, episode: int = 0) -> EpisodeResult:
-    """One episode of `policy` on the world of `seed`, to its end."""
-    return drive(env, policy, start_episode(env, policy, seed), seed, episode)
 
 
 @dataclass
@@ -123,8 +60,8 @@ def evaluate(
 
     With `step_budget`, each policy also drives episodes episodes, episodes+1, … until its rounds
     cover the budget (see `rounds_within`). With `record_dir`, the evaluation episodes of policy i go
-    to the dataset `record_dir/<label i>` (`qrkit.policies.policy_labels`), with quantiles for agents; `overwrite`
-    replaces datasets already there.
+    to the dataset `record_dir/<label i>` (`qrkit.rollout.policies.policy_labels`), with quantiles for
+    agents; `overwrite` replaces datasets already there.
     """
     if len(set(policies)) != len(policies):
         raise QrkitError("each policy may be given once")

@@ -9,11 +9,15 @@ import numpy as np
 import torch
 
 from qrkit.agents.agent import autocast, build_network
-from qrkit.config import SimConfig
+from qrkit.agents.checkpoint import (
+    MAX_CHECKPOINT_BYTES,
+    CheckpointError,
+    load_checkpoint,
+    resolve_checkpoint,
+    trained_configs,
+)
+from qrkit.config import SimConfig, check_compatible
 from qrkit.files import open_regular
-from qrkit.train.checkpoint import MAX_CHECKPOINT_BYTES, CheckpointError, checkpoint_config, load_checkpoint
-from qrkit.train.prefill import check_compatible
-from qrkit.train.run import LAST, RunDir
 
 
 def _sha256(path: Path) -> str:
@@ -24,34 +28,23 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint file, or a run folder meaning its last checkpoint."""
-    path = Path(path)
-    if path.is_dir():
-        checkpoint = RunDir(path).last_checkpoint()
-        if checkpoint is None:
-            raise CheckpointError(f"{path}: a folder without a `{LAST}` pointer, not a run folder")
-        return checkpoint
-    return path
-
-
 def trained_sim_config(path: str | Path) -> SimConfig:
     """The task a checkpoint (or a run folder's last one) was trained on."""
-    return checkpoint_config(load_checkpoint(resolve_checkpoint(path))).sim
+    return trained_configs(load_checkpoint(resolve_checkpoint(path)))[0]
 
 
 class CheckpointPolicy:
     def __init__(self, path: str | Path, config: SimConfig):
         path = resolve_checkpoint(path)
         payload = load_checkpoint(path)
-        trained = checkpoint_config(payload)
-        check_compatible(path, trained.sim.to_dict(), config)
+        sim, agent = trained_configs(payload)
+        check_compatible(path, sim.to_dict(), config)
         self.name = str(path)
         self.sha256 = _sha256(path)
-        self.algo = trained.agent.algo
-        self._uses_camera = trained.agent.uses_camera
-        self._precision = trained.agent.precision  # act as the agent acted in training
-        self._network = build_network(trained.agent, trained.sim)
+        self.algo = agent.algo
+        self._uses_camera = agent.uses_camera
+        self._precision = agent.precision  # act as the agent acted in training
+        self._network = build_network(agent, sim)
         try:
             self.step = int(payload["step"])
             self._network.load_state_dict(payload["agent"]["online"])

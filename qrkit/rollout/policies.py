@@ -108,7 +108,7 @@ def make_policy(spec: str, config: SimConfig) -> Policy:
 
     if not Path(spec).exists():
         raise QrkitError(f"unknown policy {spec!r}: not {', '.join(BUILTIN_POLICIES)}, nor a checkpoint or run folder")
-    from qrkit.agents.policy import CheckpointPolicy  # torch, only when a checkpoint is asked for
+    from qrkit.rollout.checkpoint_policy import CheckpointPolicy  # torch, only when a checkpoint is asked for
 
     return CheckpointPolicy(spec, config)
 

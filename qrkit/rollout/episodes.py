@@ -1,0 +1,78 @@
+"""One episode driven to its end and measured, optionally recorded into a dataset (with the quantiles
+behind an agent's actions): what `qrkit eval`, `qrkit record` and the tests drive episodes with."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qrkit.config import SimConfig
+from qrkit.log.recorder import DatasetAppender, EpisodeFile
+from qrkit.rollout.metrics import EpisodeResult, shortest_path_length
+from qrkit.rollout.policies import Policy
+from qrkit.sim import NavEnv
+
+
+def start_episode(env: NavEnv, policy: Policy, seed: int) -> dict[str, np.ndarray]:
+    """Reset env and policy for the world of `seed`; returns the first observation."""
+    observation, _ = env.reset(seed=seed)
+    policy.reset(seed)
+    return observation
+
+
+def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed: int, episode: int = 0,
+          log: EpisodeFile | None = None) -> EpisodeResult:
+    """Run a started episode to its end, logging every step (and the quantiles behind each action
+    when the policy has them) to `log` if given."""
+    record = env.last_record
+    poses, episode_return = [record.pose], 0.0
+    quantiles = log is not None and log.quantiles and records_quantiles(policy)
+    if log is not None:
+        log.write(record)
+    while not (record.terminated or record.truncated):
+        if quantiles:
+            action, z = policy.decide(observation)
+            log.write_quantiles(record.step, record.sim_time_ns, z, action)
+        else:
+            action = policy.act(observation)
+        observation, reward, *_ = env.step(action)
+        record = env.last_record
+        episode_return += reward
+        poses.append(record.pose)
+        if log is not None:
+            log.write(record)
+    straight = env.world.start_goal_distance
+    return EpisodeResult(
+        episode=episode,
+        seed=seed,
+        outcome=record.outcome,
+        steps=record.step,
+        episode_return=episode_return,
+        path_length=record.path_length,
+        straight_line_distance=straight,
+        shortest_path_length=shortest_path_length(straight, env.config.reward.goal_distance),
+        path=np.stack(poses),
+    )
+
+
+def open_recording(root: str | Path, config: SimConfig, policy: Policy, recording: dict[str, Any],
+                   stamp: dict[str, str], *, resume: bool, overwrite: bool,
+                   episode_seed: Callable[[int], int] | None = None) -> DatasetAppender:
+    """The dataset a policy's episodes are recorded into; agents' datasets carry /qrkit/quantiles,
+    the distributions behind their actions."""
+    if hasattr(policy, "sha256"):
+        recording = {**recording, "policy_sha256": policy.sha256}
+    return DatasetAppender(root, config, recording, stamp, resume=resume, overwrite=overwrite,
+                           quantiles=records_quantiles(policy), episode_seed=episode_seed)
+
+
+def records_quantiles(policy: Policy) -> bool:
+    return hasattr(policy, "decide")
+
+
+def run_episode(env: NavEnv, policy: Policy, seed: int, episode: int = 0) -> EpisodeResult:
+    """One episode of `policy` on the world of `seed`, to its end."""
+    return drive(env, policy, start_episode(env, policy, seed), seed, episode)
