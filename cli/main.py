@@ -399,6 +399,31 @@ def export_weights_command(source: str, out: str, overwrite: bool) -> None:
     click.echo(f"{path}: weights of {checkpoint}, {path.stat().st_size / 1e6:.2f} MB")
 
 
+@cli.command("export")
+@click.argument("dataset_path", type=click.Path(exists=True, file_okay=False), metavar="DATASET")
+@click.option("--format", "fmt", type=click.Choice(["minari"]), default="minari", show_default=True,
+              help="minari: a Minari dataset (Farama's offline-RL format), in MINARI_DATASETS_PATH "
+                   "(default ~/.minari/datasets).")
+@click.option("--out", "name", required=True, metavar="NAME",
+              help="The Minari dataset id, e.g. qrkit/sample-small-v0.")
+@click.option("--overwrite", is_flag=True, help="Replace a Minari dataset of that id.")
+def export_command(dataset_path: str, fmt: str, name: str, overwrite: bool) -> None:
+    """Export DATASET (a qrkit dataset folder) for other tools.
+
+    Minari: every episode with the observations of qrkit/Nav-v0 (image stack, scan, goal), actions,
+    rewards, terminations and truncations, and the env spec with the recorded task, so that
+    `minari.load_dataset(NAME).recover_environment()` makes the same task. Needs `pip install
+    'qrkit[minari]'`.
+    """
+    from qrkit.interop.minari import export_minari
+    from qrkit.log.dataset import open_dataset
+
+    dataset = open_dataset(dataset_path)
+    exported = export_minari(dataset, name, overwrite=overwrite)
+    click.echo(f"{name}: {exported.total_episodes} episodes, {exported.total_steps} steps (Minari, "
+               f"{exported.spec.data_path})")
+
+
 @cli.command("verify")
 @click.argument("path", type=click.Path(exists=True))
 def verify_command(path: str) -> None:

@@ -1,7 +1,7 @@
 """Imports run one way: each part of qrkit imports only parts below it (docs/architecture.md).
 
     base (errors, palette, malloc, seeding, parallel, provenance) → files → config
-      → sim → log → agents → rollout → train, eval → sweep → view
+      → sim → log → agents, interop → rollout → train, eval → sweep → view
 
 The CLI (cli/) sits above them all and the library never imports it. Imports inside functions count
 too: a lazy import still ties the layers together.
@@ -19,7 +19,7 @@ LAYERS = [
     {"config"},
     {"sim"},
     {"log"},
-    {"agents"},
+    {"agents", "interop"},
     {"rollout"},
     {"train", "eval"},
     {"sweep"},

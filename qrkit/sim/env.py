@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from qrkit.config import SimConfig, preset
+from qrkit.config import SimConfig, preset, stored_sim_config
 from qrkit.sim.geometry import distance_to_boxes, wrap_angle
 from qrkit.sim.kinematics import arc_poses, substep_times
 from qrkit.sim.lidar import Lidar
@@ -62,6 +62,8 @@ class NavEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r}: qrkit renders {', '.join(self.metadata['render_modes'])}")
         self.render_mode = render_mode
+        if isinstance(config, dict):  # a spec's kwargs (a Minari dataset's) hold the config as plain data
+            config = stored_sim_config(config)
         self.config = (config if config is not None else preset(preset_name or "paper")).validate()
         cfg = self.config
         self.metadata = {**type(self).metadata, "render_fps": 1.0 / cfg.robot.control_period}

@@ -1,0 +1,1 @@
+"""qrkit data in other tools' formats: Minari (Farama's offline-RL datasets)."""

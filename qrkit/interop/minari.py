@@ -1,0 +1,77 @@
+"""A qrkit dataset as a Minari dataset (Farama's offline-RL standard, `minari` 0.5).
+
+Each episode becomes a Minari episode with the observations of `qrkit/Nav-v0` (the Dict of the 4-frame
+image stack, the scan and the goal state, o_0 … o_T, stacks rebuilt exactly as the env builds them), the
+actions, rewards, terminations and truncations. The env spec carries the recorded task config, so
+`minari.load_dataset(NAME).recover_environment()` makes that same task. Images are stored as they are
+(no JPEG: the round trip is exact). qrkit's provenance goes into the description, which is the one
+free-text field Minari keeps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from qrkit.errors import QrkitError
+from qrkit.log.dataset import Dataset
+from qrkit.log.reader import TRANSITION_TOPICS, stack_indices
+from qrkit.sim.registration import ENV_ID
+
+
+class ExportError(QrkitError):
+    """A dataset cannot be exported: a bad name, an existing target, a missing extra."""
+
+
+def export_minari(dataset: Dataset, name: str, *, overwrite: bool = False) -> Any:
+    """Write `dataset` as the Minari dataset `name` ("namespace/name-v0" or "name-v0") and return it."""
+    try:
+        import minari
+    except ImportError:
+        raise ExportError("Minari is not installed: pip install 'qrkit[minari]'") from None
+    if name in minari.list_local_datasets():
+        if not overwrite:
+            raise ExportError(f"Minari dataset {name!r} exists; choose another --out or pass --overwrite")
+        with contextlib.redirect_stdout(io.StringIO()):  # it prints "Dataset … deleted!"
+            minari.delete_dataset(name)
+    if not dataset.rows:
+        raise ExportError(f"{dataset.root}: no episodes to export")
+    config = dataset.config
+    spec = gym.spec(ENV_ID)
+    spec = gym.envs.registration.EnvSpec(id=spec.id, entry_point=spec.entry_point,
+                                         max_episode_steps=config.episode.max_steps,
+                                         kwargs={"config": config.to_dict()})
+    env = gym.make(spec)  # the observation and action spaces, from the env itself
+    observation_space, action_space = env.observation_space, env.action_space
+    env.close()
+    buffers = [_episode(log, config.camera.frame_stack) for log in dataset.episodes(TRANSITION_TOPICS)]
+    provenance = {"qrkit_dataset": str(Path(dataset.root).resolve().name), "recording": dataset.info.get("recording"),
+                  "qrkit_version": dataset.info.get("qrkit_version"), "provenance": dataset.info.get("provenance")}
+    try:
+        with warnings.catch_warnings():  # it asks for an author e-mail: a stranger's dataset has none to give
+            warnings.simplefilter("ignore", UserWarning)
+            return minari.create_dataset_from_buffers(
+                dataset_id=name, buffer=buffers, env=spec, eval_env=spec, observation_space=observation_space,
+                action_space=action_space, algorithm_name=str(dataset.info.get("recording", {}).get("policy")),
+                author="qrkit export", description="Exported by qrkit from a qrkit dataset: "
+                + json.dumps(provenance, sort_keys=True), jpeg_encoding=False)
+    except ValueError as exc:
+        raise ExportError(f"Minari refused {name!r}: {exc}") from None
+
+
+def _episode(log, frame_stack: int):
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    images = log.frames[stack_indices(len(log.frames), frame_stack)]  # (T + 1, S, H, W)
+    return EpisodeBuffer(
+        id=log.episode, seed=log.episode_seed,
+        observations={"image": images, "scan": log.scans, "goal": log.goals.astype(np.float32)},
+        actions=log.actions[1:].tolist(), rewards=log.rewards[1:].tolist(),
+        terminations=log.terminated[1:].tolist(), truncations=log.truncated[1:].tolist())

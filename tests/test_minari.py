@@ -1,0 +1,57 @@
+"""`qrkit export --format minari`: a Minari dataset that loads back step for step and recovers the task."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import qrkit
+from qrkit_cli.main import cli
+
+minari = pytest.importorskip("minari")  # the `minari` extra (in dev)
+SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample-small"
+
+
+def test_a_minari_round_trip_gives_every_step_back(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    result = CliRunner().invoke(cli, ["export", str(SAMPLE), "--out", "qrkit/sample-small-v0"])
+    assert result.exit_code == 0, result.output
+    assert "4 episodes, 351 steps" in result.output
+    exported = minari.load_dataset("qrkit/sample-small-v0")
+    dataset = qrkit.Dataset.open(SAMPLE)
+    assert exported.total_episodes == len(dataset)
+    for episode, transitions, log in zip(exported.iterate_episodes(), dataset.transitions(), dataset.episodes()):
+        assert episode.id == log.episode
+        np.testing.assert_array_equal(episode.observations["image"][:-1], transitions.image)
+        np.testing.assert_array_equal(episode.observations["image"][1:], transitions.next_image)
+        np.testing.assert_array_equal(episode.observations["scan"], log.scans)
+        np.testing.assert_array_equal(episode.observations["goal"], log.goals.astype(np.float32))
+        np.testing.assert_array_equal(episode.actions, transitions.action)
+        np.testing.assert_array_equal(episode.rewards, transitions.reward)
+        np.testing.assert_array_equal(episode.terminations, transitions.terminated)
+        np.testing.assert_array_equal(episode.truncations, transitions.truncated)
+    env = exported.recover_environment()
+    try:
+        assert env.spec.id == "qrkit/Nav-v0"
+        assert env.unwrapped.config.to_dict() == dataset.config.to_dict()
+        assert env.spec.max_episode_steps == dataset.config.episode.max_steps
+        observation, _ = env.reset(seed=dataset.rows[0]["seed"])
+        np.testing.assert_array_equal(observation["scan"], dataset[0].scans[0])  # the same world again
+    finally:
+        env.close()
+    description = exported.storage.metadata["description"]
+    assert "qrkit" in description and "scripted" in description  # the provenance
+
+
+def test_export_refuses_an_existing_name_and_a_malformed_one(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    runner = CliRunner()
+    assert runner.invoke(cli, ["export", str(SAMPLE), "--out", "sample-v0"]).exit_code == 0
+    again = runner.invoke(cli, ["export", str(SAMPLE), "--out", "sample-v0"])
+    assert again.exit_code == 2 and "--overwrite" in again.output
+    assert runner.invoke(cli, ["export", str(SAMPLE), "--out", "sample-v0", "--overwrite"]).exit_code == 0
+    malformed = runner.invoke(cli, ["export", str(SAMPLE), "--out", "not a name"])
+    assert malformed.exit_code == 2 and "Malformed dataset ID" in malformed.output
