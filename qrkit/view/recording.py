@@ -144,6 +144,7 @@ class _Drawing:
             poses = np.concatenate([log.poses[:, :2], yaws(log.poses)[:, None]], axis=1)
             if not self.first_time(log.world, poses):
                 self.duplicates += 1
+                on_episode(f"{source.label}: {file.name} (drawn already)")
                 continue
             tab = self.world(log.world, config, log.episode_seed)
             run = self.run(tab, source.label, colour, logged=True, quantiles=log.quantiles is not None)
@@ -155,6 +156,7 @@ class _Drawing:
         for episode in source.episodes:
             if not self.first_time(episode.world, episode.poses):  # also logged: the log's richer drawing stays
                 self.duplicates += 1
+                on_episode(f"{source.label}: {episode.policy} episode {episode.episode} (drawn already)")
                 continue
             tab = self.world(episode.world, source.config, episode.seed)
             run = self.run(tab, episode.policy, colours[episode.policy], logged=False)
