@@ -40,7 +40,6 @@ STATE_FORMAT = 1
 _CONFIG_INTS = ("capacity", "frame_height", "frame_width", "frame_stack", "scan_beams", "goal_dim",
                 "use_frames", "prioritized")
 _CONFIG_FLOATS = ("alpha", "priority_eps")
-_RING_ARRAYS = ("scans", "goals", "steps", "actions", "rewards", "terminated")
 
 
 @dataclass

@@ -39,10 +39,6 @@ def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
-def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 # -- The flattened fields of each message type (see qrkit.log.cdr) ------------------------------
 
 HEADER: tuple[Field, ...] = (("stamp.sec", "<i4"), ("stamp.nanosec", "<u4"), ("frame_id", "string"))
