@@ -181,9 +181,7 @@ def _check_info(root: Path, report: DatasetReport, rows: list[Any]) -> None:
     if not isinstance(totals, dict):
         problems.append(f"{where}: no 'totals'")
         return
-    found = {"episodes": report.episodes, "steps": report.steps, "outcomes": report.outcomes,
-             "success_rate": report.success_rate, "bytes": report.bytes}
-    wrong = _differences(totals, found)
+    wrong = _differences(totals, _totals(rows))
     if wrong and rows and not _differences(totals, _totals(rows[:-1])):
         report.notes.append(f"{where}: the totals lag the last row (a recording stopped between listing an "
                             "episode and updating them); `qrkit record --resume` rewrites them")
