@@ -134,8 +134,9 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
 def record_command(out, episodes, seed, policy, config, workers, resume, overwrite) -> None:
     """Record episodes as ROS 2 MCAP logs (one self-contained file per episode) in a dataset folder.
 
-    Each file holds /camera/image, /scan, /odom, /tf, /tf_static, /cmd_vel and /qrkit/step, all
-    stamped with sim time: the same options give byte-identical files on any machine.
+    Each file holds /camera/image, /camera/camera_info, /scan, /odom, /tf, /tf_static, /world (the
+    scene as markers), /cmd_vel and /qrkit/step, all stamped with sim time: the same options give
+    byte-identical files on any machine.
     """
     from qrkit.rollout.record import record_dataset
 
@@ -212,8 +213,10 @@ def _episode_summary(report) -> str:
 
 def _topic_lines(topics) -> list[str]:
     lines = ["topics:"]
+    width = max((len(topic) for topic in topics), default=0)
+    kind = max((len(stats.type) for stats in topics.values()), default=0)
     for topic, stats in topics.items():
-        lines.append(f"  {topic:<16} {stats.type:<32} {stats.message_encoding:<5} {stats.count:>7}")
+        lines.append(f"  {topic:<{width}}  {stats.type:<{kind}}  {stats.message_encoding:<5} {stats.count:>7}")
     return lines
 
 

@@ -449,7 +449,7 @@ def test_image_scan_odom_round_trip():
     image = msg.decode(msg.IMAGE, [payloads[msg.IMAGE]])
     assert (image["height"][0], image["width"][0], image["step"][0]) == (2, 3, 3)
     assert image["encoding"] == ["mono8"]
-    assert image["frame_id"] == ["camera_link"]
+    assert image["frame_id"] == ["camera_optical_frame"]
     assert image["data"].tolist() == [[0, 1, 2, 3, 4, 5]]
     scan = msg.decode(msg.SCAN, [payloads[msg.SCAN]])
     assert scan["ranges"].tolist() == [[1.0, 2.0, 3.0]]

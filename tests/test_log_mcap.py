@@ -28,7 +28,7 @@ from qrkit.log.schema import schema_text
 from qrkit.log.writer import EpisodeWriter
 from qrkit.provenance import provenance
 from qrkit.rollout.policies import ScriptedPolicy
-from qrkit.sim import NavEnv, StepRecord
+from qrkit.sim import NavEnv, StepRecord, World
 from qrkit.sim.reward import TERMS
 
 SEED = 7  # the scripted policy reaches the goal in a few dozen steps on this small world
@@ -115,7 +115,7 @@ def test_topics_and_schemas(summary):
     assert {topic: summary.schemas[c.schema_id].name for topic, c in channels.items()} == msg.TOPIC_TYPES
     assert list(channels) == list(msg.TOPIC_TYPES)  # registered in the documented order
     assert {c.message_encoding for c in channels.values()} == {"cdr"}
-    assert len(summary.schemas) == len(set(msg.TOPIC_TYPES.values())) == 6
+    assert len(summary.schemas) == len(set(msg.TOPIC_TYPES.values())) == 8
     for s in summary.schemas.values():
         assert s.encoding == "ros2msg"
         assert s.data == schema_text(s.name).encode()
@@ -155,11 +155,11 @@ def test_statistics_match_the_messages(summary, file_messages, steps):
         counted[topic] += 1
     assert {topic_of[cid]: n for cid, n in stats.channel_message_counts.items()} == counted
     assert counted == {
-        msg.IMAGE: steps + 1, msg.SCAN: steps + 1, msg.ODOM: steps + 1, msg.TF: steps + 1, msg.STEP: steps + 1,
-        msg.CMD_VEL: steps, msg.TF_STATIC: 1,
+        msg.IMAGE: steps + 1, msg.CAMERA_INFO: steps + 1, msg.SCAN: steps + 1, msg.ODOM: steps + 1,
+        msg.TF: steps + 1, msg.STEP: steps + 1, msg.CMD_VEL: steps, msg.TF_STATIC: 4, msg.WORLD: 1,
     }
-    assert stats.message_count == len(file_messages) == 6 * steps + 6
-    assert (stats.channel_count, stats.schema_count) == (7, 6)
+    assert stats.message_count == len(file_messages) == 7 * steps + 11
+    assert (stats.channel_count, stats.schema_count) == (9, 8)
     assert (stats.metadata_count, stats.attachment_count) == (1, 1)
     assert stats.chunk_count == len(summary.chunk_indexes)
     assert (stats.message_start_time, stats.message_end_time) == (0, steps * PERIOD_NS)
@@ -172,10 +172,11 @@ def test_log_times_are_sim_time(file_messages, steps):
         assert sequence == len(times[topic])
         times[topic].append(log_time)
     state_times = [k * PERIOD_NS for k in range(steps + 1)]
-    for topic in (msg.IMAGE, msg.SCAN, msg.ODOM, msg.TF, msg.STEP):
+    for topic in msg.per_step_topics():
         assert times[topic] == state_times, topic
     assert times[msg.CMD_VEL] == state_times[:-1]  # stamped when issued, at the previous state
-    assert times[msg.TF_STATIC] == [0]
+    assert times[msg.TF_STATIC] == [0] * 4
+    assert times[msg.WORLD] == [0]
     log_times = [m[1] for m in file_messages]
     assert log_times == sorted(log_times)
 
@@ -189,7 +190,7 @@ def test_metadata_record(reader):
     assert [m.name for m in records] == ["qrkit"]
     metadata = records[0].metadata
     assert metadata == {
-        "format_version": "1",
+        "format_version": "2",
         "config": json.dumps(CONFIG.to_dict(), sort_keys=True),
         "episode": str(EPISODE),
         "episode_seed": str(SEED),
@@ -232,7 +233,7 @@ def _stamp_ns(header) -> int:
 
 def test_rosbags_sees_every_topic(rosbags_messages, steps):
     assert rosbags_messages["connections"] == {
-        topic: (type_name, 1 if topic == msg.TF_STATIC else steps if topic == msg.CMD_VEL else steps + 1)
+        topic: (type_name, {msg.TF_STATIC: 4, msg.WORLD: 1, msg.CMD_VEL: steps}.get(topic, steps + 1))
         for topic, type_name in msg.TOPIC_TYPES.items()
     }
 
@@ -249,15 +250,16 @@ def test_rosbags_reserializes_every_message_to_the_same_bytes(rosbags_messages):
 def test_header_stamps_equal_log_times(rosbags_messages):
     for topic in msg.TOPIC_TYPES:
         for timestamp, message, _, _ in rosbags_messages[topic]:
-            headers = [t.header for t in message.transforms] if topic in (msg.TF, msg.TF_STATIC) else [message.header]
-            assert [_stamp_ns(h) for h in headers] == [timestamp], topic
+            headers = ([t.header for t in message.transforms] if topic in (msg.TF, msg.TF_STATIC)
+                       else [m.header for m in message.markers] if topic == msg.WORLD else [message.header])
+            assert headers and [_stamp_ns(h) for h in headers] == [timestamp] * len(headers), topic
 
 
 def test_image_messages(rosbags_messages, recording):
     messages = rosbags_messages[msg.IMAGE]
     assert len(messages) == len(recording.records)
     for (_, image, _, _), record in zip(messages, recording.records):
-        assert image.header.frame_id == "camera_link"
+        assert image.header.frame_id == "camera_optical_frame"
         assert (image.height, image.width) == record.frame.shape == (80, 80)
         assert image.encoding == "mono8"
         assert image.is_bigendian == 0
@@ -271,7 +273,7 @@ def test_scan_messages(rosbags_messages, recording):
     assert len(messages) == len(recording.records)
     f32 = np.float32
     for (_, scan, _, _), record in zip(messages, recording.records):
-        assert scan.header.frame_id == "base_link"
+        assert scan.header.frame_id == "laser"
         assert f32(scan.angle_min) == f32(-math.pi / 2)
         assert f32(scan.angle_max) == f32(math.pi / 2)
         assert f32(scan.angle_increment) == f32(math.pi / 179)
@@ -317,14 +319,90 @@ def test_tf_messages(rosbags_messages, recording):
         assert [q.x, q.y, q.z, q.w] == _yaw_quaternion(record.pose[2])
 
 
-def test_tf_static_message(rosbags_messages):
-    [(timestamp, tf, _, _)] = rosbags_messages[msg.TF_STATIC]
+def test_tf_static_messages_make_one_tree_with_tf(rosbags_messages):
+    static = {}
+    for timestamp, tf, _, _ in rosbags_messages[msg.TF_STATIC]:
+        assert timestamp == 0
+        [transform] = tf.transforms
+        t, q = transform.transform.translation, transform.transform.rotation
+        static[transform.header.frame_id, transform.child_frame_id] = ([t.x, t.y, t.z], [q.x, q.y, q.z, q.w])
+    still = [0.0, 0.0, 0.0, 1.0]
+    assert static == {
+        ("map", "odom"): ([0.0, 0.0, 0.0], still),
+        ("base_link", "camera_link"): ([CONFIG.robot.length / 2, 0.0, CONFIG.camera.mount_height], still),
+        ("camera_link", "camera_optical_frame"): ([0.0, 0.0, 0.0], [-0.5, 0.5, -0.5, 0.5]),
+        ("base_link", "laser"): ([0.0, 0.0, CONFIG.lidar.mount_height], still),
+    }
+    parents = {child: parent for parent, child in static} | {"base_link": "odom"}  # /tf gives odom → base_link
+    frames = {rosbags_messages[topic][0][1].header.frame_id for topic in (msg.IMAGE, msg.CAMERA_INFO, msg.SCAN)}
+    for frame in frames | {"base_link"}:
+        chain = [frame]
+        while chain[-1] in parents:
+            chain.append(parents[chain[-1]])
+        assert chain[-1] == "map", chain  # every frame a message names hangs from the map
+
+
+def test_optical_rotation_turns_camera_axes_into_optical_axes():
+    x, y, z, w = msg.OPTICAL_ROTATION
+    rotation = np.array([  # the rotation matrix of the unit quaternion (x, y, z, w)
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    # optical z is camera_link's x (forward), optical x its -y (right), optical y its -z (down)
+    np.testing.assert_allclose(rotation @ [0, 0, 1], [1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(rotation @ [1, 0, 0], [0, -1, 0], atol=1e-12)
+    np.testing.assert_allclose(rotation @ [0, 1, 0], [0, 0, -1], atol=1e-12)
+
+
+def test_camera_info_projects_as_the_renderer_draws(rosbags_messages, recording):
+    messages = rosbags_messages[msg.CAMERA_INFO]
+    assert [t for t, *_ in messages] == [record.sim_time_ns for record in recording.records]
+    _, info, _, _ = messages[0]
+    assert info.header.frame_id == "camera_optical_frame"
+    assert (info.height, info.width) == (CONFIG.camera.height, CONFIG.camera.width)
+    assert info.distortion_model == "plumb_bob" and not info.d.any()
+    focal = 40 / math.tan(math.radians(CONFIG.camera.fov_deg) / 2)  # 40 px: half of 80, for the 90° view
+    k = info.k.reshape(3, 3)
+    assert k.tolist() == [[focal, 0, 39.5], [0, focal, 39.5], [0, 0, 1]]
+    assert info.p.reshape(3, 4)[:, :3].tolist() == k.tolist() and not info.p.reshape(3, 4)[:, 3].any()
+    # a point on the optical axis lands on the image centre; one at the edge of the 90° view on its border
+    u, v, scale = k @ [0.0, 0.0, 1.0]
+    assert (u / scale, v / scale) == (39.5, 39.5)
+    u, _, scale = k @ [1.0, 0.0, 1.0]
+    assert u / scale == pytest.approx(79.5)
+
+
+def test_world_markers_draw_the_world_json_world(rosbags_messages, recording):
+    [(timestamp, array, _, _)] = rosbags_messages[msg.WORLD]
     assert timestamp == 0
-    [transform] = tf.transforms
-    assert (transform.header.frame_id, transform.child_frame_id) == ("base_link", "camera_link")
-    t, q = transform.transform.translation, transform.transform.rotation
-    assert [t.x, t.y, t.z] == [CONFIG.robot.length / 2, 0.0, CONFIG.camera.mount_height] == [0.25, 0.0, 0.4]
-    assert [q.x, q.y, q.z, q.w] == [0.0, 0.0, 0.0, 1.0]
+    world = World.from_dict(recording.world)
+    by_ns: dict[str, list] = {}
+    for marker in array.markers:
+        by_ns.setdefault(marker.ns, []).append(marker)
+        assert marker.action == 0 and marker.lifetime.sec == marker.lifetime.nanosec == 0
+    assert [m.id for m in array.markers] == list(range(len(array.markers)))  # unique ids
+    assert {ns: len(ms) for ns, ms in by_ns.items()} == {"walls": 4, "obstacles": len(world.obstacles), "goal": 1,
+                                                        "robot": 1}
+    centres = [[m.pose.position.x, m.pose.position.y] for m in by_ns["obstacles"]]
+    assert centres == world.obstacles.tolist()
+    assert {(m.type, m.scale.x, m.scale.z, m.header.frame_id) for m in by_ns["obstacles"]} == {
+        (1, world.obstacle_size, world.obstacle_size, "map")}
+    [goal] = by_ns["goal"]
+    assert (goal.type, goal.pose.position.x, goal.pose.position.y, goal.scale.x) == (
+        3, world.goal[0], world.goal[1], 2 * world.goal_radius)
+    walls = [(m.pose.position.x - m.scale.x / 2, m.pose.position.y - m.scale.y / 2,
+              m.pose.position.x + m.scale.x / 2, m.pose.position.y + m.scale.y / 2) for m in by_ns["walls"]]
+    np.testing.assert_allclose(walls, world.wall_boxes, atol=1e-12)
+    [robot] = by_ns["robot"]
+    assert (robot.header.frame_id, robot.frame_locked) == ("base_link", True)  # it rides with the car
+
+
+def test_latched_topics_are_offered_transient_local(episode_path):
+    with AnyReader([episode_path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as anyreader:
+        durability = {c.topic: [q.durability.name for q in c.ext.offered_qos_profiles] for c in anyreader.connections}
+    assert durability == {topic: ["TRANSIENT_LOCAL" if topic in (msg.TF_STATIC, msg.WORLD) else "VOLATILE"]
+                          for topic in msg.TOPIC_TYPES}
 
 
 def test_cmd_vel_messages(rosbags_messages, recording):

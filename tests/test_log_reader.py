@@ -134,7 +134,7 @@ def test_world_and_properties(log, recording):
     assert log.config.episode.max_steps == MAX_STEPS
     assert log.episode == EPISODE
     assert log.episode_seed == SEED
-    assert log.metadata["format_version"] == "1"
+    assert log.metadata["format_version"] == "2"
 
 
 # -- transitions ----------------------------------------------------------------------------

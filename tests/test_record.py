@@ -71,7 +71,7 @@ def test_info_json(base):
     assert text == json.dumps(info, indent=2, sort_keys=True) + "\n"
     assert info["format"] == "qrkit-dataset"
     assert info["format_version"] == 1
-    assert info["episode_format_version"] == 1
+    assert info["episode_format_version"] == 2
     assert info["qrkit_version"] == qrkit.__version__
     assert info["provenance"] == provenance()
     assert info["recording"] == {"seed": 0, "policy": "scripted"}

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from qrkit.config import LidarConfig
+from qrkit.sim.colours import FLOOR_GRAY, SKY_GRAY
 from qrkit.sim.lidar import Lidar
-from qrkit.sim.scene import FLOOR_GRAY, SKY_GRAY
 
 GOAL_GRAY, CUBE_GRAY, WALL_GRAY = 227, 31, 129
 

@@ -138,15 +138,14 @@ def test_a_recorded_dataset_has_no_problems_and_the_rows_counts(dataset):
             row["episode"], row["seed"], steps, row["outcome"])
         assert episode.size == row["bytes"]
         counts = {topic: stats.count for topic, stats in episode.topics.items()}
-        assert counts == {msg.IMAGE: steps + 1, msg.SCAN: steps + 1, msg.ODOM: steps + 1, msg.TF: steps + 1,
-                          msg.STEP: steps + 1, msg.CMD_VEL: steps, msg.TF_STATIC: 1}
+        assert counts == dict.fromkeys(msg.per_step_topics(), steps + 1) | {
+            msg.CMD_VEL: steps, msg.TF_STATIC: 4, msg.WORLD: 1}
         assert episode.message_count == sum(counts.values())
         assert (episode.start_ns, episode.end_ns) == (0, steps * period_ns)
     total = sum(row["steps"] for row in rows)
-    assert {t: s.count for t, s in report.topics.items()} == {
-        msg.IMAGE: total + EPISODE_COUNT, msg.SCAN: total + EPISODE_COUNT, msg.ODOM: total + EPISODE_COUNT,
-        msg.TF: total + EPISODE_COUNT, msg.STEP: total + EPISODE_COUNT, msg.CMD_VEL: total,
-        msg.TF_STATIC: EPISODE_COUNT}
+    assert {t: s.count for t, s in report.topics.items()} == dict.fromkeys(
+        msg.per_step_topics(), total + EPISODE_COUNT) | {
+        msg.CMD_VEL: total, msg.TF_STATIC: 4 * EPISODE_COUNT, msg.WORLD: EPISODE_COUNT}
 
 
 def test_a_recorded_episode_file_has_no_problems(episode):

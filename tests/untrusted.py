@@ -86,7 +86,8 @@ def _rewrite(good: bytes, edit_message=None, edit_metadata=None, edit_attachment
 
 
 def _payload_edit(good: bytes, rng: random.Random) -> tuple[str, bytes]:
-    topic = rng.choice(["/camera/image", "/scan", "/odom", "/tf", "/cmd_vel", "/qrkit/step", "/tf_static"])
+    topic = rng.choice(["/camera/image", "/scan", "/odom", "/tf", "/cmd_vel", "/qrkit/step", "/tf_static",
+                        "/camera/camera_info", "/world"])
     kind = rng.choice(["flip", "cut", "grow", "drop", "nan"])
     victim = rng.randrange(1, 12)
     seen = {"n": 0}

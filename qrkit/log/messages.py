@@ -6,16 +6,24 @@ import math
 
 import numpy as np
 
-from qrkit.config import LidarConfig
+from qrkit.config import CameraConfig, LidarConfig, SimConfig
 from qrkit.log.cdr import Field, decode_columns, encode
+from qrkit.sim import colours
 from qrkit.sim.records import StepRecord
 from qrkit.sim.reward import TERMS
+from qrkit.sim.world import World
+
+FORMAT_VERSION = 2
+"""The episode file layout this qrkit writes. Version 2 added /camera/camera_info, the /world markers,
+the map, laser and optical frames and QoS profiles; version 1 files still read, train and verify."""
+READABLE_VERSIONS = (1, 2)
 
 WORLD_TOPIC = "world.json"  # the attachment, named like a topic in reports
-IMAGE, SCAN, ODOM, TF, TF_STATIC, CMD_VEL, STEP = (
-    "/camera/image", "/scan", "/odom", "/tf", "/tf_static", "/cmd_vel", "/qrkit/step",
+IMAGE, CAMERA_INFO, SCAN, ODOM, TF, TF_STATIC, CMD_VEL, STEP, WORLD = (
+    "/camera/image", "/camera/camera_info", "/scan", "/odom", "/tf", "/tf_static", "/cmd_vel", "/qrkit/step",
+    "/world",
 )
-TOPIC_TYPES = {
+_VERSION_1_TOPIC_TYPES = {
     IMAGE: "sensor_msgs/msg/Image",
     SCAN: "sensor_msgs/msg/LaserScan",
     ODOM: "nav_msgs/msg/Odometry",
@@ -24,12 +32,28 @@ TOPIC_TYPES = {
     CMD_VEL: "geometry_msgs/msg/TwistStamped",
     STEP: "qrkit_msgs/msg/Step",
 }
-"""The topics of every episode file, in the order they are registered."""
+TOPIC_TYPES = _VERSION_1_TOPIC_TYPES | {
+    CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
+    WORLD: "visualization_msgs/msg/MarkerArray",
+}
+"""The topics of every episode file this qrkit writes, in the order they are registered."""
 QUANTILES = "/qrkit/quantiles"
 OPTIONAL_TOPIC_TYPES = {QUANTILES: "qrkit_msgs/msg/ActionQuantiles"}
 """Topics only some files have: the agent's return distributions, when an evaluation records them."""
 ALL_TOPIC_TYPES = TOPIC_TYPES | OPTIONAL_TOPIC_TYPES
-ODOM_FRAME, BASE_FRAME, CAMERA_FRAME = "odom", "base_link", "camera_link"
+LATCHED_TOPICS = (TF_STATIC, WORLD)
+"""Written once at time 0 and offered transient-local, as ROS 2 latches them."""
+
+MAP_FRAME, ODOM_FRAME, BASE_FRAME = "map", "odom", "base_link"
+CAMERA_FRAME, OPTICAL_FRAME, LASER_FRAME = "camera_link", "camera_optical_frame", "laser"
+STATIC_FRAMES = {
+    1: ((BASE_FRAME, CAMERA_FRAME),),
+    2: ((MAP_FRAME, ODOM_FRAME), (BASE_FRAME, CAMERA_FRAME), (CAMERA_FRAME, OPTICAL_FRAME), (BASE_FRAME, LASER_FRAME)),
+}
+"""(parent, child) of each /tf_static message, one transform each, by format version. With /tf's
+odom → base_link they form one tree: map → odom → base_link → {camera_link → camera_optical_frame, laser}."""
+# REP 103: an optical frame has z forward, x right and y down; from camera_link (x forward, z up).
+OPTICAL_ROTATION = (-0.5, 0.5, -0.5, 0.5)
 _ZERO_COVARIANCE = np.zeros(36)
 _NO_INTENSITIES = np.zeros(0, np.float32)
 
@@ -66,6 +90,12 @@ FIELDS: dict[str, tuple[Field, ...]] = {
         ("terminated", "?"), ("truncated", "?"), ("outcome", "string"),
         ("goal_distance", "<f4"), ("goal_angle", "<f4"), ("path_length", "<f8"),
     ),
+    "sensor_msgs/msg/CameraInfo": HEADER + (
+        ("height", "<u4"), ("width", "<u4"), ("distortion_model", "string"), ("d", "seq:<f8"), ("k", "<f8[9]"),
+        ("r", "<f8[9]"), ("p", "<f8[12]"), ("binning_x", "<u4"), ("binning_y", "<u4"),
+        ("roi.x_offset", "<u4"), ("roi.y_offset", "<u4"), ("roi.height", "<u4"), ("roi.width", "<u4"),
+        ("roi.do_rectify", "?"),
+    ),
     "qrkit_msgs/msg/ActionQuantiles": HEADER + (
         ("step", "<u4"), ("actions", "<u4"), ("quantiles", "<u4"), ("taus", "seq:<f4"), ("values", "seq:<f4"),
         ("chosen", "<i4"),
@@ -73,9 +103,35 @@ FIELDS: dict[str, tuple[Field, ...]] = {
 }
 
 
-def topic_types(quantiles: bool = False) -> dict[str, str]:
-    """The topics of an episode file written with or without the quantile topic, in registration order."""
-    return TOPIC_TYPES | ({QUANTILES: OPTIONAL_TOPIC_TYPES[QUANTILES]} if quantiles else {})
+# One visualization_msgs/msg/Marker: qrkit's markers are single shapes, so the sequences of points,
+# colours and texture coordinates stay empty and are written as their counts.
+MARKER: tuple[Field, ...] = HEADER + (
+    ("ns", "string"), ("id", "<i4"), ("type", "<i4"), ("action", "<i4"), ("pose", "<f8[7]"), ("scale", "<f8[3]"),
+    ("color", "<f4[4]"), ("lifetime.sec", "<i4"), ("lifetime.nanosec", "<u4"), ("frame_locked", "?"),
+    ("points", "<u4"), ("colors", "<u4"), ("texture_resource", "string"),
+    *((f"texture.{name}", kind) for name, kind in HEADER), ("texture.format", "string"), ("texture.data", "seq:u1"),
+    ("uv_coordinates", "<u4"), ("text", "string"), ("mesh_resource", "string"), ("mesh_file.filename", "string"),
+    ("mesh_file.data", "seq:u1"), ("mesh_use_embedded_materials", "?"),
+)
+CUBE, CYLINDER = 1, 3  # Marker type constants
+_MARKER_BYTES = 160  # no Marker encodes in fewer bytes: bounds the count a payload can claim
+
+
+def marker_array_fields(count: int) -> tuple[Field, ...]:
+    """A MarkerArray of `count` markers, their fields named markers.<i>.<field>."""
+    return (("markers", "<u4"),) + tuple((f"markers.{i}.{name}", kind) for i in range(count) for name, kind in MARKER)
+
+
+def topic_types(quantiles: bool = False, version: int = FORMAT_VERSION) -> dict[str, str]:
+    """The topics of an episode file of `version` written with or without the quantile topic, in
+    registration order."""
+    base = _VERSION_1_TOPIC_TYPES if version == 1 else TOPIC_TYPES
+    return base | ({QUANTILES: OPTIONAL_TOPIC_TYPES[QUANTILES]} if quantiles else {})
+
+
+def per_step_topics(version: int = FORMAT_VERSION) -> tuple[str, ...]:
+    """Topics with one message per step plus one for the state after reset."""
+    return (IMAGE, SCAN, ODOM, TF, STEP) + ((CAMERA_INFO,) if version >= 2 else ())
 
 
 def quantile_midpoints(count: int) -> np.ndarray:
@@ -90,14 +146,14 @@ def _stamp(time_ns: int) -> list[int]:
 def encode_image(time_ns: int, frame: np.ndarray) -> bytes:
     height, width = frame.shape
     return encode(FIELDS["sensor_msgs/msg/Image"], [
-        *_stamp(time_ns), CAMERA_FRAME, height, width, "mono8", 0, width, frame.reshape(-1),
+        *_stamp(time_ns), OPTICAL_FRAME, height, width, "mono8", 0, width, frame.reshape(-1),
     ])
 
 
 def encode_scan(time_ns: int, ranges: np.ndarray, lidar: LidarConfig, scan_time: float) -> bytes:
     angle_min, angle_max = math.radians(lidar.angle_min_deg), math.radians(lidar.angle_max_deg)
     return encode(FIELDS["sensor_msgs/msg/LaserScan"], [
-        *_stamp(time_ns), BASE_FRAME,  # the lidar sits at the robot centre
+        *_stamp(time_ns), LASER_FRAME,
         angle_min, angle_max, (angle_max - angle_min) / (lidar.beams - 1),
         0.0,  # time_increment: all beams at once
         scan_time, lidar.range_min, lidar.range_max, ranges, _NO_INTENSITIES,
@@ -110,6 +166,40 @@ def encode_odom(time_ns: int, pose: np.ndarray, twist: tuple[float, float]) -> b
         *_stamp(time_ns), ODOM_FRAME, BASE_FRAME, (x, y, 0.0, *yaw_quaternion(yaw)), _ZERO_COVARIANCE,
         (twist[0], 0.0, 0.0, 0.0, 0.0, twist[1]), _ZERO_COVARIANCE,
     ])
+
+
+def encode_camera_info(time_ns: int, camera: CameraConfig) -> bytes:
+    """The pinhole model of qrkit's renderer: square pixels, the vertical field of view, no distortion."""
+    width, height = camera.width, camera.height
+    focal = (height / 2) / math.tan(math.radians(camera.fov_deg) / 2)
+    cx, cy = (width - 1) / 2, (height - 1) / 2  # pixel centres at whole coordinates, as OpenCV counts
+    return encode(FIELDS["sensor_msgs/msg/CameraInfo"], [
+        *_stamp(time_ns), OPTICAL_FRAME, height, width, "plumb_bob", np.zeros(5),
+        (focal, 0.0, cx, 0.0, focal, cy, 0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+        (focal, 0.0, cx, 0.0, 0.0, focal, cy, 0.0, 0.0, 0.0, 1.0, 0.0), 0, 0, 0, 0, 0, 0, False,
+    ])
+
+
+def encode_world(world: World, config: SimConfig) -> bytes:
+    """The world as markers in the map frame: walls, cubes and the goal, and the car's body riding
+    base_link (frame-locked), in the camera's colours."""
+    wall_height, cube = config.world.wall_height, world.obstacle_size
+    shapes = [("walls", CUBE, ((x0 + x1) / 2, (y0 + y1) / 2, wall_height / 2), (x1 - x0, y1 - y0, wall_height),
+               colours.WALL_RGBA, MAP_FRAME) for x0, y0, x1, y1 in world.wall_boxes.tolist()]
+    shapes += [("obstacles", CUBE, (x, y, cube / 2), (cube, cube, cube), colours.CUBE_RGBA, MAP_FRAME)
+               for x, y in world.obstacles.tolist()]
+    goal_height, diameter = config.world.goal_height, 2 * world.goal_radius
+    shapes.append(("goal", CYLINDER, (*world.goal.tolist(), goal_height / 2), (diameter, diameter, goal_height),
+                   colours.GOAL_RGBA, MAP_FRAME))
+    robot = config.robot
+    shapes.append(("robot", CUBE, (0.0, 0.0, robot.height / 2), (robot.length, robot.width, robot.height),
+                   colours.ROBOT_RGBA[:3] + (1.0,), BASE_FRAME))
+    values: list = [len(shapes)]
+    for index, (namespace, kind, centre, scale, rgba, frame) in enumerate(shapes):
+        values += [0, 0, frame, namespace, index, kind, 0, (*centre, 0.0, 0.0, 0.0, 1.0), scale, rgba, 0, 0,
+                   frame == BASE_FRAME, 0, 0, "", 0, 0, "", "", np.zeros(0, np.uint8), 0, "", "", "",
+                   np.zeros(0, np.uint8), False]
+    return encode(marker_array_fields(len(shapes)), values)
 
 
 def encode_transform(time_ns: int, parent: str, child: str, translation, rotation) -> bytes:
@@ -161,10 +251,28 @@ def quantile_layout_problems(columns: dict[str, np.ndarray]) -> list[str]:
 def decode(topic: str, payloads: list[bytes]) -> dict[str, np.ndarray | list[str]]:
     """All messages of one qrkit topic as columns, plus `time_ns` from the header stamps."""
     type_name = ALL_TOPIC_TYPES[topic]
-    columns = decode_columns(FIELDS[type_name], payloads)
+    columns = decode_columns(_fields(type_name, payloads), payloads)
     if type_name == "tf2_msgs/msg/TFMessage" and not (columns["transforms"] == 1).all():
         raise ValueError(f"{topic}: expected one transform per message")
     if type_name == "sensor_msgs/msg/Image" and any(e != "mono8" for e in columns["encoding"]):
         raise ValueError(f"{topic}: expected mono8 images")
-    columns["time_ns"] = columns["stamp.sec"].astype(np.int64) * 1_000_000_000 + columns["stamp.nanosec"]
+    stamp = "stamp" if type_name != "visualization_msgs/msg/MarkerArray" else "markers.0.stamp"  # its first marker's
+    if f"{stamp}.sec" in columns:
+        columns["time_ns"] = columns[f"{stamp}.sec"].astype(np.int64) * 1_000_000_000 + columns[f"{stamp}.nanosec"]
+    else:  # an empty MarkerArray has no stamp: it can only stand at time 0
+        columns["time_ns"] = np.zeros(len(payloads), np.int64)
     return columns
+
+
+def _fields(type_name: str, payloads: list[bytes]) -> tuple[Field, ...]:
+    if type_name != "visualization_msgs/msg/MarkerArray":
+        return FIELDS[type_name]
+    if not payloads:
+        return marker_array_fields(0)
+    counts = {int.from_bytes(payload[4:8], "little") for payload in payloads}
+    if len(counts) > 1:
+        raise ValueError(f"{WORLD}: messages of {sorted(counts)} markers")
+    (count,) = counts
+    if count > max(len(payload) for payload in payloads) // _MARKER_BYTES:
+        raise ValueError(f"{WORLD}: {count} markers cannot fit in the message")
+    return marker_array_fields(count)

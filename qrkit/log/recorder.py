@@ -18,9 +18,9 @@ from qrkit.errors import QrkitError
 from qrkit.files import TEMP_SUFFIX, exclusive, fsync_directory, read_regular, write_atomically
 from qrkit.log import dataset as ds
 from qrkit.log import messages as msg
-from qrkit.log.messages import topic_types
+from qrkit.log.messages import FORMAT_VERSION, topic_types
 from qrkit.log.reader import MAX_EPISODE_BYTES, EpisodeLog, LogError, parse_episode
-from qrkit.log.writer import FORMAT_VERSION, EpisodeWriter
+from qrkit.log.writer import EpisodeWriter
 from qrkit.sim import OUTCOMES
 from qrkit.sim.records import StepRecord
 from qrkit.sim.world import World
@@ -208,6 +208,10 @@ class DatasetAppender:
 
 def _check_resumable(root: Path, config: SimConfig, recording: dict[str, Any], topics: dict[str, str]) -> None:
     info = ds.read_info(root)
+    if info.get("episode_format_version") != FORMAT_VERSION:
+        raise ds.DatasetError(f"{root}: recorded in episode format {info.get('episode_format_version')!r}, this "
+                              f"qrkit writes {FORMAT_VERSION}; record the rest into a new folder (the old "
+                              "episodes still read, train and verify)")
     if info.get("config") != config.to_dict():
         raise ds.DatasetError(f"{root}: recorded with a different config; resume with the same preset or file")
     if info.get("topics") != topics:

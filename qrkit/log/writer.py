@@ -11,13 +11,16 @@ from mcap.writer import CompressionType, IndexType, Writer
 import qrkit
 from qrkit.config import SimConfig
 from qrkit.log import messages as msg
+from qrkit.log.messages import FORMAT_VERSION
 from qrkit.log.schema import schema_text
 from qrkit.sim.records import StepRecord
 from qrkit.sim.world import World
 
-FORMAT_VERSION = 1
 METADATA_NAME = "qrkit"
 WORLD_ATTACHMENT = "world.json"
+IMPORTED = "imported_from"
+"""Metadata key (and info.json `recording` and row key) of episodes imported from elsewhere (`qrkit import`):
+no world was drawn, so they cannot be re-simulated, and a timeout may be the end of the recording."""
 
 
 class EpisodeWriter:
@@ -44,7 +47,8 @@ class EpisodeWriter:
                 name=type_name, encoding="ros2msg", data=schema_text(type_name).encode()
             )
         self._channels = {
-            topic: self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=schema_ids[type_name])
+            topic: self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=schema_ids[type_name],
+                                                 metadata={"offered_qos_profiles": _qos(topic in msg.LATCHED_TOPICS)})
             for topic, type_name in topics.items()
         }
         self._sequence = dict.fromkeys(self._channels, 0)
@@ -59,15 +63,23 @@ class EpisodeWriter:
             create_time=0, log_time=0, name=WORLD_ATTACHMENT, media_type="application/json",
             data=json.dumps(world.to_dict(), sort_keys=True).encode(),
         )
-        camera = (config.robot.length / 2, 0.0, config.camera.mount_height)
-        self._add(msg.TF_STATIC, 0, msg.encode_transform(0, msg.BASE_FRAME, msg.CAMERA_FRAME, camera, (0.0, 0.0, 0.0,
-                                                                                                       1.0)))
+        still = (0.0, 0.0, 0.0, 1.0)
+        static = {  # (parent, child) → (translation, rotation)
+            (msg.MAP_FRAME, msg.ODOM_FRAME): ((0.0, 0.0, 0.0), still),  # sim odometry has no drift
+            (msg.BASE_FRAME, msg.CAMERA_FRAME): ((config.robot.length / 2, 0.0, config.camera.mount_height), still),
+            (msg.CAMERA_FRAME, msg.OPTICAL_FRAME): ((0.0, 0.0, 0.0), msg.OPTICAL_ROTATION),
+            (msg.BASE_FRAME, msg.LASER_FRAME): ((0.0, 0.0, config.lidar.mount_height), still),  # at the centre
+        }
+        for parent, child in msg.STATIC_FRAMES[FORMAT_VERSION]:
+            self._add(msg.TF_STATIC, 0, msg.encode_transform(0, parent, child, *static[parent, child]))
+        self._add(msg.WORLD, 0, msg.encode_world(world, config))
 
     def write(self, record: StepRecord) -> None:
         t = record.sim_time_ns
         if record.step > 0:  # the command, stamped when it was issued: at the previous state
             self._add(msg.CMD_VEL, self._previous_time, msg.encode_twist(self._previous_time, record.twist))
         self._add(msg.IMAGE, t, msg.encode_image(t, record.frame))
+        self._add(msg.CAMERA_INFO, t, msg.encode_camera_info(t, self._config.camera))
         self._add(msg.SCAN, t, msg.encode_scan(t, record.scan, self._config.lidar, self._config.robot.control_period))
         self._add(msg.ODOM, t, msg.encode_odom(t, record.pose, record.twist))
         pose = record.pose
@@ -98,3 +110,12 @@ class EpisodeWriter:
     def __exit__(self, *exc) -> None:
         if exc[0] is None:
             self.close()
+
+
+def _qos(latched: bool) -> str:
+    """rosbag2's offered_qos_profiles (the ros2 MCAP profile requires it): reliable, keep last; latched
+    topics transient-local, so a late subscriber of `ros2 bag play` still gets them."""
+    forever = "\n    sec: 9223372036\n    nsec: 854775807"  # rmw's infinite duration
+    return (f"- history: 1\n  depth: {1 if latched else 10}\n  reliability: 1\n  durability: {1 if latched else 2}\n"
+            f"  deadline:{forever}\n  lifespan:{forever}\n  liveliness: 1\n  liveliness_lease_duration:{forever}\n"
+            "  avoid_ros_namespace_conventions: false")

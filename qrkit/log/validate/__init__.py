@@ -13,8 +13,8 @@ per-message decoding, everything that lets a damaged file be told apart from a g
 * the indexes against what they index: message indexes against their chunk's messages, chunk,
   attachment and metadata indexes against those records, summary offsets against the summary,
   and the statistics (message counts per channel and in total, times, record counts);
-* qrkit's own layout: exactly the topics and schemas of `messages.TOPIC_TYPES` (and maybe the
-  optional /qrkit/quantiles) with qrkit's schema text, CDR messages, the 'qrkit' metadata record and
+* qrkit's own layout: exactly the topics and schemas of its format version (`messages.topic_types`,
+  and maybe the optional /qrkit/quantiles) with qrkit's schema text, CDR messages, the 'qrkit' metadata record and
   the world.json attachment, every message decoding with qrkit's decoder, header stamps equal to log
   times, log times non-decreasing per channel, and one message per step on each per-step topic.
 
@@ -38,13 +38,13 @@ The modules: `records` (the record-by-record scan), `chunks` (a chunk and its de
 `dataset` (a folder) and `reports` (what they return).
 """
 
-from qrkit.log.validate.content import MESSAGE_ENCODING, PER_STEP_TOPICS, PROFILE, SCHEMA_ENCODING
+from qrkit.log.validate.content import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
 from qrkit.log.validate.dataset import inspect_dataset, inspect_path
 from qrkit.log.validate.episode import inspect_episode
 from qrkit.log.validate.records import MAGIC
 from qrkit.log.validate.reports import DatasetReport, EpisodeReport, TopicStats
 
 __all__ = [
-    "MAGIC", "MESSAGE_ENCODING", "PER_STEP_TOPICS", "PROFILE", "SCHEMA_ENCODING",
+    "MAGIC", "MESSAGE_ENCODING", "PROFILE", "SCHEMA_ENCODING",
     "DatasetReport", "EpisodeReport", "TopicStats", "inspect_dataset", "inspect_episode", "inspect_path",
 ]

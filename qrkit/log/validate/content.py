@@ -1,10 +1,12 @@
 """qrkit's own layout in a scanned episode file: what makes it a qrkit episode, not just an MCAP file.
 
-Exactly the topics and schemas of `messages.TOPIC_TYPES` (and maybe those of `OPTIONAL_TOPIC_TYPES`)
-with qrkit's schema text, CDR messages, the 'qrkit' metadata record and the world.json attachment,
-every message decoding with qrkit's decoder, header stamps equal to log times, and one message per
-step on each per-step topic, with steps, stamps, image sizes and scan beams as the recorded config
-says; /qrkit/quantiles, when there, holds one estimate per state that has an action, naming that action.
+Exactly the topics and schemas of its format version (`messages.topic_types`, and maybe those of
+`OPTIONAL_TOPIC_TYPES`) with qrkit's schema text, CDR messages, the 'qrkit' metadata record and the
+world.json attachment, every message decoding with qrkit's decoder, header stamps equal to log
+times, and one message per step on each per-step topic, with steps, stamps, image sizes and scan
+beams as the recorded config says; /tf_static's frames and the /world markers as the version and
+world.json say; /qrkit/quantiles, when there, holds one estimate per state that has an action,
+naming that action.
 """
 
 from __future__ import annotations
@@ -24,16 +26,12 @@ from qrkit.log.schema import schema_text
 from qrkit.log.validate.records import ChannelState, RecordScan
 from qrkit.log.validate.reports import EpisodeReport
 from qrkit.log.values import value_problems
-from qrkit.log.writer import FORMAT_VERSION, METADATA_NAME, WORLD_ATTACHMENT
+from qrkit.log.writer import IMPORTED, METADATA_NAME, WORLD_ATTACHMENT
 from qrkit.sim import OUTCOMES, World
 
 PROFILE = "ros2"
 MESSAGE_ENCODING = "cdr"
 SCHEMA_ENCODING = "ros2msg"
-PER_STEP_TOPICS = (msg.IMAGE, msg.SCAN, msg.ODOM, msg.TF, msg.STEP)
-"""Topics with one message per step plus one for the state after reset."""
-
-_TF_FRAMES = {msg.TF: (msg.ODOM_FRAME, msg.BASE_FRAME), msg.TF_STATIC: (msg.BASE_FRAME, msg.CAMERA_FRAME)}
 
 
 def decodable(channel: rec.Channel, schema: rec.Schema | None) -> bool:
@@ -54,6 +52,9 @@ class ContentCheck:
         self.problem = scan.problem
         self.columns: dict[str, dict[str, Any]] = {}  # topic → decoded columns
         self.config: SimConfig | None = None
+        self.world: World | None = None
+        self.world_markers: bytes | None = None  # the /world payload, compared with world.json's
+        self.version = _format_version(scan)
 
     def check_channels(self) -> None:
         if self.scan.header is not None and self.scan.header.profile != PROFILE:
@@ -82,7 +83,7 @@ class ContentCheck:
             if count > 1:
                 self.problem(f"{topic}: {count} channels")
         if not self.scan.fatal:
-            for topic in msg.TOPIC_TYPES:
+            for topic in msg.topic_types(version=self.version):
                 if topic not in topics:
                     self.problem(f"no {topic} channel")
         if self.scan.unchunked_messages:
@@ -99,8 +100,9 @@ class ContentCheck:
         metadata = dict(records[0].metadata)
         self.report.metadata = metadata
         version = metadata.get("format_version")
-        if version != str(FORMAT_VERSION):
-            self.problem(f"episode format version {version!r} (this qrkit reads {FORMAT_VERSION})")
+        if version not in map(str, msg.READABLE_VERSIONS):
+            self.problem(f"episode format version {version!r} (this qrkit reads "
+                         f"{', '.join(map(str, msg.READABLE_VERSIONS))})")
         for key in ("episode", "episode_seed"):
             try:
                 value = int(metadata[key])
@@ -129,7 +131,7 @@ class ContentCheck:
         if len(worlds) > 1:
             self.problem(f"{len(worlds)} {WORLD_ATTACHMENT!r} attachments")
         try:
-            World.from_dict(json.loads(worlds[0].data))
+            self.world = World.from_dict(json.loads(worlds[0].data))
         except (ValueError, RecursionError) as exc:
             self.problem(f"the {WORLD_ATTACHMENT!r} attachment is not a qrkit world ({type(exc).__name__}: {exc})")
 
@@ -152,11 +154,14 @@ class ContentCheck:
                 first = wrong[0]
                 self.problem(f"{topic}: {len(wrong)} of {len(stamps)} header stamps differ from the log time "
                              f"(first: {int(stamps[first])} at log time {state.times[first]})")
-            frames = _TF_FRAMES.get(topic)
+            frames = {msg.TF: {(msg.ODOM_FRAME, msg.BASE_FRAME)},
+                      msg.TF_STATIC: set(msg.STATIC_FRAMES[self.version])}.get(topic)
             if frames is not None:
                 pairs = set(zip(columns["frame_id"], columns["child_frame_id"]))
-                if pairs != {frames}:
-                    self.problem(f"{topic}: transforms {sorted(pairs)}, expected {frames}")
+                if pairs != frames:
+                    self.problem(f"{topic}: transforms {sorted(pairs)}, expected {sorted(frames)}")
+            if topic == msg.WORLD:
+                self.world_markers = state.payloads[0]
             state.payloads = []
 
     def _report_undecodable(self, state: ChannelState) -> None:
@@ -194,8 +199,9 @@ class ContentCheck:
                 self.problem(f"{msg.STEP}: the last step does not end the episode (outcome {step['outcome'][-1]!r})")
             if ended[:-1].any() or any(step["outcome"][:-1]):
                 self.problem(f"{msg.STEP}: the episode ends before its last step")
-            expected = dict.fromkeys(PER_STEP_TOPICS, count) | {
-                msg.CMD_VEL: count - 1, msg.TF_STATIC: 1, msg.QUANTILES: count - 1,
+            expected = dict.fromkeys(msg.per_step_topics(self.version), count) | {
+                msg.CMD_VEL: count - 1, msg.TF_STATIC: len(msg.STATIC_FRAMES[self.version]), msg.WORLD: 1,
+                msg.QUANTILES: count - 1,
             }
             for state in self.scan.states.values():
                 if state.decodable and state.count != expected[state.topic]:
@@ -207,12 +213,17 @@ class ContentCheck:
             self.problem(f"no {msg.STEP} messages")
         if self.config is None:
             return
+        if self.world is not None and self.world_markers is not None \
+                and self.world_markers != msg.encode_world(self.world, self.config):
+            self.problem(f"{msg.WORLD}: the markers are not those of the {WORLD_ATTACHMENT!r} world")
         if step is not None:  # sim time is step × control period, and episodes stop at max_steps
             period, max_steps = self.config.robot.control_period, self.config.episode.max_steps
             times = [int(t) for t in step["time_ns"]]
             if times != [round(k * period * 1e9) for k in numbers]:
                 self.problem(f"{msg.STEP}: stamps are not step × control period ({period} s)")
-            if numbers[-1] > max_steps or (self.report.outcome == "timeout" and numbers[-1] != max_steps):
+            cut_short = IMPORTED in self.report.metadata  # an imported recording may end before max_steps
+            if numbers[-1] > max_steps or (self.report.outcome == "timeout" and numbers[-1] != max_steps
+                                           and not cut_short):
                 self.problem(f"{msg.STEP}: {numbers[-1]} steps ending in {self.report.outcome!r}, "
                              f"the config says max_steps {max_steps}")
         image, lidar = self.columns.get(msg.IMAGE), self.columns.get(msg.SCAN)
@@ -261,3 +272,13 @@ class ContentCheck:
             if actions != [len(self.config.robot.actions)]:
                 self.problem(f"{msg.QUANTILES}: estimates for {actions} actions, "
                              f"the config has {len(self.config.robot.actions)}")
+
+
+def _format_version(scan: RecordScan) -> int:
+    """The file's format version from its metadata; this qrkit's own when the metadata cannot say (the
+    metadata check reports why)."""
+    for _, _, record in scan.metadata:
+        if record.name == METADATA_NAME:
+            version = dict(record.metadata).get("format_version")
+            return int(version) if version in map(str, msg.READABLE_VERSIONS) else msg.FORMAT_VERSION
+    return msg.FORMAT_VERSION

@@ -21,7 +21,6 @@ from qrkit.log import messages as msg
 from qrkit.log.reader import MAX_EPISODE_BYTES
 from qrkit.log.validate.episode import inspect_bytes, inspect_episode
 from qrkit.log.validate.reports import DatasetReport, EpisodeReport, TopicStats
-from qrkit.log.writer import FORMAT_VERSION
 
 
 def inspect_dataset(root: str | Path) -> DatasetReport:
@@ -172,11 +171,12 @@ def _check_data_folder(root: Path, listed: set[int], have_rows: bool, report: Da
 
 def _check_info(root: Path, report: DatasetReport, rows: list[Any]) -> None:
     info, where, problems = report.info, root / ds.INFO, report.problems
-    if info.get("episode_format_version") != FORMAT_VERSION:
-        problems.append(f"{where}: episode format version {info.get('episode_format_version')!r} "
-                        f"(this qrkit reads {FORMAT_VERSION})")
-    if info.get("topics") not in (msg.topic_types(quantiles=False), msg.topic_types(quantiles=True)):
-        problems.append(f"{where}: 'topics' is not qrkit's topic list")
+    version = info.get("episode_format_version")
+    if version not in msg.READABLE_VERSIONS or isinstance(version, bool):
+        problems.append(f"{where}: episode format version {version!r} "
+                        f"(this qrkit reads {', '.join(map(str, msg.READABLE_VERSIONS))})")
+    elif info.get("topics") not in (msg.topic_types(False, version), msg.topic_types(True, version)):
+        problems.append(f"{where}: 'topics' is not qrkit's topic list for episode format {version}")
     totals = info.get("totals")
     if not isinstance(totals, dict):
         problems.append(f"{where}: no 'totals'")
