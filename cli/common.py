@@ -1,4 +1,9 @@
-"""What every subcommand shares: config options, and turning user errors into one clear line."""
+"""What every subcommand shares: config options, and turning user errors into one clear line.
+
+Exit codes: 0 done; 2 a user error (a `QrkitError` from the library, an `OSError` of the machine, or
+click's own complaint about the command line), always shown as 'Error: …'; 1 a check that ran and
+found problems (`qrkit info` on an invalid file, `qrkit verify` on an episode that differs).
+"""
 
 from __future__ import annotations
 
@@ -7,9 +12,8 @@ import functools
 
 import click
 
-from qrkit.config import SimConfig, load_config
 from qrkit.errors import QrkitError
-from qrkit.train.config import PRESET_NAMES, task_preset
+from qrkit.train.config import DEFAULT_PRESET, PRESET_NAMES, resolve_task
 
 
 class UserError(click.ClickException):
@@ -45,20 +49,12 @@ def config_options(command):
     """--preset / --config, resolved into one validated `config` argument."""
 
     @click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
-                  help="The task (default: paper). A training preset means the task it trains on: fast is "
-                       "small, paper-lidar is paper.")
+                  help=f"The task (default: {DEFAULT_PRESET}). A training preset means the task it trains on: "
+                       "fast is small, paper-lidar is paper.")
     @click.option("--config", "config_path", metavar="FILE", default=None, type=click.Path(dir_okay=False),
                   help="YAML or JSON config file; keys left out keep the defaults.")
     @functools.wraps(command)
     def wrapper(*args, preset_name, config_path, **kwargs):
-        return command(*args, config=resolve_config(preset_name, config_path), **kwargs)
+        return command(*args, config=resolve_task(preset_name, config_path), **kwargs)
 
     return wrapper
-
-
-def resolve_config(preset_name: str | None, config_path: str | None) -> SimConfig:
-    if preset_name is not None and config_path is not None:
-        raise QrkitError("give either --preset or --config, not both")
-    if config_path is not None:
-        return load_config(config_path)
-    return task_preset(preset_name or "paper")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import click
@@ -10,8 +9,9 @@ import click
 import qrkit
 from qrkit.agents.config import ALGORITHMS, PRECISIONS
 from qrkit.config import SimConfig, dump_config
-from qrkit.rollout.policies import BUILTIN_POLICIES
-from qrkit.train.config import PRESET_NAMES
+from qrkit.rollout.policies import trained_task
+from qrkit.train.config import DEFAULT_PRESET, DEVICES, PRESET_HELP, PRESET_NAMES
+from qrkit_cli.bags import import_command
 from qrkit_cli.common import QrkitGroup, config_options
 from qrkit_cli.progress import Progress
 from qrkit_cli.sweep import sweep
@@ -82,13 +82,10 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
             output_file(path, overwrite=True, option=option)
     if plot is not None and Path(plot).suffix.lower() not in PLOT_FORMATS:
         raise QrkitError(f"--plot {plot}: give a .png, .svg or .pdf file")
-    if _task_not_chosen():
-        trained = next((spec for spec in policies if spec not in BUILTIN_POLICIES), None)
-        if trained is not None and Path(trained).exists():  # else make_policy says what is wrong
-            from qrkit.rollout.checkpoint_policy import trained_sim_config
-
-            config = trained_sim_config(trained)
-            click.echo(f"task: the one {trained} was trained on (choose another with --preset or --config)")
+    task = trained_task(list(policies)) if _task_not_chosen() else None
+    if task is not None:
+        trained, config = task
+        click.echo(f"task: the one {trained} was trained on (choose another with --preset or --config)")
     with Progress("eval", episodes * len(policies), "episodes") as progress:
         def advance(name, result):
             if progress.position >= progress.total:  # the rounds run goes on past the evaluation episodes
@@ -224,10 +221,8 @@ def _topic_lines(topics) -> list[str]:
 @click.option("--out", required=True, type=click.Path(file_okay=False), metavar="RUN_DIR",
               help="Run folder: config.json, metrics.jsonl, checkpoints/ and a `last` pointer.")
 @click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
-              help="paper: Table III on the paper's task, camera + lidar (hours on a CPU). "
-                   "paper-lidar: the paper's task and Table III from lidar + goal with a small net (under an "
-                   "hour on a CPU). fast: the small world, lidar + goal, a small net (minutes). small: the small "
-                   "world with Table III's agent. Default: paper.")
+              help=" ".join(f"{name}: {PRESET_HELP[name]}." for name in PRESET_NAMES)
+              + f" Default: {DEFAULT_PRESET}.")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), metavar="FILE", default=None,
               help="YAML or JSON training config (sim, agent, steps, …); keys left out keep the paper values.")
 @click.option("--algo", type=click.Choice(list(ALGORITHMS)), default=None,
@@ -250,7 +245,7 @@ def _topic_lines(topics) -> list[str]:
               "larger --steps, extend a finished run.")
 @click.option("--overwrite", is_flag=True, help="Replace the run in RUN_DIR (only a run folder, and only its own "
               "files).")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True,
+@click.option("--device", type=click.Choice(DEVICES), default="auto", show_default=True,
               help="auto: CUDA when available.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="torch CPU threads. One per process is fastest where runs share the cores (two runs on "
@@ -265,25 +260,15 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
     """
     import torch
 
-    from qrkit.errors import QrkitError
-    from qrkit.train.config import load_train_config, train_preset
+    from qrkit.train.config import resolve_device, resolve_train_config
     from qrkit.train.loop import train
 
-    if preset_name is not None and config_path is not None:
-        raise QrkitError("give either --preset or --config, not both")
-    config = load_train_config(config_path) if config_path else train_preset(preset_name or "paper")
-    for field, value in (("algo", algo), ("per", per), ("precision", precision)):
-        if value is not None:
-            setattr(config.agent, field, value)
-    for field, value in (("steps", steps), ("checkpoint_every", checkpoint_every)):
-        if value is not None:
-            setattr(config, field, value)
-    config.validate()
+    config = resolve_train_config(preset_name, config_path, {
+        "agent.algo": algo, "agent.per": per, "agent.precision": precision, "steps": steps,
+        "checkpoint_every": checkpoint_every,
+    })
     torch.set_num_threads(threads)
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    elif device == "cuda" and not torch.cuda.is_available():
-        raise click.UsageError("--device cuda: no CUDA device is available")
+    device = resolve_device(device)
     last: dict = {}
     with Progress("train", config.steps, "steps") as progress:
         def report(row):
@@ -325,26 +310,16 @@ def reward_audit_command(config: SimConfig, episodes: int, seed: int, gamma: flo
     obstacle charges per success, and the share of the floor under the obstacle penalty. A reward an
     agent can learn pays the scripted and oracle successes more than standing still.
     """
-    import dataclasses
-    import json
+    from qrkit.eval.reward_audit import DRIVERS, audit_reward, write_audit
+    from qrkit.files import output_file
 
-    from qrkit.eval.reward_audit import DRIVERS, audit_reward
-    from qrkit.files import output_file, write_atomically
-
-    if gamma != gamma:
-        raise click.BadParameter("not a number", param_hint="--gamma")
     if out is not None:  # checked before the audit runs, not after
         out = output_file(out, overwrite=True)
     with Progress("reward-audit", episodes * len(DRIVERS), "episodes") as progress:
         result = audit_reward(config, episodes, seed, gamma, on_episode=lambda name, k: progress.advance(name))
     click.echo(_audit_table(result))
     if out is not None:
-        data = {"format": "qrkit-reward-audit", "format_version": 1, "qrkit_version": qrkit.__version__,
-                "config": config.to_dict(), "gamma": gamma, "episodes": episodes, "seed": seed,
-                "penalised_floor": result.penalised_floor,
-                "drivers": [{key: None if value != value else value  # NaN (no successes) is not JSON
-                             for key, value in dataclasses.asdict(summary).items()} for summary in result.drivers]}
-        write_atomically(out, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode())
+        write_audit(out, result)
         click.echo(f"\nresult: {out}")
 
 
@@ -436,38 +411,19 @@ def verify_command(path: str) -> None:
     reward and pose; prints 'identical' or the first divergence (topic, step, field). Exits 1 when
     any episode differs or cannot be read.
     """
+    from qrkit.log.verify import verify_path
 
-    from qrkit.errors import QrkitError
-    from qrkit.log.dataset import open_dataset
-    from qrkit.log.reader import read_episode
-    from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
-
-    root = Path(path)
-    if root.is_dir():
-        dataset = open_dataset(root)
-        if not dataset.rows:
-            raise click.ClickException(f"{root}: no episodes to verify")
-        episodes = [(root / row["file"], functools.partial(dataset.read, row, VERIFIED_TOPICS))
-                    for row in dataset.rows]
-    else:
-        episodes = [(root, functools.partial(read_episode, root, VERIFIED_TOPICS))]
-    failures = 0
-    with Progress("verify", len(episodes), "episodes") as progress:
-        for file, read in episodes:
-            try:
-                divergence = verify_episode(read())
-            except QrkitError as exc:
-                divergence = exc
+    with Progress("verify", None, "episodes") as progress:
+        def advance(file, problem):
             progress.advance()
-            if divergence is None:
-                click.echo(f"{file}: identical")
-            else:
-                failures += 1
-                click.echo(f"{divergence}")
+            click.echo(f"{file}: identical" if problem is None else problem)
+
+        results = verify_path(path, on_start=progress.grow, on_episode=advance)
+    failures = sum(problem is not None for _, problem in results)
     if failures:
-        click.echo(f"{failures} of {len(episodes)} episodes differ or could not be checked", err=True)
+        click.echo(f"{failures} of {len(results)} episodes differ or could not be checked", err=True)
         raise SystemExit(1)
-    click.echo(f"all {len(episodes)} episodes identical")
+    click.echo(f"all {len(results)} episodes identical")
 
 
 @cli.command("view")
@@ -553,6 +509,7 @@ def _number(value: float | None, width: int) -> str:
 
 
 cli.add_command(sweep)
+cli.add_command(import_command)
 
 
 def main() -> None:

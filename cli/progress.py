@@ -14,6 +14,8 @@ import time
 import click
 from tqdm import tqdm
 
+from qrkit.errors import QrkitError
+
 DEFAULT_SECONDS = 30.0
 
 
@@ -90,7 +92,7 @@ def _seconds() -> float:
     try:
         seconds = float(value) if value else DEFAULT_SECONDS
     except ValueError:
-        raise click.UsageError(f"QRKIT_PROGRESS_SECONDS={value!r}: not a number of seconds") from None
+        raise QrkitError(f"QRKIT_PROGRESS_SECONDS={value!r}: not a number of seconds") from None
     if not seconds >= 0:
-        raise click.UsageError(f"QRKIT_PROGRESS_SECONDS={value!r}: must be >= 0")
+        raise QrkitError(f"QRKIT_PROGRESS_SECONDS={value!r}: must be >= 0")
     return seconds

@@ -84,7 +84,7 @@ def test_reward_audit_command(tmp_path):
 
 
 @pytest.mark.parametrize("args,message", [
-    (["--gamma", "nan"], "--gamma"),
+    (["--gamma", "nan"], "gamma: must be within [0, 1], got nan"),
     (["--out", "/nonexistent-folder/a.json"], "no folder"),
     (["--config", "{still}"], "(0, 0) action"),
     (["--config", "{big}"], "world.size"),

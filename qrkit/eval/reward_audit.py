@@ -20,6 +20,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -66,6 +67,9 @@ class DriverSummary:
     """Worlds on which the planner found no route (the oracles then head straight for the goal)."""
 
 
+AUDIT_FORMAT, AUDIT_VERSION = "qrkit-reward-audit", 1
+
+
 @dataclass
 class AuditResult:
     config: SimConfig
@@ -77,11 +81,29 @@ class AuditResult:
     drivers: list[DriverSummary]
 
 
+def write_audit(path: str | Path, result: AuditResult) -> None:
+    """`result` as JSON with its resolved config, replacing `path` atomically."""
+    import dataclasses
+    import json
+
+    import qrkit
+    from qrkit.files import write_atomically
+
+    data = {"format": AUDIT_FORMAT, "format_version": AUDIT_VERSION, "qrkit_version": qrkit.__version__,
+            "config": result.config.to_dict(), "gamma": result.gamma, "episodes": result.episodes,
+            "seed": result.seed, "penalised_floor": result.penalised_floor,
+            "drivers": [{key: None if value != value else value  # NaN (no successes) is not JSON
+                         for key, value in dataclasses.asdict(summary).items()} for summary in result.drivers]}
+    write_atomically(path, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode())
+
+
 def audit_reward(config: SimConfig, episodes: int, seed: int, gamma: float = 0.99,
                  on_episode=None) -> AuditResult:
     """Drive every driver of `DRIVERS` on the worlds of `episode_seed(seed, k)`, k < episodes."""
     from qrkit.sim import NavEnv  # pybullet, only when an audit runs
 
+    if not 0 <= gamma <= 1:  # NaN too
+        raise ConfigError(f"gamma: must be within [0, 1], got {gamma!r}")
     still_action = _still_action(config)
     if config.world.size / _CELL > _MAX_CELLS:
         raise ConfigError(f"world.size: the audit's planner covers worlds up to {_MAX_CELLS * _CELL:g} m, "

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from qrkit.errors import QrkitError
 from qrkit.log import messages as msg
-from qrkit.log.reader import EpisodeLog
+from qrkit.log.dataset import DatasetError, open_dataset
+from qrkit.log.reader import EpisodeLog, LogError, read_episode
+from qrkit.log.writer import IMPORTED
 from qrkit.sim import NavEnv, StepRecord
 from qrkit.sim.reward import TERMS
 
@@ -33,10 +38,50 @@ VERIFIED_TOPICS = tuple(msg.TOPIC_TYPES)
 """What `verify_episode` needs read: /qrkit/quantiles is the agent's, nothing to re-simulate."""
 
 
+def refuse_imported(where: object, marks: object) -> None:
+    """One `LogError` line when `marks` (an episode's metadata, a dataset's info.json `recording`) say the
+    episodes were imported from elsewhere: no world was drawn for them, so there is nothing to re-simulate."""
+    if isinstance(marks, dict) and IMPORTED in marks:
+        raise LogError(f"{where}: imported from {marks[IMPORTED]} (qrkit import): its world (the cubes) is "
+                       "unknown, so verify, which re-simulates it, does not apply (the dataset's README.md says more)")
+
+
+def verify_path(path: str | Path, *, on_start: Callable[[int], None] | None = None,
+                on_episode: Callable[[Path, str | None], None] | None = None) -> list[tuple[Path, str | None]]:
+    """Verify every episode of `path`, a dataset folder or one episode file: for each, its file and
+    None when identical, else the first divergence or why it could not be read, as one line.
+
+    `on_start(count)` is called once the episodes are known, `on_episode(file, problem)` after each."""
+    path = Path(path)
+    if path.is_dir():
+        dataset = open_dataset(path)
+        refuse_imported(path, dataset.info.get("recording"))
+        if not dataset.rows:
+            raise DatasetError(f"{path}: no episodes to verify")
+        episodes = [(path / row["file"], functools.partial(dataset.read, row, VERIFIED_TOPICS))
+                    for row in dataset.rows]
+    else:
+        episodes = [(path, functools.partial(read_episode, path, VERIFIED_TOPICS))]
+    if on_start is not None:
+        on_start(len(episodes))
+    results = []
+    for file, read in episodes:
+        try:
+            divergence = verify_episode(read())
+            problem = None if divergence is None else str(divergence)
+        except QrkitError as exc:
+            problem = str(exc)
+        results.append((file, problem))
+        if on_episode is not None:
+            on_episode(file, problem)
+    return results
+
+
 def verify_episode(log: EpisodeLog) -> Divergence | None:
     """Replay the recorded actions from the recorded config and seed; None when identical.
 
-    `log` must hold `VERIFIED_TOPICS`."""
+    `log` must hold `VERIFIED_TOPICS`; an imported episode raises `LogError` (see `refuse_imported`)."""
+    refuse_imported(log.path, log.metadata)
     env = NavEnv(log.config)
     try:
         env.reset(seed=log.episode_seed)

@@ -102,8 +102,6 @@ def make_policy(spec: str, config: SimConfig) -> Policy:
     """A built-in policy by name, or a trained agent from a checkpoint file or run folder."""
     if spec in BUILTIN_POLICIES:
         return BUILTIN_POLICIES[spec](config)
-    from pathlib import Path
-
     from qrkit.errors import QrkitError
 
     if not Path(spec).exists():
@@ -111,6 +109,18 @@ def make_policy(spec: str, config: SimConfig) -> Policy:
     from qrkit.rollout.checkpoint_policy import CheckpointPolicy  # torch, only when a checkpoint is asked for
 
     return CheckpointPolicy(spec, config)
+
+
+def trained_task(specs: list[str]) -> tuple[str, SimConfig] | None:
+    """The first trained agent among `specs` and the task it was trained on: the task to evaluate on when
+    none is chosen. None when every policy is built in, or when that agent's path does not exist
+    (`make_policy` then says what is wrong)."""
+    trained = next((spec for spec in specs if spec not in BUILTIN_POLICIES), None)
+    if trained is None or not Path(trained).exists():
+        return None
+    from qrkit.rollout.checkpoint_policy import trained_sim_config
+
+    return trained, trained_sim_config(trained)
 
 
 def policy_labels(policies: list[str]) -> list[str]:

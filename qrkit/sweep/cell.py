@@ -69,16 +69,12 @@ def run_cell(root: str, spec: dict[str, Any], cell: Cell) -> dict[str, Any]:
 
 def _train(spec: dict[str, Any], cell: Cell, run: Path, log: _Log) -> float | None:
     """Train or resume to the spec's steps; the speed of the steps trained here (None if none were)."""
+    from qrkit.train.config import resolve_device
     from qrkit.train.loop import train
 
     config = train_config(spec, cell.algorithm)
     resume = (run / "config.json").exists()
-    device = spec["device"]
-    if device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise QrkitError(f"{cell.name}: the spec asks for device cuda and this machine has none")
+    device = resolve_device(spec["device"], asked_by=f"{cell.name}: the spec")
     speeds: list[float] = []
 
     def progress(row: dict[str, Any]) -> None:

@@ -98,6 +98,62 @@ def task_preset(name: str) -> SimConfig:
     return sim_preset(name if name in SIM_PRESETS else TRAIN_PRESETS[name]["sim"])
 
 
+DEFAULT_PRESET = "paper"
+PRESET_HELP = {
+    "paper": "Table III on the paper's task, camera + lidar (hours on a CPU)",
+    "small": "the small world with Table III's agent",
+    "paper-lidar": "the paper's task and Table III from lidar + goal with a small net (under an hour on a CPU)",
+    "fast": "the small world, lidar + goal, a small net (minutes)",
+}
+"""What each of `PRESET_NAMES` trains, for --help."""
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def _preset_or_file(preset_name: str | None, path: str | Path | None) -> None:
+    if preset_name is not None and path is not None:
+        raise ConfigError("give either --preset or --config, not both")
+
+
+def resolve_task(preset_name: str | None, path: str | Path | None) -> SimConfig:
+    """The task of a --preset name or a --config file (at most one of them; neither: `DEFAULT_PRESET`)."""
+    from qrkit.config import load_config
+
+    _preset_or_file(preset_name, path)
+    return load_config(path) if path is not None else task_preset(preset_name or DEFAULT_PRESET)
+
+
+def resolve_train_config(preset_name: str | None, path: str | Path | None,
+                         overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """The training config of a --preset name or a --config file, with `overrides` ("steps",
+    "agent.algo", … → value; None leaves the field alone) applied and the result validated."""
+    _preset_or_file(preset_name, path)
+    config = load_train_config(path) if path is not None else train_preset(preset_name or DEFAULT_PRESET)
+    for name, value in (overrides or {}).items():
+        if value is not None:
+            *parents, leaf = name.split(".")
+            target = config
+            for parent in parents:
+                target = getattr(target, parent)
+            if not hasattr(target, leaf):
+                raise ConfigError(f"no setting {name!r} to override")
+            setattr(target, leaf, value)
+    return config.validate()
+
+
+def resolve_device(device: str, asked_by: str = "--device") -> str:
+    """The torch device of `device` (one of `DEVICES`): auto is CUDA when there is one, else the CPU;
+    cuda where there is none is an error."""
+    import torch
+
+    if device not in DEVICES:
+        raise ConfigError(f"{asked_by}: device {device!r}, not one of {', '.join(DEVICES)}")
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"{asked_by}: device cuda, and this machine has no CUDA device")
+    return device
+
+
 def load_train_config(path: str | Path) -> TrainConfig:
     """A YAML or JSON file; keys left out keep the defaults (the `paper` preset)."""
     path = Path(path)
