@@ -481,24 +481,34 @@ def _task_not_chosen() -> bool:
                for name in ("preset_name", "config_path"))
 
 
+_SUMMARY_COLUMNS = (  # (header, width, cell of a policy's aggregate)
+    ("episodes", 8, lambda s, w: f"{s['episodes']:>{w}d}"),
+    ("success", 8, lambda s, w: f"{s['success_rate']:>{w}.0%}"),
+    ("collision", 9, lambda s, w: f"{s['collision_rate']:>{w}.0%}"),
+    ("timeout", 8, lambda s, w: f"{s['timeout_rate']:>{w}.0%}"),
+    ("steps", 7, lambda s, w: f"{s['mean_steps']:>{w}.1f}"),
+    ("route m", 8, lambda s, w: _number(s["mean_path_length"], w)),
+    ("avoid m", 8, lambda s, w: _number(s["mean_avoidance_path"], w)),
+    ("SPL", 5, lambda s, w: f"{s['spl']:>{w}.2f}"),
+    ("return", 7, lambda s, w: f"{s['mean_return']:>{w}.1f}"),
+)
+_ROUNDS_COLUMNS = (
+    ("rounds", 7, lambda s, w: f"{s['rounds']['rounds']:>{w}d}"),
+    ("goals", 6, lambda s, w: f"{s['rounds']['goals']:>{w}d}"),
+)
+
+
 def _summary_table(report: dict) -> str:
     """One row per policy; route and avoidance path are over successful episodes."""
     names = [p["name"] for p in report["policies"]]
     budget = report["step_budget"] is not None
+    columns = _SUMMARY_COLUMNS + (_ROUNDS_COLUMNS if budget else ())
     width = max(10, *(len(name) for name in names))
-    header = (f"{'policy':<{width}} {'episodes':>8} {'success':>8} {'collision':>9} {'timeout':>8} {'steps':>7} "
-              f"{'route m':>8} {'avoid m':>8} {'SPL':>5} {'return':>7}")
-    if budget:
-        header += f" {'rounds':>7} {'goals':>6}"
+    header = f"{'policy':<{width}} " + " ".join(f"{title:>{w}}" for title, w, _ in columns)
     lines = [header, "-" * len(header)]
     for name in names:
-        s = report["aggregate"][name]
-        row = (f"{name:<{width}} {s['episodes']:>8d} {s['success_rate']:>8.0%} {s['collision_rate']:>9.0%} "
-               f"{s['timeout_rate']:>8.0%} {s['mean_steps']:>7.1f} {_number(s['mean_path_length'], 8)} "
-               f"{_number(s['mean_avoidance_path'], 8)} {s['spl']:>5.2f} {s['mean_return']:>7.1f}")
-        if budget:
-            row += f" {s['rounds']['rounds']:>7d} {s['rounds']['goals']:>6d}"
-        lines.append(row)
+        aggregate = report["aggregate"][name]
+        lines.append(f"{name:<{width}} " + " ".join(cell(aggregate, w) for _, w, cell in columns))
     if budget:
         lines.append(f"(rounds and goals: within {report['step_budget']} steps driven back to back)")
     return "\n".join(lines)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -30,15 +31,51 @@ class Metric:
     lower: str
     higher: str
     """Words for a policy value below / above the baseline's."""
+    sample: str
+    """The paired episodes it is measured on: "successes" (the worlds both policies succeed on),
+    "episodes" (every world) or "rounds" (the step-budget runs, on the worlds both drove)."""
+    value: Callable[[EpisodeResult], Any]
+    """What each episode contributes: a number, or a row of numbers for `estimate`."""
+    estimate: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    """The statistic of (baseline, policy) samples, over the last axis (resamples stack in front)."""
+    shown: Callable[[np.ndarray, int | None], float]
+    """Each policy's own value, from its sample and the step budget."""
+
+
+def _mean(x: np.ndarray, budget: int | None) -> float:
+    return float(x.mean())
+
+
+def _relative_means(b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p.mean(axis=-1) / b.mean(axis=-1) - 1
+
+
+def _difference_of_means(b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p.mean(axis=-1) - b.mean(axis=-1)
+
+
+def _relative_rounds(b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Rounds in a budget ∝ 1 / mean steps per round."""
+    return b.mean(axis=-1) / p.mean(axis=-1) - 1
+
+
+def _relative_goal_rate(b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Goals in a budget ∝ successes / steps; columns are (steps, success)."""
+    return (p[..., 1].sum(-1) / p[..., 0].sum(-1)) / (b[..., 1].sum(-1) / b[..., 0].sum(-1)) - 1
 
 
 METRICS = (
-    Metric("route_length", "route length", "relative", "shorter", "longer"),
-    Metric("avoidance_path", "obstacle-avoidance path", "relative", "shorter", "longer"),
-    Metric("success_rate", "success rate", "difference", "lower", "higher"),
-    Metric("spl", "SPL", "difference", "lower", "higher"),
-    Metric("rounds", "rounds", "relative", "fewer", "more"),
-    Metric("goals", "goals reached", "relative", "fewer", "more"),
+    Metric("route_length", "route length", "relative", "shorter", "longer", "successes",
+           lambda r: r.path_length, _relative_means, _mean),
+    Metric("avoidance_path", "obstacle-avoidance path", "relative", "shorter", "longer", "successes",
+           lambda r: r.avoidance_path, _relative_means, _mean),
+    Metric("success_rate", "success rate", "difference", "lower", "higher", "episodes",
+           lambda r: float(r.success), _difference_of_means, _mean),
+    Metric("spl", "SPL", "difference", "lower", "higher", "episodes", lambda r: r.spl, _difference_of_means, _mean),
+    Metric("rounds", "rounds", "relative", "fewer", "more", "rounds", lambda r: r.steps, _relative_rounds,
+           lambda x, budget: budget / x.mean()),
+    Metric("goals", "goals reached", "relative", "fewer", "more", "rounds", lambda r: (r.steps, float(r.success)),
+           _relative_goal_rate, lambda x, budget: budget * x[:, 1].sum() / x[:, 0].sum()),
 )
 
 
@@ -83,67 +120,34 @@ def paired_bootstrap(
     return point, (float(low), float(high))
 
 
-def _relative_means(b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p.mean(axis=-1) / b.mean(axis=-1) - 1
-
-
-def _difference_of_means(b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p.mean(axis=-1) - b.mean(axis=-1)
-
-
-def _relative_rounds(b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Rounds in a budget ∝ 1 / mean steps per round."""
-    return b.mean(axis=-1) / p.mean(axis=-1) - 1
-
-
-def _relative_goal_rate(b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Goals in a budget ∝ successes / steps; columns are (steps, success)."""
-    return (p[..., 1].sum(-1) / p[..., 0].sum(-1)) / (b[..., 1].sum(-1) / b[..., 0].sum(-1)) - 1
-
-
 def compare(baseline: list[EpisodeResult], policy: list[EpisodeResult], *, step_budget: int | None = None,
             baseline_rounds: list[EpisodeResult] | None = None, policy_rounds: list[EpisodeResult] | None = None,
             resamples: int = RESAMPLES, seed: int = 0) -> dict[str, dict]:
     """Every metric of `METRICS` (rounds and goals only with a step budget), paired by episode index."""
     if [r.episode for r in baseline] != [r.episode for r in policy]:
         raise ValueError("compare needs both policies' results on the same episodes")
-    both = [(b, p) for b, p in zip(baseline, policy) if b.success and p.success]
-    samples = {
-        "route_length": (both, lambda r: r.path_length, _relative_means),
-        "avoidance_path": (both, lambda r: r.avoidance_path, _relative_means),
-        "success_rate": (list(zip(baseline, policy)), lambda r: float(r.success), _difference_of_means),
-        "spl": (list(zip(baseline, policy)), lambda r: r.spl, _difference_of_means),
-    }
+    pairs = {"successes": [(b, p) for b, p in zip(baseline, policy) if b.success and p.success],
+             "episodes": list(zip(baseline, policy))}
     if step_budget is not None:
-        rounds = list(zip(baseline_rounds, policy_rounds))  # zip stops at the shorter: the shared worlds
-        samples["rounds"] = (rounds, lambda r: r.steps, _relative_rounds)
-        samples["goals"] = (rounds, lambda r: (r.steps, float(r.success)), _relative_goal_rate)
+        pairs["rounds"] = list(zip(baseline_rounds, policy_rounds))  # zip stops at the shorter: the shared worlds
     report = {}
     for metric in METRICS:
-        if metric.name not in samples:
-            continue
-        pairs, value, statistic = samples[metric.name]
-        b = np.array([value(x) for x, _ in pairs], dtype=np.float64)
-        p = np.array([value(y) for _, y in pairs], dtype=np.float64)
-        report[metric.name] = _entry(metric, b, p, statistic, step_budget, resamples, seed)
+        if metric.sample in pairs:
+            b = np.array([metric.value(x) for x, _ in pairs[metric.sample]], dtype=np.float64)
+            p = np.array([metric.value(y) for _, y in pairs[metric.sample]], dtype=np.float64)
+            report[metric.name] = _entry(metric, b, p, step_budget, resamples, seed)
     return report
 
 
-def _entry(metric: Metric, b: np.ndarray, p: np.ndarray, statistic, step_budget, resamples, seed) -> dict:
+def _entry(metric: Metric, b: np.ndarray, p: np.ndarray, step_budget, resamples, seed) -> dict:
     n = len(b)
     if n == 0:
         return {"statistic": metric.statistic, "baseline": None, "policy": None, "difference": None,
                 "relative": None, "ci95": None, "paired": 0,
                 "verdict": f"{metric.label}: not comparable, no world where both policies qualify"}
-    if metric.name == "rounds":
-        values = step_budget / b.mean(), step_budget / p.mean()
-    elif metric.name == "goals":
-        values = step_budget * b[:, 1].sum() / b[:, 0].sum(), step_budget * p[:, 1].sum() / p[:, 0].sum()
-    else:
-        values = b.mean(), p.mean()
-    base, pol = (float(v) for v in values)
+    base, pol = (float(metric.shown(x, step_budget)) for x in (b, p))
     relative = pol / base - 1 if base != 0 else None
-    point, interval = paired_bootstrap(statistic, b, p, resamples=resamples, seed=seed)
+    point, interval = paired_bootstrap(metric.estimate, b, p, resamples=resamples, seed=seed)
     return {
         "statistic": metric.statistic, "baseline": base, "policy": pol, "difference": pol - base,
         "relative": relative, "ci95": None if interval is None else list(interval), "paired": n,

@@ -18,6 +18,9 @@ FORMAT_VERSION = 2
 the map, laser and optical frames and QoS profiles; version 1 files still read, train and verify."""
 READABLE_VERSIONS = (1, 2)
 
+PROFILE, MESSAGE_ENCODING, SCHEMA_ENCODING = "ros2", "cdr", "ros2msg"
+"""The MCAP profile, message encoding and schema encoding of every qrkit file: ROS 2's."""
+
 WORLD_TOPIC = "world.json"  # the attachment, named like a topic in reports
 IMAGE, CAMERA_INFO, SCAN, ODOM, TF, TF_STATIC, CMD_VEL, STEP, WORLD = (
     "/camera/image", "/camera/camera_info", "/scan", "/odom", "/tf", "/tf_static", "/cmd_vel", "/qrkit/step",

@@ -39,16 +39,17 @@ class EpisodeWriter:
         # The data-section CRC lets a lone file show any flipped bit, metadata included.
         self._writer = Writer(stream, compression=CompressionType.ZSTD, index_types=IndexType.ALL,
                               enable_data_crcs=True)
-        self._writer.start(profile="ros2", library=f"qrkit {qrkit.__version__}")
+        self._writer.start(profile=msg.PROFILE, library=f"qrkit {qrkit.__version__}")
         topics = msg.topic_types(quantiles)
         schema_ids = {}
         for type_name in dict.fromkeys(topics.values()):  # named pkg/msg/Type, as rosbag2 does
             schema_ids[type_name] = self._writer.register_schema(
-                name=type_name, encoding="ros2msg", data=schema_text(type_name).encode()
+                name=type_name, encoding=msg.SCHEMA_ENCODING, data=schema_text(type_name).encode()
             )
         self._channels = {
-            topic: self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=schema_ids[type_name],
-                                                 metadata={"offered_qos_profiles": _qos(topic in msg.LATCHED_TOPICS)})
+            topic: self._writer.register_channel(
+                topic=topic, message_encoding=msg.MESSAGE_ENCODING, schema_id=schema_ids[type_name],
+                metadata={"offered_qos_profiles": _qos(topic in msg.LATCHED_TOPICS)})
             for topic, type_name in topics.items()
         }
         self._sequence = dict.fromkeys(self._channels, 0)

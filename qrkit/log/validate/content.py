@@ -22,16 +22,13 @@ from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError
 from qrkit.log import messages as msg
 from qrkit.log.chunks import DATA_ERRORS
+from qrkit.log.messages import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
 from qrkit.log.schema import schema_text
 from qrkit.log.validate.records import ChannelState, RecordScan
 from qrkit.log.validate.reports import EpisodeReport
 from qrkit.log.values import value_problems
 from qrkit.log.writer import IMPORTED, METADATA_NAME, WORLD_ATTACHMENT
 from qrkit.sim import OUTCOMES, World
-
-PROFILE = "ros2"
-MESSAGE_ENCODING = "cdr"
-SCHEMA_ENCODING = "ros2msg"
 
 
 def decodable(channel: rec.Channel, schema: rec.Schema | None) -> bool:
