@@ -430,14 +430,13 @@ class NaiveUpdate:
 
     def loss(self, batch: Batch, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
         kappa = self.config.kappa
-        image, next_image = torch.tensor(batch.image), torch.tensor(batch.next_image)
-        scan, next_scan = torch.tensor(batch.scan), torch.tensor(batch.next_scan)
-        goal, next_goal = torch.tensor(batch.goal), torch.tensor(batch.next_goal)
+        observation, next_observation = ({key: torch.tensor(x) for key, x in arrays.items()}
+                                         for arrays in batch.observations())
         with torch.no_grad():
-            target_next = self.target(next_image, next_scan, next_goal)  # (B, A, N)
-            online_next = self.online(next_image, next_scan, next_goal)  # (B, A, N)
+            target_next = self.target(next_observation, self.tau)  # (B, A, N)
+            online_next = self.online(next_observation, self.tau)  # (B, A, N)
             next_action = q_values(online_next).argmax(dim=1)  # double DQN
-        current_all = self.online(image, scan, goal)  # (B, A, N)
+        current_all = self.online(observation, self.tau)  # (B, A, N)
         per_sample = []
         for b in range(len(batch)):
             bootstrap = 0.0 if batch.terminated[b] else gamma

@@ -25,7 +25,7 @@ def bandit_agent(algo: str, per: bool, seed: int = 0, precision: str = "float32"
     rng = np.random.default_rng(seed)
     scan, goal = np.full(180, 5.0, np.float32), np.array([3.0, 0.0], np.float32)
     frame = image = None
-    if config.agent.uses_camera:
+    if "camera" in config.agent.sensors:
         frame = np.random.default_rng(99).integers(0, 256, (80, 80), dtype=np.uint8)
         image = np.repeat(frame[None], config.sim.camera.frame_stack, axis=0)
     for _ in range(300):
@@ -89,7 +89,7 @@ def test_camera_only_agent_tells_scenes_apart_by_the_camera_alone():
     config = train_preset("fast")
     config.agent.algo, config.agent.observation, config.agent.learning_rate = "qr-d3qn", "camera", 1e-3
     agent, replay = Agent(config.agent, config.sim, seed=0), build_replay(config.agent, config.sim, seed=0)
-    assert agent.online.lidar is None and agent.online.camera is not None and replay.use_frames
+    assert agent.online.sensors == ("camera", "goal") and agent.online.keys == ("image", "goal") and replay.use_frames
     frames = np.random.default_rng(5).integers(0, 256, (2, 80, 80), dtype=np.uint8)
     best = (3, 7)
     scan, goal, rng = np.full(180, 5.0, np.float32), np.array([3.0, 0.0], np.float32), np.random.default_rng(0)

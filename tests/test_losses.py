@@ -50,7 +50,7 @@ def test_two_quantiles_by_hand():
     #   i = 0: u = 0.5 - 0 = +0.5 (both j), weight |0.25 - 0| = 0.25, L_1(0.5) = 0.125 -> 0.03125
     #   i = 1: u = 0.5 - 1 = -0.5 (both j), weight |0.75 - 1| = 0.25, L_1(-0.5) = 0.125 -> 0.03125
     # sum over i = 0.0625 for each j; mean over the two j = 0.0625; / κ = 1 leaves 0.0625.
-    loss = quantile_huber_loss(t([0.0, 1.0]), t([0.5, 0.5]), kappa=1.0)
+    loss = quantile_huber_loss(t([0.0, 1.0]), t([0.5, 0.5]), quantile_midpoints(2), kappa=1.0)
     assert loss.shape == (1,)
     torch.testing.assert_close(loss, t(0.0625))
 
@@ -59,20 +59,22 @@ def test_linear_branch_beyond_kappa():
     # N = 1, τ̂ = 0.5, u = 3 - 0 = 3.
     # κ = 1: L = 1 (3 - 0.5) = 2.5, weight 0.5 -> 1.25, / 1 -> 1.25.
     # κ = 2: L = 2 (3 - 1) = 4, weight 0.5 -> 2, / 2 -> 1.0.
-    torch.testing.assert_close(quantile_huber_loss(t([0.0]), t([3.0]), kappa=1.0), t(1.25))
-    torch.testing.assert_close(quantile_huber_loss(t([0.0]), t([3.0]), kappa=2.0), t(1.0))
+    half = quantile_midpoints(1)
+    torch.testing.assert_close(quantile_huber_loss(t([0.0]), t([3.0]), half, kappa=1.0), t(1.25))
+    torch.testing.assert_close(quantile_huber_loss(t([0.0]), t([3.0]), half, kappa=2.0), t(1.0))
     # κ = 0: plain quantile loss, weight 0.5 × |u| = 1.5.
-    torch.testing.assert_close(quantile_huber_loss(t([0.0]), t([3.0]), kappa=0.0), t(1.5))
+    torch.testing.assert_close(quantile_huber_loss(t([0.0]), t([3.0]), half, kappa=0.0), t(1.5))
     with pytest.raises(ValueError):
-        quantile_huber_loss(t([0.0]), t([3.0]), kappa=-1.0)
+        quantile_huber_loss(t([0.0]), t([3.0]), half, kappa=-1.0)
 
 
 def test_asymmetric_weights_values():
     # τ̂ = (0.25, 0.75), a single target sample 1, L_1(±1) = 0.5.
     # Ordered quantiles (0, 2): u = (+1, -1); weights τ̂_0 = 0.25 and 1 - τ̂_1 = 0.25 -> 0.25.
     # Crossed quantiles (2, 0): u = (-1, +1); weights 1 - τ̂_0 = 0.75 and τ̂_1 = 0.75 -> 0.75.
-    torch.testing.assert_close(quantile_huber_loss(t([0.0, 2.0]), t([1.0])), t(0.25))
-    torch.testing.assert_close(quantile_huber_loss(t([2.0, 0.0]), t([1.0])), t(0.75))
+    tau = quantile_midpoints(2)
+    torch.testing.assert_close(quantile_huber_loss(t([0.0, 2.0]), t([1.0]), tau), t(0.25))
+    torch.testing.assert_close(quantile_huber_loss(t([2.0, 0.0]), t([1.0]), tau), t(0.75))
 
 
 def test_asymmetric_weights_gradients():
@@ -80,7 +82,7 @@ def test_asymmetric_weights_gradients():
     # ∂ρ_i/∂current_i = -w_i · u_i with w = τ̂ for u >= 0 and 1 - τ̂ for u < 0:
     #   (-1/8, -3/8, +(1 - 5/8), +(1 - 7/8)) = (-0.125, -0.375, 0.375, 0.125).
     current = t([0.0, 0.0, 2.0, 2.0]).requires_grad_()
-    quantile_huber_loss(current, t([1.0])).sum().backward()
+    quantile_huber_loss(current, t([1.0]), quantile_midpoints(4)).sum().backward()
     torch.testing.assert_close(current.grad, t([-0.125, -0.375, 0.375, 0.125]))
 
 
@@ -104,15 +106,32 @@ def test_sum_over_i_mean_over_j_against_naive_loop(kappa):
     generator = torch.Generator().manual_seed(3)
     current = 2 * torch.randn(3, 5, generator=generator, dtype=torch.float64)
     target = 2 * torch.randn(3, 7, generator=generator, dtype=torch.float64)  # N' != N on purpose
-    loss = quantile_huber_loss(current, target, kappa=kappa)
+    loss = quantile_huber_loss(current, target, quantile_midpoints(5, dtype=torch.float64), kappa=kappa)
     assert loss.shape == (3,)
     torch.testing.assert_close(loss, naive_loss(current, target, kappa))
+
+
+def test_tau_is_the_callers():
+    # One quantile at τ = 0.9, u = 3 - 0 = 3 > 0: weight τ = 0.9, L_1(3) = 2.5 -> 2.25; the target
+    # below it instead (u = -3): weight 1 - τ = 0.1 -> 0.25.
+    torch.testing.assert_close(quantile_huber_loss(t([0.0]), t([3.0]), t(0.9)), t(2.25))
+    torch.testing.assert_close(quantile_huber_loss(t([0.0]), t([-3.0]), t(0.9)), t(0.25))
+    # One row of τ per transition (as IQN samples them) is each row with its own τ.
+    generator = torch.Generator().manual_seed(4)
+    current, target = torch.randn(3, 5, generator=generator), torch.randn(3, 7, generator=generator)
+    tau = torch.rand(3, 5, generator=generator)
+    rows = torch.cat([quantile_huber_loss(current[b:b + 1], target[b:b + 1], tau[b]) for b in range(3)])
+    torch.testing.assert_close(quantile_huber_loss(current, target, tau), rows)
+    with pytest.raises(ValueError, match="tau"):
+        quantile_huber_loss(current, target, quantile_midpoints(4))
+    with pytest.raises(ValueError, match="tau"):
+        quantile_huber_loss(current, target, tau[:2])
 
 
 def test_no_gradient_into_target():
     current = torch.randn(4, 6, requires_grad=True)
     target = torch.randn(4, 6, requires_grad=True)
-    quantile_huber_loss(current, target).sum().backward()
+    quantile_huber_loss(current, target, quantile_midpoints(6)).sum().backward()
     assert target.grad is None
     assert current.grad is not None and current.grad.abs().sum() > 0
 
@@ -132,7 +151,7 @@ def test_huber_td_loss():
     )
     # One quantile: the quantile loss is L_κ / (2κ).
     torch.testing.assert_close(
-        quantile_huber_loss(current[:, None], target[:, None], kappa=1.5),
+        quantile_huber_loss(current[:, None], target[:, None], quantile_midpoints(1), kappa=1.5),
         huber_td_loss(current, target, kappa=1.5) / 3.0,
     )
 
@@ -144,13 +163,14 @@ def fit_quantiles(kappa: float, steps: int = 3000, n: int = 10) -> torch.Tensor:
     """θ (n quantiles) of the one-step MDP, fitted to sampled terminal transitions with Adam."""
     generator = torch.Generator().manual_seed(0)
     theta = torch.zeros(n, requires_grad=True)
+    tau = quantile_midpoints(n)
     optimizer = torch.optim.Adam([theta], lr=0.01)
     for _ in range(steps):
         reward = torch.randint(0, 2, (64,), generator=generator).float()  # (B,)
         terminated = torch.ones(64)
         dummy_next = torch.zeros(64, 1, n)  # never used: every transition terminates
         target = distributional_target(reward, terminated, 0.99, dummy_next, torch.zeros(64))  # (B, n) = r
-        loss = quantile_huber_loss(theta.expand(64, n), target, kappa=kappa).mean()
+        loss = quantile_huber_loss(theta.expand(64, n), target, tau, kappa=kappa).mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

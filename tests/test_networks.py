@@ -1,4 +1,5 @@
-"""QNetwork: output shapes of every variant, input handling, the per-quantile dueling sum, seeding."""
+"""QNetwork: output shapes of every variant, the extractors and their inputs, the head at τ, the per-quantile
+dueling sum, seeding."""
 
 from __future__ import annotations
 
@@ -8,98 +9,159 @@ import numpy as np
 import pytest
 import torch
 
-from qrkit.agents.networks import QNetwork, conv_output_size, parameter_count, q_values
+from qrkit.agents.agent import build_network
+from qrkit.agents.config import AgentConfig
+from qrkit.agents.losses import quantile_midpoints
+from qrkit.agents.networks import (
+    EXTRACTORS,
+    CameraExtractor,
+    GoalExtractor,
+    LidarExtractor,
+    QNetwork,
+    conv_output_size,
+    parameter_count,
+    q_values,
+)
+from qrkit.config import preset
+
+PAPER = preset("paper")
 
 
-def batch(size: int = 3, *, seed: int = 0, camera: bool = True):
+def network(observation: str = "camera+lidar", **agent) -> QNetwork:
+    """The network an agent config gives on the paper's task (Table III's sizes unless told)."""
+    return build_network(AgentConfig(observation=observation, **agent), PAPER)
+
+
+def extractors(observation: str = "camera+lidar") -> dict:
+    config = AgentConfig(observation=observation)
+    return {name: EXTRACTORS[name].from_config(config, PAPER) for name in config.sensors}
+
+
+def batch(size: int = 3, *, seed: int = 0) -> dict[str, torch.Tensor]:
     generator = torch.Generator().manual_seed(seed)
-    image = torch.randint(0, 256, (size, 4, 80, 80), dtype=torch.uint8, generator=generator) if camera else None
+    image = torch.randint(0, 256, (size, 4, 80, 80), dtype=torch.uint8, generator=generator)
     scan = 0.1 + 9.9 * torch.rand(size, 180, generator=generator)
     goal = torch.stack(
         (42 * torch.rand(size, generator=generator), math.pi * (2 * torch.rand(size, generator=generator) - 1)),
         dim=1,
     )
-    return image, scan, goal
+    return {"image": image, "scan": scan, "goal": goal}
+
+
+def run(net: QNetwork, observation: dict[str, torch.Tensor]) -> torch.Tensor:
+    return net(observation, quantile_midpoints(net.quantiles))
 
 
 def test_conv_geometry():
     # 80 -> (80 - 8) / 4 + 1 = 19 -> (19 - 4) // 2 + 1 = 8 -> 8 - 3 + 1 = 6.
     assert conv_output_size(80) == 6
-    net = QNetwork()
+    net = network()
     assert net.feature_dim == 64 * 6 * 6 + 64 + 3
     print(f"paper net: {parameter_count(net)} parameters")
 
 
-@pytest.mark.parametrize(("camera", "lidar"), [(True, True), (True, False), (False, True)],
-                         ids=["camera+lidar", "camera", "lidar"])
-@pytest.mark.parametrize("dueling", [True, False], ids=["dueling", "single"])
-@pytest.mark.parametrize("quantiles", [30, 1])
-def test_output_shape(camera, lidar, dueling, quantiles):
-    net = QNetwork(use_camera=camera, use_lidar=lidar, dueling=dueling, quantiles=quantiles)
-    image, scan, goal = batch(3, camera=camera)
-    z = net(image, scan if lidar else None, goal)
+@pytest.mark.parametrize("observation", ["camera+lidar", "camera", "lidar"])
+@pytest.mark.parametrize("algo", ["qr-d3qn", "qr-dqn", "d3qn", "dqn"])
+def test_output_shape(observation, algo):
+    net = network(observation, algo=algo)
+    dueling, quantiles = algo.endswith("d3qn"), 30 if algo.startswith("qr-") else 1
+    z = run(net, batch(3))
     assert z.shape == (3, 11, quantiles) and z.dtype == torch.float32
     assert torch.isfinite(z).all()
     assert q_values(z).shape == (3, 11)
     torch.testing.assert_close(q_values(z), z.mean(-1))
-    assert (net.camera is not None) == camera and (net.lidar is not None) == lidar
+    camera, lidar = "camera" in observation, "lidar" in observation
+    assert net.sensors == (*observation.split("+"), "goal")
+    assert net.keys == (*(("image",) if camera else ()), *(("scan",) if lidar else ()), "goal")
+    assert isinstance(getattr(net, "camera", None), CameraExtractor) == camera
+    assert isinstance(getattr(net, "lidar", None), LidarExtractor) == lidar
+    assert isinstance(net.goal, GoalExtractor)
     assert net.feature_dim == camera * 64 * 6 * 6 + lidar * 64 + 3
     assert (net.value_head is not None) == dueling == (net.advantage_head is not None)
     assert (net.q_head is not None) == (not dueling)
 
 
+def test_state_dict_names_and_order():
+    # The names and order of the weights the checkpoints hold (the extractors in sensor order, then
+    # the two streams): the layout from before sensors were parts, so older checkpoints load.
+    names = list(network().state_dict())
+    assert names == [
+        *(f"camera.{i}.{kind}" for i in (0, 2, 4) for kind in ("weight", "bias")),
+        "lidar.weight_ih_l0", "lidar.weight_hh_l0", "lidar.bias_ih_l0", "lidar.bias_hh_l0",
+        *(f"{head}.{i}.{kind}" for head in ("value_head", "advantage_head") for i in (0, 2)
+          for kind in ("weight", "bias")),
+    ]
+    assert list(network("lidar", algo="dqn").state_dict())[4:] == [
+        f"q_head.{i}.{kind}" for i in (0, 2) for kind in ("weight", "bias")]
+
+
+def test_the_head_reads_tau_off_its_quantile_function():
+    # N = 4 outputs θ_i hold [i/4, (i + 1)/4): τ = 0, 0.3, 0.49, 0.5, 0.99, 1 fall on outputs 0, 1, 1, 2, 3, 3.
+    torch.manual_seed(0)
+    net = network("lidar", quantiles=4)
+    observation = batch(2)
+    z = run(net, observation)  # (B, A, 4) at the midpoints
+    at = net(observation, torch.tensor([0.0, 0.3, 0.49, 0.5, 0.99, 1.0]))
+    torch.testing.assert_close(at, z[:, :, [0, 1, 1, 2, 3, 3]], rtol=0, atol=0)
+
+
 def test_image_handling():
-    net = QNetwork()
-    image, scan, goal = batch(2)
+    net = network()
+    observation = batch(2)
     with pytest.raises(TypeError, match="uint8"):
-        net(image.float() / 255, scan, goal)
-    with pytest.raises(ValueError):
-        net(None, scan, goal)
-    # The conv branch sees pixels scaled into [0, 1].
+        run(net, {**observation, "image": observation["image"].float() / 255})
+    # The conv layers see pixels scaled into [0, 1].
     seen = {}
     net.camera[0].register_forward_hook(lambda module, inputs, output: seen.update(x=inputs[0]))
-    net(torch.full_like(image, 255), scan, goal)
+    run(net, {**observation, "image": torch.full_like(observation["image"], 255)})
     assert seen["x"].dtype == torch.float32 and torch.all(seen["x"] == 1.0)
-    # Lidar-only ignores whatever image it is given.
-    lidar = QNetwork(use_camera=False)
-    torch.testing.assert_close(lidar(None, scan, goal), lidar(image, scan, goal))
-    # Camera-only ignores the scan, and needs the image.
-    camera = QNetwork(use_lidar=False)
-    torch.testing.assert_close(camera(image, None, goal), camera(image, scan, goal))
-    with pytest.raises(ValueError, match="image"):
-        camera(None, scan, goal)
-    with pytest.raises(ValueError, match="scan"):
-        net(image, None, goal)
+
+
+def test_each_network_reads_its_sensors_keys():
+    observation = batch(2)
+    # Lidar-only reads no image, camera-only no scan: what else the observation holds is not looked at.
+    lidar, camera = network("lidar"), network("camera")
+    without_image = {key: observation[key] for key in ("scan", "goal")}
+    torch.testing.assert_close(run(lidar, without_image), run(lidar, observation))
+    without_scan = {key: observation[key] for key in ("image", "goal")}
+    torch.testing.assert_close(run(camera, without_scan), run(camera, observation))
+    with pytest.raises(ValueError, match="'image'"):
+        run(camera, without_image)
+    with pytest.raises(ValueError, match="'scan'"):
+        run(network(), without_scan)
     with pytest.raises(ValueError, match="sensor"):
-        QNetwork(use_camera=False, use_lidar=False)
+        QNetwork({}, actions=11, quantiles=30, dueling=True, hidden=256)
 
 
 def test_scan_enters_the_lstm_as_scaled_chunks():
-    net = QNetwork(use_camera=False)
-    _, scan, goal = batch(2, camera=False)
-    seen = {}
-    net.lidar.register_forward_hook(lambda module, inputs, output: seen.update(x=inputs[0]))
-    net(None, scan, goal)
-    assert seen["x"].shape == (2, 18, 10)
-    torch.testing.assert_close(seen["x"], scan.view(2, 18, 10) / 10.0)
+    torch.manual_seed(0)
+    lidar = extractors("lidar")["lidar"]
+    scan = batch(2)["scan"]
+    # The LSTM itself, run on 18 steps of 10 beams scaled by the range limit: its last hidden state.
+    _, (h_n, _) = torch.nn.LSTM.forward(lidar, scan.view(2, 18, 10) / 10.0)
+    torch.testing.assert_close(lidar(scan), h_n[-1], rtol=0, atol=0)
+    assert lidar(scan).shape == (2, lidar.features) == (2, 64)
     with pytest.raises(ValueError, match="divide"):
-        QNetwork(scan_chunk=7)
+        LidarExtractor(beams=180, chunk=7, range_max=10.0, hidden=64)
 
 
 def test_bearing_is_continuous_across_the_wrap():
-    net = QNetwork(use_camera=False)
-    _, scan, goal = batch(1, camera=False)
-    behind_left = torch.tensor([[5.0, math.pi]])
-    behind_right = torch.tensor([[5.0, -math.pi]])
-    ahead = torch.tensor([[5.0, 0.0]])
-    torch.testing.assert_close(net(None, scan, behind_left), net(None, scan, behind_right))
-    assert not torch.allclose(net(None, scan, behind_left), net(None, scan, ahead))
+    net = network("lidar")
+    scan = batch(1)["scan"]
+
+    def toward(bearing: float) -> torch.Tensor:
+        return run(net, {"scan": scan, "goal": torch.tensor([[5.0, bearing]])})
+
+    torch.testing.assert_close(toward(math.pi), toward(-math.pi))  # behind, from the left and the right
+    assert not torch.allclose(toward(math.pi), toward(0.0))
+    torch.testing.assert_close(GoalExtractor(distance_scale=30.0)(torch.tensor([[15.0, math.pi / 2]])),
+                               torch.tensor([[0.5, 1.0, 0.0]]))
 
 
 def test_dueling_with_hand_set_heads():
     # Zero the last layers' weights: V and A are then their biases, whatever the input.
     actions, quantiles = 3, 4
-    net = QNetwork(actions=actions, quantiles=quantiles, use_camera=False)
+    net = QNetwork(extractors("lidar"), actions=actions, quantiles=quantiles, dueling=True, hidden=256)
     value_bias = torch.tensor([-2.0, -1.0, 1.0, 2.0])  # a spread distribution, the same for all actions
     advantage_bias = torch.tensor([[1.0, 2.0, 3.0, 4.0], [0.0, 0.0, 0.0, 0.0], [5.0, -1.0, 0.0, 2.0]])
     with torch.no_grad():
@@ -107,8 +169,8 @@ def test_dueling_with_hand_set_heads():
         net.value_head[2].bias.copy_(value_bias)
         net.advantage_head[2].weight.zero_()
         net.advantage_head[2].bias.copy_(advantage_bias.reshape(-1))
-    _, scan, goal = batch(2, camera=False)
-    z = net(None, scan, goal)
+    observation = batch(2)
+    z = run(net, observation)
     assert z.shape == (2, actions, quantiles)
     # Z = V + A - mean_a A, per quantile (eq. 6): mean_a A = (2, 1/3, 1, 2).
     expected = value_bias + advantage_bias - torch.tensor([2.0, 1 / 3, 1.0, 2.0])  # (A, N)
@@ -120,25 +182,24 @@ def test_dueling_with_hand_set_heads():
     # Zero advantages: every action carries the value's distribution.
     with torch.no_grad():
         net.advantage_head[2].bias.zero_()
-    torch.testing.assert_close(net(None, scan, goal), value_bias.expand(2, actions, quantiles))
+    torch.testing.assert_close(run(net, observation), value_bias.expand(2, actions, quantiles))
 
 
 def test_dueling_identity_with_trained_like_weights():
     # With arbitrary weights the action mean of Z is exactly the value stream, per quantile.
     torch.manual_seed(1)
-    net = QNetwork(quantiles=5)
+    net = network(quantiles=5)
     captured = {}
     net.value_head.register_forward_hook(lambda module, inputs, output: captured.update(v=output))
-    z = net(*batch(4))
+    z = run(net, batch(4))
     torch.testing.assert_close(z.mean(1), captured["v"])
 
 
-@pytest.mark.parametrize("kwargs", [{}, {"use_camera": False, "dueling": False, "quantiles": 1}])
-def test_every_parameter_gets_a_gradient(kwargs):
+@pytest.mark.parametrize(("observation", "algo"), [("camera+lidar", "qr-d3qn"), ("lidar", "dqn")])
+def test_every_parameter_gets_a_gradient(observation, algo):
     torch.manual_seed(0)
-    net = QNetwork(**kwargs)
-    image, scan, goal = batch(4, camera=net.use_camera)
-    z = net(image, scan, goal)
+    net = network(observation, algo=algo)
+    z = run(net, batch(4))
     # A random projection: sum(Z) would cancel the centred advantages.
     (z * torch.randn_like(z)).sum().backward()
     for name, parameter in net.named_parameters():
@@ -148,18 +209,18 @@ def test_every_parameter_gets_a_gradient(kwargs):
 def test_same_seed_same_network():
     def build(seed):
         torch.manual_seed(seed)
-        return QNetwork()
+        return network()
 
     first, second, other = build(7), build(7), build(8)
     for (name, a), (_, b) in zip(first.state_dict().items(), second.state_dict().items()):
         assert torch.equal(a, b), name
     inputs = batch(2)
-    assert torch.equal(first(*inputs), second(*inputs))
-    assert not torch.equal(first(*inputs), other(*inputs))
+    assert torch.equal(run(first, inputs), run(second, inputs))
+    assert not torch.equal(run(first, inputs), run(other, inputs))
 
 
 def test_parameter_count_of_the_paper_net():
-    net = QNetwork()
+    net = network()
     conv = (4 * 32 * 64 + 32) + (32 * 64 * 16 + 64) + (64 * 64 * 9 + 64)
     lstm = 4 * 64 * (10 + 64) + 2 * 4 * 64
     features = 2304 + 64 + 3
@@ -170,20 +231,20 @@ def test_parameter_count_of_the_paper_net():
 
 def test_real_env_observation(paper_env):
     obs, _ = paper_env.reset(seed=0)
-    net = QNetwork(actions=paper_env.action_space.n, scan_range_max=paper_env.config.lidar.range_max)
+    net = build_network(AgentConfig(), paper_env.config)
     tensors = {key: torch.from_numpy(np.asarray(value))[None] for key, value in obs.items()}
-    z = net(tensors["image"], tensors["scan"], tensors["goal"])
+    z = run(net, tensors)
     assert z.shape == (1, paper_env.action_space.n, 30)
     assert torch.isfinite(z).all()
 
 
 def test_the_output_is_the_same_with_and_without_gradients():
-    # The camera input takes another memory layout without gradients (see _camera_features);
+    # The camera input takes another memory layout without gradients (see CameraExtractor.forward);
     # acting and the target pass must see the very numbers the gradient pass sees.
     torch.manual_seed(0)
-    net = QNetwork()
-    image = torch.randint(0, 256, (8, 4, 80, 80), dtype=torch.uint8)
-    scan, goal = torch.rand(8, 180) * 10, torch.rand(8, 2)
+    net = network()
+    observation = {"image": torch.randint(0, 256, (8, 4, 80, 80), dtype=torch.uint8),
+                   "scan": torch.rand(8, 180) * 10, "goal": torch.rand(8, 2)}
     with torch.no_grad():
-        without = net(image, scan, goal)
-    assert torch.equal(without, net(image, scan, goal).detach())
+        without = run(net, observation)
+    assert torch.equal(without, run(net, observation).detach())

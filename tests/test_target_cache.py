@@ -81,10 +81,10 @@ def test_cached_rows_are_what_the_target_network_gives_and_sync_clears_them():
     learn(agent, replay, 6, seed=1)  # the online net moves on; the target net and its rows do not
     assert 0 < len(agent.target_cache) <= len(replay) and agent.target_cache.hits > 0
     batch = replay.sample(32, beta=0.4, rng=np.random.default_rng(2))
-    image, scan, goal = agent._tensors(batch.next_image, batch.next_scan, batch.next_goal)
+    observation = agent._tensors(batch.observations()[1])
     with torch.no_grad():
-        direct = agent.target(image, scan, goal)
-        cached = agent._target_next(batch.next_serial, image, scan, goal)
+        direct = agent.target(observation, agent.tau)
+        cached = agent._target_next(batch.next_serial, observation)
     torch.testing.assert_close(cached, direct, rtol=1e-5, atol=1e-6)
     agent.sync_target()
     assert len(agent.target_cache) == 0

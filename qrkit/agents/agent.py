@@ -3,36 +3,31 @@
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 
 import numpy as np
 import torch
 
 from qrkit.agents.config import AgentConfig
-from qrkit.agents.losses import chosen, distributional_target, huber_td_loss, quantile_huber_loss, select_next_actions
-from qrkit.agents.networks import QNetwork
+from qrkit.agents.losses import (
+    chosen,
+    distributional_target,
+    huber_td_loss,
+    quantile_huber_loss,
+    quantile_midpoints,
+    select_next_actions,
+)
+from qrkit.agents.networks import EXTRACTORS, QNetwork
 from qrkit.agents.replay import Batch, ReplayBuffer
 from qrkit.agents.target_cache import TargetCache
 from qrkit.config import SimConfig
 
 
 def build_network(agent: AgentConfig, sim: SimConfig) -> QNetwork:
-    """The Q-network the agent config describes, sized for the task's actions and sensors."""
-    return QNetwork(
-        actions=len(sim.robot.actions),
-        quantiles=agent.effective_quantiles,
-        dueling=agent.switches["dueling"],
-        use_camera=agent.uses_camera,
-        use_lidar=agent.uses_lidar,
-        frame_stack=sim.camera.frame_stack,
-        image_size=sim.camera.width,
-        scan_beams=sim.lidar.beams,
-        scan_chunk=agent.scan_chunk,
-        scan_range_max=sim.lidar.range_max,
-        goal_distance_scale=sim.world.size,
-        conv_channels=agent.conv_channels,
-        lstm_hidden=agent.lstm_hidden,
-        hidden=agent.hidden,
-    )
+    """The Q-network the agent config describes: an extractor per sensor, sized for the task, and the head."""
+    extractors = {name: EXTRACTORS[name].from_config(agent, sim) for name in agent.sensors}
+    return QNetwork(extractors, actions=len(sim.robot.actions), quantiles=agent.effective_quantiles,
+                    dueling=agent.switches["dueling"], hidden=agent.hidden)
 
 
 def autocast(precision: str, device: torch.device):
@@ -46,7 +41,7 @@ def build_replay(agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
         frame_shape=(sim.camera.height, sim.camera.width),
         frame_stack=sim.camera.frame_stack,
         scan_beams=sim.lidar.beams,
-        use_frames=agent.uses_camera,
+        use_frames="camera" in agent.sensors,
         prioritized=agent.per,
         alpha=agent.per_alpha,
         priority_eps=agent.per_eps,
@@ -65,6 +60,8 @@ class Agent:
         self.target = copy.deepcopy(self.online).requires_grad_(False)
         # Fused Adam: one kernel for all parameters instead of a Python loop over them.
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, fused=True)
+        # QR-DQN's fractions, fixed: each output regresses its midpoint τ̂_i, in the head and in the loss.
+        self.tau = quantile_midpoints(config.effective_quantiles, device=self.device)  # (N,)
         # Every row a target period can draw, up to one per replay slot's worth.
         self.target_cache = TargetCache(limit=min(config.batch_size * config.target_update, config.replay_size))
 
@@ -73,10 +70,9 @@ class Agent:
     @torch.no_grad()
     def quantiles(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         """Z(s, ·, τ) for one observation → (actions, quantiles)."""
-        image = observation["image"][None] if self.config.uses_camera else None
-        image, scan, goal = self._tensors(image, observation["scan"][None], observation["goal"][None])
+        inputs = self._tensors({key: observation[key][None] for key in self.online.keys})
         with autocast(self.config.precision, self.device):
-            z = self.online(image, scan, goal)
+            z = self.online(inputs, self.tau)
         return z[0].float().cpu().numpy()
 
     def act(self, observation: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator) -> int:
@@ -89,23 +85,22 @@ class Agent:
 
     def update(self, batch: Batch, gamma: float) -> tuple[float, np.ndarray]:
         """One gradient step on `batch`; returns the mean loss and each sample's loss (its new priority)."""
-        image, scan, goal = self._tensors(batch.image, batch.scan, batch.goal)
-        next_image, next_scan, next_goal = self._tensors(batch.next_image, batch.next_scan, batch.next_goal)
+        observation, next_observation = (self._tensors(arrays) for arrays in batch.observations())
         action = torch.from_numpy(batch.action).to(self.device)
         reward = torch.from_numpy(batch.reward).to(self.device)
         terminated = torch.from_numpy(batch.terminated).to(self.device)
         weights = torch.from_numpy(batch.weights).to(self.device)
         switches = self.config.switches
         with torch.no_grad(), autocast(self.config.precision, self.device):
-            target_next = self._target_next(batch.next_serial, next_image, next_scan, next_goal)  # (B, A, N)
-            online_next = self.online(next_image, next_scan, next_goal).float() if switches["double"] else target_next
+            target_next = self._target_next(batch.next_serial, next_observation)  # (B, A, N)
+            online_next = self.online(next_observation, self.tau).float() if switches["double"] else target_next
         next_action = select_next_actions(online_next, target_next, double=switches["double"])  # eq. 5
         target = distributional_target(reward, terminated, gamma, target_next, next_action)  # (B, N)
         with autocast(self.config.precision, self.device):
-            z = self.online(image, scan, goal)
+            z = self.online(observation, self.tau)
         current = chosen(z.float(), action)  # (B, N); the loss is always float32
         if switches["distributional"]:
-            per_sample = quantile_huber_loss(current, target, self.config.kappa)  # eq. 7-8, (B,)
+            per_sample = quantile_huber_loss(current, target, self.tau, self.config.kappa)  # eq. 7-8, (B,)
         else:
             per_sample = huber_td_loss(current[:, 0], target[:, 0], self.config.kappa)
         loss = (weights * per_sample).mean()  # eq. 9's importance weights
@@ -115,15 +110,15 @@ class Agent:
         self.optimizer.step()
         return float(loss.detach()), per_sample.detach().cpu().numpy()
 
-    def _target_next(self, serials: np.ndarray, image, scan, goal) -> torch.Tensor:
+    def _target_next(self, serials: np.ndarray, observation: dict[str, torch.Tensor]) -> torch.Tensor:
         """Z_target(s′, ·) in float32, a pass only for the s′ not cached since the last sync."""
         def compute(positions: torch.Tensor) -> torch.Tensor:
             if len(positions) < len(serials):
                 positions = positions.to(self.device)
-                image_, scan_, goal_ = (None if x is None else x[positions] for x in (image, scan, goal))
+                rows = {key: x[positions] for key, x in observation.items()}
             else:
-                image_, scan_, goal_ = image, scan, goal
-            return self.target(image_, scan_, goal_).float()
+                rows = observation
+            return self.target(rows, self.tau).float()
 
         return self.target_cache.rows(serials, compute)
 
@@ -145,7 +140,7 @@ class Agent:
         if "target_cache" in state:  # checkpoints from before the cache resume with an empty one
             self.target_cache.load_state_dict(state["target_cache"], self.device)
 
-    def _tensors(self, image, scan, goal):
-        image = torch.from_numpy(np.ascontiguousarray(image)).to(self.device) if self.config.uses_camera else None
-        return image, torch.from_numpy(scan).to(self.device), torch.from_numpy(goal).to(self.device)
+    def _tensors(self, arrays: Mapping[str, np.ndarray | None]) -> dict[str, torch.Tensor]:
+        """The arrays the network reads (its `keys`; the others may be None), as tensors on the device."""
+        return {key: torch.from_numpy(np.ascontiguousarray(arrays[key])).to(self.device) for key in self.online.keys}
 

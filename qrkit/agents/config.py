@@ -78,12 +78,10 @@ class AgentConfig:
         return ALGORITHMS[self.algo]
 
     @property
-    def uses_camera(self) -> bool:
-        return self.observation in ("camera+lidar", "camera")
-
-    @property
-    def uses_lidar(self) -> bool:
-        return self.observation in ("camera+lidar", "lidar")
+    def sensors(self) -> tuple[str, ...]:
+        """What the network reads, one extractor each (`networks.EXTRACTORS`), their features spliced in
+        this order: the sensors `observation` names, then the goal state."""
+        return (*self.observation.split("+"), "goal")
 
     @property
     def effective_quantiles(self) -> int:

@@ -4,6 +4,10 @@ Follows Dopamine's `quantile_agent.py` and sb3-contrib's `quantile_huber_loss`: 
 loss sums over the current quantiles i and averages over the target samples j, per transition. The
 caller multiplies the per-transition loss by prioritized-replay weights (eq. 9) and averages.
 
+The fractions τ that the current quantiles estimate are an argument, as in Dopamine: QR-DQN passes
+its fixed midpoints (`quantile_midpoints`); an algorithm that samples τ (IQN) or learns it (FQF)
+passes its own.
+
 Shapes: B batch, A actions, N current quantiles, N' target samples (N' = N for QR-DQN).
 """
 
@@ -29,15 +33,17 @@ def huber(u: Tensor, kappa: float = 1.0) -> Tensor:
     return torch.where(abs_u <= kappa, 0.5 * u.pow(2), kappa * (abs_u - 0.5 * kappa))
 
 
-def quantile_huber_loss(current: Tensor, target: Tensor, kappa: float = 1.0) -> Tensor:
+def quantile_huber_loss(current: Tensor, target: Tensor, tau: Tensor, kappa: float = 1.0) -> Tensor:
     """Quantile Huber loss per transition (eqs. 7, 8), shape (B,).
 
     current: (B, N) quantile values of the taken action, θ_i(s, a).
     target: (B, N') samples of the target distribution (detached here: no gradient reaches it).
+    tau: (N,) or (B, N) the fractions τ_i that current's values estimate, shared by the batch or
+        one row per transition (QR-DQN: the midpoints τ̂_i, `quantile_midpoints(N)`).
     kappa: Huber threshold κ ≥ 0; κ = 0 is the plain quantile-regression loss (the κ → 0 limit
-        of L_κ / κ, i.e. |u| weighted by |τ̂ - 1{u < 0}|).
+        of L_κ / κ, i.e. |u| weighted by |τ - 1{u < 0}|).
 
-    ρ_ij = |τ̂_i - 1{u_ij < 0}| · L_κ(u_ij) / κ with u_ij = target_j - current_i; the loss is
+    ρ_ij = |τ_i - 1{u_ij < 0}| · L_κ(u_ij) / κ with u_ij = target_j - current_i; the loss is
     Σ_i mean_j ρ_ij.
     """
     if kappa < 0:
@@ -45,16 +51,18 @@ def quantile_huber_loss(current: Tensor, target: Tensor, kappa: float = 1.0) -> 
     if current.dim() != 2 or target.dim() != 2 or current.shape[0] != target.shape[0]:
         raise ValueError(f"expected current (B, N) and target (B, N'), got {tuple(current.shape)}, "
                          f"{tuple(target.shape)}")
+    if tau.shape not in (current.shape[1:], current.shape):
+        raise ValueError(f"expected tau (N,) or (B, N) for current {tuple(current.shape)}, got {tuple(tau.shape)}")
     target = target.detach()
-    tau = quantile_midpoints(current.shape[1], dtype=current.dtype, device=current.device)  # (N,)
+    tau = tau.expand_as(current)  # (B, N)
     u = target[:, None, :] - current[:, :, None]  # (B, N, N'): every pair, "traverse and subtract"
     if kappa == 0:
         elementwise = u.abs()  # (B, N, N'): κ → 0 limit of L_κ(u) / κ
     else:
         elementwise = huber(u, kappa) / kappa  # (B, N, N'), eq. 8 (scaled by 1/κ as in QR-DQN)
-    # Weight τ̂ where the target lies above the quantile, 1 - τ̂ below (eq. 7). The indicator
+    # Weight τ where the target lies above the quantile, 1 - τ below (eq. 7). The indicator
     # carries no gradient.
-    weight = (tau[None, :, None] - (u.detach() < 0).to(u.dtype)).abs()  # (B, N, N')
+    weight = (tau[:, :, None] - (u.detach() < 0).to(u.dtype)).abs()  # (B, N, N')
     return (weight * elementwise).sum(dim=1).mean(dim=1)  # (B,): sum over i, mean over j
 
 

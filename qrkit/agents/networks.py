@@ -1,17 +1,33 @@
-"""QR-D3QN network of Sec. III.B (Fig. 4): camera CNN + lidar LSTM + goal state → Z(s, ·, τ).
+"""QR-D3QN network of Sec. III.B (Fig. 4): an extractor per sensor, spliced, and a quantile head → Z(s, ·, τ).
 
-One class covers every variant the agent switches between: dueling or a single stream (D3QN vs DQN),
-N quantiles or one (QR-* vs the expectation-only baselines), camera + lidar or either sensor alone.
+Each input has its extractor, named in `EXTRACTORS`: the camera's frame stack → three conv layers, the
+lidar scan → an LSTM, the goal state → (distance, sin bearing, cos bearing). `AgentConfig.sensors` picks
+them; their features are concatenated (the "splice" of Fig. 4) and the head on top gives quantile
+values, dueling or a single stream (D3QN vs DQN), N quantiles or one (QR-* vs the expectation-only
+baselines).
 
-The output is always `[B, actions, quantiles]`; `q_values(z)` turns it into expectations `[B, actions]`.
+An extractor is a module with `key` (the observation key it reads), `features` (the width of its
+output) and `from_config(agent, sim)`. Each is the very module that holds its parameters, so the
+state dict's names (`camera.0.weight`, `lidar.weight_ih_l0`, …) and the parameters' creation order
+(extractors in sensor order, then the head) are what they were when the sensors were branches of
+one class, and older checkpoints load.
+
+The output is `[B, actions, len(τ)]`; at the midpoints, `q_values(z)` turns it into expectations `[B, actions]`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+    from qrkit.agents.config import AgentConfig
+    from qrkit.config import SimConfig
 
 # The Nature-CNN layers (Mnih et al. 2015) that the paper's "three-layer convolution" follows:
 # (kernel, stride) of each conv, channels from the `conv_channels` argument.
@@ -38,94 +54,153 @@ def _two_layers(inputs: int, hidden: int, outputs: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(inputs, hidden), nn.ReLU(), nn.Linear(hidden, outputs))
 
 
-class QNetwork(nn.Module):
-    """Quantile Q-network Z(s, a, τ̂_i) from camera frames, a lidar scan and the goal state.
+# -- extractors, one per sensor -----------------------------------------------------------------
 
-    Keyword arguments:
-        actions: number of discrete actions A (Table I: 11).
-        quantiles: number of quantiles N (Table III: 30); 1 gives an expectation-only network.
-        dueling: value + advantage streams (eq. 6, per quantile); False gives one stream.
-        use_camera: build the conv branch; False ignores the image (it may be None).
-        use_lidar: build the LSTM branch; False ignores the scan (it may be None). At least one of
-            the two sensors must be used.
-        frame_stack: stacked grayscale frames, the conv input channels (Sec. III.A: 4).
-        image_size: side of the square frames (Sec. III.A: 80).
-        scan_beams: lidar beams per scan (180 over [-90°, 90°]).
-        scan_chunk: beams per LSTM step; the scan is fed as `scan_beams / scan_chunk` steps.
-        scan_range_max: lidar range limit (m), scales ranges into (0, 1].
-        goal_distance_scale: goal distance (m) divided by this before entering the net.
-        conv_channels: output channels of the three conv layers.
-        lstm_hidden: LSTM hidden size (the lidar feature size).
-        hidden: width of the hidden fully connected layer of each stream.
+
+class CameraExtractor(nn.Sequential):
+    """The frame stack through three conv layers, flattened (Sec. III.B).
+
+    frame_stack: stacked grayscale frames, the conv input channels (Sec. III.A: 4).
+    image_size: side of the square frames (Sec. III.A: 80).
+    channels: output channels of the three conv layers.
     """
 
-    def __init__(
-        self,
-        *,
-        actions: int = 11,
-        quantiles: int = 30,
-        dueling: bool = True,
-        use_camera: bool = True,
-        use_lidar: bool = True,
-        frame_stack: int = 4,
-        image_size: int = 80,
-        scan_beams: int = 180,
-        scan_chunk: int = 10,
-        scan_range_max: float = 10.0,
-        goal_distance_scale: float = 30.0,
-        conv_channels: tuple[int, int, int] = (32, 64, 64),
-        lstm_hidden: int = 64,
-        hidden: int = 256,
-    ):
+    key = "image"
+
+    def __init__(self, *, frame_stack: int, image_size: int, channels: tuple[int, int, int]):
+        if len(channels) != len(_CONV_GEOMETRY):
+            raise ValueError(f"conv_channels needs {len(_CONV_GEOMETRY)} entries, got {channels}")
+        layers: list[nn.Module] = []
+        inputs = frame_stack
+        for outputs, (kernel, stride) in zip(channels, _CONV_GEOMETRY):
+            layers += [nn.Conv2d(inputs, outputs, kernel, stride), nn.ReLU()]
+            inputs = outputs
+        layers.append(nn.Flatten())
+        super().__init__(*layers)
+        self.to(memory_format=torch.channels_last)
+        self.features = inputs * conv_output_size(image_size) ** 2
+
+    @classmethod
+    def from_config(cls, agent: AgentConfig, sim: SimConfig) -> CameraExtractor:
+        return cls(frame_stack=sim.camera.frame_stack, image_size=sim.camera.width, channels=agent.conv_channels)
+
+    def forward(self, image: Tensor) -> Tensor:
+        """image uint8 (B, C, H, W) → (B, C3 * h * w)."""
+        if image.dtype != torch.uint8:
+            # The scaling below assumes raw pixels; a pre-normalised float image would silently
+            # be divided again, so refuse anything else.
+            raise TypeError(f"image must be uint8 (raw pixels), got {image.dtype}")
+        pixels = image.to(torch.float32).div_(255.0)  # (B, C, H, W) in [0, 1]
+        # The conv weights are channels_last: oneDNN's convolutions run about twice as fast so on a
+        # CPU (bench/). With gradients the input goes channels_last too (the backward pass is faster);
+        # without, oneDNN takes the NCHW input as it is faster than a transposing copy would be, and
+        # gives the same numbers.
+        if torch.is_grad_enabled():
+            pixels = pixels.contiguous(memory_format=torch.channels_last)
+        return super().forward(pixels)  # (B, C3 * h * w)
+
+
+class LidarExtractor(nn.LSTM):
+    """The scan through an LSTM, its last hidden state the features (Sec. III.A).
+
+    The scan is fed as beams/chunk steps of `chunk` neighbouring beams: 18 steps of 10 instead of
+    180 scalar steps keeps the sequential part short (the recurrence is what costs on CPU).
+
+    beams: lidar beams per scan (180 over [-90°, 90°]).
+    chunk: beams per LSTM step; it must divide `beams`.
+    range_max: lidar range limit (m), scales ranges into (0, 1].
+    hidden: LSTM hidden size, the feature size.
+    """
+
+    key = "scan"
+
+    def __init__(self, *, beams: int, chunk: int, range_max: float, hidden: int):
+        if chunk < 1 or beams % chunk:
+            raise ValueError(f"scan_chunk={chunk} must divide scan_beams={beams}")
+        if range_max <= 0:
+            raise ValueError(f"range_max must be positive, got {range_max}")
+        super().__init__(input_size=chunk, hidden_size=hidden, batch_first=True)
+        self.beams, self.chunk, self.range_max = beams, chunk, float(range_max)
+        self.features = hidden
+
+    @classmethod
+    def from_config(cls, agent: AgentConfig, sim: SimConfig) -> LidarExtractor:
+        return cls(beams=sim.lidar.beams, chunk=agent.scan_chunk, range_max=sim.lidar.range_max,
+                   hidden=agent.lstm_hidden)
+
+    def forward(self, scan: Tensor) -> Tensor:
+        """scan (B, beams) in metres → (B, hidden)."""
+        steps = scan.reshape(scan.shape[0], self.beams // self.chunk, self.chunk)  # (B, T, chunk)
+        _, (h_n, _) = super().forward(steps / self.range_max)  # h_n: (1, B, H)
+        return h_n[-1]  # (B, H): last hidden state
+
+
+class GoalExtractor(nn.Module):
+    """The goal state (distance, bearing) as (distance / scale, sin bearing, cos bearing); no weights.
+
+    The bearing wraps at ±π: fed raw, two nearly equal directions just either side of "behind"
+    would look maximally different; (sin, cos) is continuous across the wrap.
+
+    distance_scale: goal distance (m) divided by this (the world's size).
+    """
+
+    key = "goal"
+    features = 3
+
+    def __init__(self, *, distance_scale: float):
+        super().__init__()
+        if distance_scale <= 0:
+            raise ValueError(f"distance_scale must be positive, got {distance_scale}")
+        self.distance_scale = float(distance_scale)
+
+    @classmethod
+    def from_config(cls, agent: AgentConfig, sim: SimConfig) -> GoalExtractor:
+        return cls(distance_scale=sim.world.size)
+
+    def forward(self, goal: Tensor) -> Tensor:
+        """goal (B, 2) → (B, 3)."""
+        distance, bearing = goal[:, 0], goal[:, 1]  # (B,), (B,)
+        return torch.stack((distance / self.distance_scale, torch.sin(bearing), torch.cos(bearing)), dim=1)
+
+
+EXTRACTORS: dict[str, type[CameraExtractor | LidarExtractor | GoalExtractor]] = {
+    "camera": CameraExtractor,
+    "lidar": LidarExtractor,
+    "goal": GoalExtractor,
+}
+"""Sensor name (as `AgentConfig.sensors` gives it) → its extractor."""
+
+
+# -- the network ----------------------------------------------------------------------------------
+
+
+class QNetwork(nn.Module):
+    """Quantile Q-network Z(s, a, τ): the extractors' features spliced, then the quantile head.
+
+    extractors: sensor name → extractor, in the order their features are concatenated; each becomes
+        the submodule of its name.
+    actions: number of discrete actions A (Table I: 11).
+    quantiles: number of quantiles N (Table III: 30); 1 gives an expectation-only network.
+    dueling: value + advantage streams (eq. 6, per quantile); False gives one stream.
+    hidden: width of the hidden fully connected layer of each stream.
+    """
+
+    def __init__(self, extractors: Mapping[str, nn.Module], *, actions: int, quantiles: int, dueling: bool,
+                 hidden: int):
         super().__init__()
         if actions < 1 or quantiles < 1:
             raise ValueError("actions and quantiles must be at least 1")
-        if not (use_camera or use_lidar):
-            raise ValueError("the network needs a sensor: use_camera, use_lidar or both")
-        if scan_chunk < 1 or scan_beams % scan_chunk:
-            raise ValueError(f"scan_chunk={scan_chunk} must divide scan_beams={scan_beams}")
-        if len(conv_channels) != len(_CONV_GEOMETRY):
-            raise ValueError(f"conv_channels needs {len(_CONV_GEOMETRY)} entries, got {conv_channels}")
-        if scan_range_max <= 0 or goal_distance_scale <= 0:
-            raise ValueError("scan_range_max and goal_distance_scale must be positive")
+        if not extractors:
+            raise ValueError("the network needs a sensor")
         self.actions = actions
         self.quantiles = quantiles
         self.dueling = dueling
-        self.use_camera = use_camera
-        self.use_lidar = use_lidar
-        self.scan_beams = scan_beams
-        self.scan_chunk = scan_chunk
-        self.scan_range_max = float(scan_range_max)
-        self.goal_distance_scale = float(goal_distance_scale)
+        self.sensors = tuple(extractors)
+        for name, extractor in extractors.items():
+            self.add_module(name, extractor)
+        self.keys = tuple(extractor.key for extractor in extractors.values())  # what `forward` reads
+        self.feature_dim = sum(extractor.features for extractor in extractors.values())
 
-        # -- camera: three conv layers, then flatten (Sec. III.B) -------------------------------
-        self.camera: nn.Sequential | None = None
-        camera_features = 0
-        if use_camera:
-            layers: list[nn.Module] = []
-            channels = frame_stack
-            for out_channels, (kernel, stride) in zip(conv_channels, _CONV_GEOMETRY):
-                layers += [nn.Conv2d(channels, out_channels, kernel, stride), nn.ReLU()]
-                channels = out_channels
-            layers.append(nn.Flatten())
-            self.camera = nn.Sequential(*layers).to(memory_format=torch.channels_last)
-            camera_features = channels * conv_output_size(image_size) ** 2
-
-        # -- lidar: an LSTM over the scan (Sec. III.A) ------------------------------------------
-        # Fed as beams/chunk steps of `chunk` neighbouring beams: 18 steps of 10 instead of 180
-        # scalar steps keeps the sequential part short (the recurrence is what costs on CPU).
-        self.lidar: nn.LSTM | None = None
-        lidar_features = 0
-        if use_lidar:
-            self.lidar = nn.LSTM(input_size=scan_chunk, hidden_size=lstm_hidden, batch_first=True)
-            lidar_features = lstm_hidden
-
-        # -- goal state: (distance / scale, sin bearing, cos bearing) ----------------------------
-        # The bearing wraps at ±π: fed raw, two nearly equal directions just either side of
-        # "behind" would look maximally different; (sin, cos) is continuous across the wrap.
-        goal_features = 3
-
-        self.feature_dim = camera_features + lidar_features + goal_features
         outputs = actions * quantiles
         if dueling:
             # DEVIATION from the paper (Sec. III.B gives the value stream the shape [batch, 1]).
@@ -141,59 +216,36 @@ class QNetwork(nn.Module):
             self.advantage_head = None
             self.q_head = _two_layers(self.feature_dim, hidden, outputs)
 
-    # -- features ------------------------------------------------------------------------------
+    def forward(self, observation: Mapping[str, Tensor], tau: Tensor) -> Tensor:
+        """Z(s, ·, τ): `observation` holds a batch (B, ...) under each of `keys` (the camera's image uint8
+        (B, C, H, W), the scan (B, beams), the goal (B, 2)); τ (N',) the fractions → (B, actions, N')."""
+        return self.head(self.features(observation), tau)
 
-    def _camera_features(self, image: Tensor) -> Tensor:
-        if image.dtype != torch.uint8:
-            # The scaling below assumes raw pixels; a pre-normalised float image would silently
-            # be divided again, so refuse anything else.
-            raise TypeError(f"image must be uint8 (raw pixels), got {image.dtype}")
-        pixels = image.to(torch.float32).div_(255.0)  # (B, C, H, W) in [0, 1]
-        # The conv weights are channels_last: oneDNN's convolutions run about twice as fast so on a
-        # CPU (bench/). With gradients the input goes channels_last too (the backward pass is faster);
-        # without, oneDNN takes the NCHW input as it is faster than a transposing copy would be, and
-        # gives the same numbers.
-        if torch.is_grad_enabled():
-            pixels = pixels.contiguous(memory_format=torch.channels_last)
-        return self.camera(pixels)  # (B, C3 * h * w)
-
-    def _scan_features(self, scan: Tensor) -> Tensor:
-        batch = scan.shape[0]
-        steps = scan.reshape(batch, self.scan_beams // self.scan_chunk, self.scan_chunk)  # (B, T, chunk)
-        _, (h_n, _) = self.lidar(steps / self.scan_range_max)  # h_n: (1, B, H)
-        return h_n[-1]  # (B, H): last hidden state
-
-    def _goal_features(self, goal: Tensor) -> Tensor:
-        distance, bearing = goal[:, 0], goal[:, 1]  # (B,), (B,)
-        return torch.stack(
-            (distance / self.goal_distance_scale, torch.sin(bearing), torch.cos(bearing)), dim=1
-        )  # (B, 3)
-
-    # -- forward -------------------------------------------------------------------------------
-
-    def forward(self, image: Tensor | None, scan: Tensor | None, goal: Tensor) -> Tensor:
-        """Z(s, ·, ·): image uint8 (B, C, H, W) or None without camera, scan (B, beams) or None without
-        lidar, goal (B, 2).
-
-        Returns quantile values (B, actions, quantiles) at the midpoints τ̂_i = (2i + 1) / (2N).
-        """
+    def features(self, observation: Mapping[str, Tensor]) -> Tensor:
+        """Every extractor's features, concatenated in sensor order → (B, F)."""
         parts = []
-        if self.camera is not None:
-            if image is None:
-                raise ValueError("this network uses the camera: image must not be None")
-            parts.append(self._camera_features(image))
-        if self.lidar is not None:
-            if scan is None:
-                raise ValueError("this network uses the lidar: scan must not be None")
-            parts.append(self._scan_features(scan))
-        parts.append(self._goal_features(goal))
-        features = torch.cat(parts, dim=1)  # (B, F): the "splice" of Fig. 4
+        for name, key in zip(self.sensors, self.keys):
+            if key not in observation:
+                raise ValueError(f"this network reads {key!r} (its {name}); the observation has {sorted(observation)}")
+            parts.append(getattr(self, name)(observation[key]))
+        return torch.cat(parts, dim=1)  # (B, F): the "splice" of Fig. 4
+
+    def head(self, features: Tensor, tau: Tensor) -> Tensor:
+        """Z(s, ·, τ) from the features (B, F) at the fractions τ (N',) in [0, 1] → (B, A, N').
+
+        The head has N outputs per action, θ_i(s, a), one per midpoint τ̂_i = (2i + 1) / (2N): the
+        distribution is N equally weighted Diracs, whose quantile function is a step holding θ_i on
+        [i/N, (i + 1)/N). τ is read off that step, so the midpoints give the N outputs in order.
+        """
         batch = features.shape[0]
         if self.q_head is not None:
-            return self.q_head(features).view(batch, self.actions, self.quantiles)  # (B, A, N)
-        value = self.value_head(features).view(batch, 1, self.quantiles)  # (B, 1, N)
-        advantage = self.advantage_head(features).view(batch, self.actions, self.quantiles)  # (B, A, N)
-        return value + advantage - advantage.mean(dim=1, keepdim=True)  # (B, A, N), eq. 6 per quantile
+            z = self.q_head(features).view(batch, self.actions, self.quantiles)  # (B, A, N)
+        else:
+            value = self.value_head(features).view(batch, 1, self.quantiles)  # (B, 1, N)
+            advantage = self.advantage_head(features).view(batch, self.actions, self.quantiles)  # (B, A, N)
+            z = value + advantage - advantage.mean(dim=1, keepdim=True)  # (B, A, N), eq. 6 per quantile
+        step = (tau * self.quantiles).long().clamp_(0, self.quantiles - 1)  # (N',): the output holding each τ
+        return z.index_select(2, step)  # (B, A, N')
 
 
 def parameter_count(module: nn.Module) -> int:

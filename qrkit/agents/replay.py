@@ -62,6 +62,11 @@ class Batch:
     def __len__(self) -> int:
         return len(self.indices)
 
+    def observations(self) -> tuple[dict[str, np.ndarray | None], dict[str, np.ndarray | None]]:
+        """s and s′ by observation key, as NavEnv names them (the images None without frames)."""
+        return ({"image": self.image, "scan": self.scan, "goal": self.goal},
+                {"image": self.next_image, "scan": self.next_scan, "goal": self.next_goal})
+
 
 class ReplayBuffer:
     """Ring of observations + transitions with proportional prioritized (or uniform) sampling."""

@@ -16,6 +16,7 @@ from qrkit.agents.checkpoint import (
     resolve_checkpoint,
     trained_configs,
 )
+from qrkit.agents.losses import quantile_midpoints
 from qrkit.config import SimConfig, check_compatible
 from qrkit.files import open_regular
 
@@ -42,7 +43,6 @@ class CheckpointPolicy:
         self.name = str(path)
         self.sha256 = _sha256(path)
         self.algo = agent.algo
-        self._uses_camera = agent.uses_camera
         self._precision = agent.precision  # act as the agent acted in training
         self._network = build_network(agent, sim)
         try:
@@ -52,6 +52,7 @@ class CheckpointPolicy:
             raise CheckpointError(f"{path}: not the weights of the network it describes "
                                   f"({type(exc).__name__}: {str(exc)[:120]})") from None
         self._network.eval()
+        self._tau = quantile_midpoints(self._network.quantiles)
 
     def reset(self, seed: int) -> None:
         pass  # greedy: deterministic
@@ -59,10 +60,9 @@ class CheckpointPolicy:
     @torch.no_grad()
     def quantiles(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         """Z(s, ·, τ) → (actions, quantiles)."""
-        image = torch.from_numpy(observation["image"][None]) if self._uses_camera else None
+        inputs = {key: torch.from_numpy(observation[key][None]) for key in self._network.keys}
         with autocast(self._precision, torch.device("cpu")):
-            z = self._network(image, torch.from_numpy(observation["scan"][None]),
-                              torch.from_numpy(observation["goal"][None]))
+            z = self._network(inputs, self._tau)
         return z[0].float().numpy()
 
     def decide(self, observation: dict[str, np.ndarray]) -> tuple[int, np.ndarray]:
