@@ -7,6 +7,7 @@ workers or on the order episodes run in.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,14 +16,13 @@ from typing import Any
 
 from qrkit.config import SimConfig
 from qrkit.errors import QrkitError
-from qrkit.log.recorder import DatasetAppender, EpisodeFile
+from qrkit.log.recorder import DatasetAppender
 from qrkit.parallel import pool_map
 from qrkit.provenance import provenance
-from qrkit.rollout.episodes import drive, open_recording, records_quantiles, start_episode
+from qrkit.rollout import worker
+from qrkit.rollout.episodes import open_recording, records_quantiles
 from qrkit.rollout.metrics import EpisodeResult, rounds_within
-from qrkit.rollout.policies import BUILTIN_POLICIES, make_policy, policy_labels
-from qrkit.seeding import episode_seed
-from qrkit.sim import NavEnv
+from qrkit.rollout.policies import make_policy, policy_labels
 
 
 @dataclass
@@ -67,21 +67,21 @@ def evaluate(
         raise QrkitError("each policy may be given once")
     probes = [make_policy(spec, config) for spec in policies]  # bad names and checkpoints fail here
     evaluations = [PolicyEvaluation(spec, probe.describe(), episodes) for spec, probe in zip(policies, probes)]
-    job = _Job(config, tuple(policies), seed, episodes)
     datasets: list[DatasetAppender] = []
+    recordings: list[worker.Recording] = []
     if record_dir is not None:
-        job.stamp = provenance()
+        stamp = provenance()
         for label, spec, probe in zip(policy_labels(policies), policies, probes):
             datasets.append(open_recording(Path(record_dir) / label, config, probe,
-                                           {"seed": seed, "policy": spec, "source": "qrkit eval"}, job.stamp,
+                                           {"seed": seed, "policy": spec, "source": "qrkit eval"}, stamp,
                                            resume=False, overwrite=overwrite))
-            job.record_roots.append(str(datasets[-1].root))
-            job.record_quantiles.append(records_quantiles(probe))
+            recordings.append(worker.Recording(str(datasets[-1].root), stamp, records_quantiles(probe)))
+    one = functools.partial(_evaluate_one, seed, episodes, tuple(recordings))
 
     def run(items):
         for (index, _), (result, row) in zip(items, pool_map(
-                _evaluate_one, items, workers=workers, initializer=_init_worker, initargs=(job,),
-                cleanup=_close_worker)):
+                one, items, workers=workers, initializer=worker.start, initargs=(config, tuple(policies)),
+                cleanup=worker.stop)):
             evaluations[index].results.append(result)
             if row is not None:
                 datasets[index].append(row)
@@ -110,55 +110,8 @@ def evaluate(
     return evaluations
 
 
-@dataclass
-class _Job:
-    """What every worker needs to run any (policy, episode) item."""
-
-    config: SimConfig
-    specs: tuple[str, ...]
-    seed: int
-    episodes: int
-    stamp: dict[str, str] | None = None
-    record_roots: list[str] = field(default_factory=list)
-    """Per policy: the dataset its evaluation episodes go to (empty: no recording)."""
-    record_quantiles: list[bool] = field(default_factory=list)
-
-
-_worker: dict[str, Any] = {}
-
-
-def _init_worker(job: _Job) -> None:
-    if not all(spec in BUILTIN_POLICIES for spec in job.specs):
-        import torch
-
-        # One thread everywhere: the same arithmetic, hence the same greedy actions, in any number
-        # of processes (batch-1 inference gains nothing from more).
-        _worker["threads"] = torch.get_num_threads()
-        torch.set_num_threads(1)
-    _worker.update(job=job, env=NavEnv(job.config), policies={})
-
-
-def _close_worker() -> None:
-    _worker.pop("env").close()
-    if "threads" in _worker:
-        import torch
-
-        torch.set_num_threads(_worker["threads"])
-    _worker.clear()
-
-
-def _evaluate_one(item: tuple[int, int]) -> tuple[EpisodeResult, dict | None]:
+def _evaluate_one(seed: int, episodes: int, recordings: tuple[worker.Recording, ...],
+                  item: tuple[int, int]) -> tuple[EpisodeResult, dict | None]:
+    """Item (policy i, episode k); only the evaluation episodes are recorded, not the rounds run's."""
     index, k = item
-    job: _Job = _worker["job"]
-    env, policies = _worker["env"], _worker["policies"]
-    if index not in policies:
-        policies[index] = make_policy(job.specs[index], job.config)
-    policy = policies[index]
-    seed_k = episode_seed(job.seed, k)
-    observation = start_episode(env, policy, seed_k)
-    log = None
-    if job.record_roots and k < job.episodes:
-        log = EpisodeFile(job.record_roots[index], k, seed_k, job.config, env.world, job.stamp,
-                          quantiles=job.record_quantiles[index])
-    result = drive(env, policy, observation, seed_k, k, log)
-    return result, (log.close() if log is not None else None)
+    return worker.drive_episode(index, k, seed, recordings[index] if recordings and k < episodes else None)

@@ -13,13 +13,12 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.config import SimConfig
-from qrkit.log.recorder import EpisodeFile
 from qrkit.parallel import pool_map
 from qrkit.provenance import provenance
-from qrkit.rollout.episodes import drive, open_recording, records_quantiles, start_episode
+from qrkit.rollout import worker
+from qrkit.rollout.episodes import open_recording, records_quantiles
 from qrkit.rollout.policies import make_policy
 from qrkit.seeding import episode_seed
-from qrkit.sim import NavEnv
 
 
 def record_dataset(
@@ -47,10 +46,11 @@ def record_dataset(
         for note in index.notes:
             if on_note is not None:
                 on_note(note)
-        job = (config, policy, seed, str(index.root), stamp, records_quantiles(probe))
+        recording = worker.Recording(str(index.root), stamp, records_quantiles(probe))
         # Each episode is listed as soon as it is finished, so a kill loses only those in flight.
-        for row in pool_map(_record_one, index.missing(episodes), workers=workers, initializer=_init_worker,
-                            initargs=(job,), cleanup=_close_worker, in_order=False):
+        for row in pool_map(functools.partial(_record_one, seed, recording), index.missing(episodes),
+                            workers=workers, initializer=worker.start, initargs=(config, (policy,)),
+                            cleanup=worker.stop, in_order=False):
             index.append(row)
             if on_episode is not None:
                 on_episode(row)
@@ -59,24 +59,5 @@ def record_dataset(
     return index.rows
 
 
-_worker: dict[str, Any] = {}
-
-
-def _init_worker(job) -> None:
-    config, policy = job[0], job[1]
-    _worker.update(job=job, env=NavEnv(config), policy=make_policy(policy, config))
-
-
-def _close_worker() -> None:
-    _worker.pop("env").close()
-    _worker.clear()
-
-
-def _record_one(index: int) -> dict[str, Any]:
-    config, _, seed, root, stamp, quantiles = _worker["job"]
-    env, policy = _worker["env"], _worker["policy"]
-    seed_k = episode_seed(seed, index)
-    observation = start_episode(env, policy, seed_k)
-    episode = EpisodeFile(root, index, seed_k, config, env.world, stamp, quantiles=quantiles)
-    drive(env, policy, observation, seed_k, index, episode)
-    return episode.close()
+def _record_one(seed: int, recording: worker.Recording, index: int) -> dict[str, Any]:
+    return worker.drive_episode(0, index, seed, recording)[1]
