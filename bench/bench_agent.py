@@ -256,9 +256,9 @@ def time_qrkit_loop(per: bool, steps: int, seed: int, precision: str = "float32"
     with tempfile.TemporaryDirectory() as tmp, dummy_env_in_loop(seed) as train:
         final = train(Path(tmp) / "run", config, seed=seed,
                       on_progress=lambda row: stamps.__setitem__(row["step"], time.perf_counter()))
-    if final["updates"] != config.steps - LEARNING_STARTS + 1:
-        raise RuntimeError(f"qrkit made {final['updates']} updates in {config.steps} steps")
-    return (stamps[config.steps] - stamps[WARM_STEPS]) / steps, final["agent"], final["replay"]
+    if final.state.updates != config.steps - LEARNING_STARTS + 1:
+        raise RuntimeError(f"qrkit made {final.state.updates} updates in {config.steps} steps")
+    return (stamps[config.steps] - stamps[WARM_STEPS]) / steps, final.agent, final.replay
 
 
 def median_ms(call, calls: int = 20) -> float:

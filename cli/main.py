@@ -11,10 +11,11 @@ from qrkit.agents.config import ALGORITHMS, PRECISIONS
 from qrkit.config import SimConfig, dump_config
 from qrkit.rollout.policies import trained_task
 from qrkit.train.config import DEFAULT_PRESET, DEVICES, PRESET_HELP, PRESET_NAMES
-from qrkit_cli.bags import import_command
-from qrkit_cli.common import QrkitGroup, config_options
-from qrkit_cli.progress import Progress
-from qrkit_cli.sweep import sweep
+
+from .bags import import_command
+from .common import QrkitGroup, config_options
+from .progress import Progress
+from .sweep import sweep
 
 
 @click.group(cls=QrkitGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -279,7 +280,8 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
                        overwrite=overwrite, record_dir=record_dir, device=device, on_progress=report,
                        on_note=lambda note: click.echo(note, err=True))
     status = f"; {_train_status(last)}, {last['steps_per_s']:.0f} steps/s" if last else ""
-    click.echo(f"{out}: {result['step']} steps, {result['updates']} updates, {result['episodes']} episodes{status}; "
+    done = result.state
+    click.echo(f"{out}: {done.step} steps, {done.updates} updates, {done.episodes} episodes{status}; "
                f"last checkpoint in {out}/last")
 
 

@@ -6,6 +6,7 @@ import json
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,7 @@ import numpy as np
 import torch
 
 from qrkit.agents.agent import Agent, build_replay
+from qrkit.agents.replay import ReplayBuffer
 from qrkit.errors import QrkitError
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.malloc import keep_freed_memory
@@ -41,7 +43,7 @@ def train(
     device: str = "cpu",
     on_progress: Callable[[dict[str, Any]], None] | None = None,
     on_note: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
+) -> Trained:
     """Train to `config.steps` env steps (offline: gradient updates); returns the final state.
 
     With `record_dir`, every live episode is also written there as a dataset (`qrkit record`'s
@@ -66,55 +68,67 @@ def train(
                       record_dir=record_dir, device=device, on_progress=on_progress)
 
 
+@dataclass
+class TrainState:
+    """The loop's counters, saved in every checkpoint beside the agent, the replay and the RNGs."""
+
+    step: int = 0
+    updates: int = 0
+    episodes: int = 0
+    prefilled: int = 0
+    """Transitions the replay was prefilled with from --dataset logs."""
+    episode_actions: list[int] = field(default_factory=list)
+    """The actions of the episode in flight: a resumed run replays them to reach its env state."""
+    recent: deque[str] = field(default_factory=lambda: deque(maxlen=100))
+    """The last 100 episode outcomes, for the success and collision rates."""
+    # The logged loss is the mean over the updates since the last row: one batch's loss swings by
+    # orders of magnitude under PER. The partial sums ride in checkpoints, so resumed rows match.
+    loss_sum: float = 0.0
+    loss_count: int = 0
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: dict[str, Any]) -> TrainState:
+        return cls(step=checkpoint["step"], updates=checkpoint["updates"], episodes=checkpoint["episodes"],
+                   prefilled=checkpoint["prefilled"], episode_actions=checkpoint["episode_actions"].tolist(),
+                   recent=deque(checkpoint["recent_outcomes"], maxlen=100),
+                   # checkpoints from before the mean start the interval afresh
+                   loss_sum=checkpoint.get("loss_sum", 0.0), loss_count=checkpoint.get("loss_count", 0))
+
+
+@dataclass
+class Trained:
+    """What `train` ends with."""
+
+    state: TrainState
+    agent: Agent
+    replay: ReplayBuffer
+
+
 def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, seed: int, datasets: list[str],
            offline: bool, resume: bool, record_dir: str | None, device: str,
-           on_progress: Callable[[dict[str, Any]], None] | None) -> dict[str, Any]:
+           on_progress: Callable[[dict[str, Any]], None] | None) -> Trained:
     agent_cfg = cfg.agent
 
-    # ---- set-up: agent, replay, exploration RNG -----------------------------------------------
+    # ---- set-up: agent, replay, exploration RNG, at the state the run had reached -------------
     keep_freed_memory()  # each update's tensors reuse the last one's memory instead of faulting in anew
     agent = Agent(agent_cfg, cfg.sim, device=device, seed=seed)
     replay = build_replay(agent_cfg, cfg.sim, seed=seed)
     explore = np.random.default_rng([seed, 1])
-    state = {"step": 0, "updates": 0, "episodes": 0, "episode_actions": []}
     if checkpoint is None:
-        state["prefilled"] = prefill(replay, datasets, cfg.sim)
+        state = TrainState(prefilled=prefill(replay, datasets, cfg.sim))
     else:
-        agent.load_state_dict(checkpoint["agent"])
-        replay.load_state_dict(checkpoint["replay"])
-        explore.bit_generator.state = unpack_generator(checkpoint["explore_rng"].numpy())
-        torch.set_rng_state(checkpoint["torch_rng"])
-        state.update(step=checkpoint["step"], updates=checkpoint["updates"], episodes=checkpoint["episodes"],
-                     episode_actions=checkpoint["episode_actions"].tolist(), prefilled=checkpoint["prefilled"])
+        state = _restore(checkpoint, agent, replay, explore)
     # A run resumed before its first checkpoint starts afresh: the rows it had logged go too.
     metrics = Metrics(run.metrics_path, keep_bytes=0 if checkpoint is None else checkpoint["metrics_bytes"])
-
-    # ---- the env, at the state the run had reached --------------------------------------------
     env = None if offline else NavEnv(cfg.sim)
-    log = None if record_dir is None else _EpisodeLog(record_dir, cfg, seed, resume, state["episodes"])
-    episode_return = 0.0
+    log = None if record_dir is None else _EpisodeLog(record_dir, cfg, seed, resume, state.episodes)
     if env is not None:
-        observation, _ = env.reset(seed=train_episode_seed(seed, state["episodes"]))
-        if log is not None:
-            log.begin(env, state["episodes"])
-        if checkpoint is None:
-            replay.start_episode(_frame(observation, replay), observation["scan"], observation["goal"])
-        for action in state["episode_actions"]:  # replay the episode in flight (already in replay)
-            observation, reward, *_ = env.step(action)
-            episode_return += reward
-            if log is not None:
-                log.write(env)
-    recent = deque([] if checkpoint is None else checkpoint["recent_outcomes"], maxlen=100)  # last 100 outcomes
-    # The logged loss is the mean over the updates since the last row: one batch's loss swings by
-    # orders of magnitude under PER. The partial sums ride in checkpoints, so resumed rows match.
-    # Checkpoints from before the mean start the interval afresh.
-    loss_sum, loss_count = (0.0, 0) if checkpoint is None else (checkpoint.get("loss_sum", 0.0),
-                                                                 checkpoint.get("loss_count", 0))
-    started, started_step = time.perf_counter(), state["step"]
+        observation, episode_return = _enter_episode(env, state, seed, replay, log, fresh=checkpoint is None)
+    started, started_step = time.perf_counter(), state.step
 
     try:
-        while state["step"] < cfg.steps:
-            step = state["step"]
+        while state.step < cfg.steps:
+            step = state.step
             # ---- act (live only) --------------------------------------------------------------
             if env is not None:
                 epsilon = linear(agent_cfg.epsilon_start, agent_cfg.epsilon_final, step / agent_cfg.epsilon_decay_steps)
@@ -122,26 +136,22 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                 observation, reward, terminated, truncated, info = env.step(action)
                 replay.add(action, reward, _frame(observation, replay), observation["scan"], observation["goal"],
                            terminated)
-                state["episode_actions"].append(action)
+                state.episode_actions.append(action)
                 episode_return += reward
                 if log is not None:
                     log.write(env)
                 if terminated or truncated:
-                    recent.append(info["outcome"])
-                    metrics.write({"kind": "episode", "step": step + 1, "episode": state["episodes"],
+                    state.recent.append(info["outcome"])
+                    metrics.write({"kind": "episode", "step": step + 1, "episode": state.episodes,
                                    "return": episode_return, "outcome": info["outcome"], "steps": info["step"],
                                    "path_length": info["path_length"], "success": info["outcome"] == "success",
                                    "collision": info["outcome"] == "collision", "epsilon": epsilon})
-                    state["episodes"] += 1
-                    state["episode_actions"] = []
-                    episode_return = 0.0
+                    state.episodes += 1
+                    state.episode_actions = []
                     if log is not None:
                         log.end()
-                    observation, _ = env.reset(seed=train_episode_seed(seed, state["episodes"]))
-                    if log is not None:
-                        log.begin(env, state["episodes"])
-                    replay.start_episode(_frame(observation, replay), observation["scan"], observation["goal"])
-            state["step"] = step = step + 1
+                    observation, episode_return = _enter_episode(env, state, seed, replay, log, fresh=True)
+            state.step = step = step + 1
 
             # ---- learn -----------------------------------------------------------------------
             learning = offline or step >= agent_cfg.learning_starts
@@ -150,36 +160,29 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                 beta = linear(agent_cfg.per_beta_start, 1.0, step / cfg.steps)
                 batch = replay.sample(agent_cfg.batch_size, beta)
                 loss, priorities = agent.update(batch, agent_cfg.gamma)
-                loss_sum, loss_count = loss_sum + loss, loss_count + 1
+                state.loss_sum, state.loss_count = state.loss_sum + loss, state.loss_count + 1
                 replay.update_priorities(batch.indices, priorities)
-                state["updates"] += 1
+                state.updates += 1
             if step % agent_cfg.target_update == 0:
                 agent.sync_target()
 
             # ---- report and checkpoint ---------------------------------------------------------
             if step % cfg.log_every == 0 or step == cfg.steps:
                 elapsed = time.perf_counter() - started
-                row = {"kind": "train", "step": step, "updates": state["updates"],
-                       "loss": loss_sum / loss_count if loss_count else float("nan"),
+                row = {"kind": "train", "step": step, "updates": state.updates,
+                       "loss": state.loss_sum / state.loss_count if state.loss_count else float("nan"),
                        "steps_per_s": (step - started_step) / max(elapsed, 1e-9),
-                       "success_rate": _rate(recent, "success"), "collision_rate": _rate(recent, "collision")}
+                       "success_rate": _rate(state.recent, "success"),
+                       "collision_rate": _rate(state.recent, "collision")}
                 if env is not None:
                     row["epsilon"] = epsilon
                 metrics.write(row)
-                loss_sum, loss_count = 0.0, 0
+                state.loss_sum, state.loss_count = 0.0, 0
                 if on_progress is not None:
                     on_progress(row)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                run.save(step, {
-                    "config": json.dumps(cfg.to_dict(), sort_keys=True), "seed": seed, "step": step,
-                    "updates": state["updates"],
-                    "episodes": state["episodes"], "prefilled": state["prefilled"],
-                    "episode_actions": torch.tensor(state["episode_actions"], dtype=torch.int64),
-                    "agent": agent.state_dict(), "replay": replay.state_dict(),
-                    "explore_rng": pack_generator(explore), "torch_rng": torch.get_rng_state(),
-                    "recent_outcomes": list(recent), "metrics_bytes": metrics.flush(),
-                    "loss_sum": loss_sum, "loss_count": loss_count,
-                }, keep=cfg.keep_checkpoints)
+                run.save(step, _checkpoint(cfg, seed, state, agent, replay, explore, metrics),
+                         keep=cfg.keep_checkpoints)
         if log is not None:
             log.discard()  # the episode in flight when the budget ran out is incomplete
     finally:
@@ -188,7 +191,48 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
             log.close()
         if env is not None:
             env.close()
-    return {**state, "agent": agent, "replay": replay}
+    return Trained(state, agent, replay)
+
+
+def _restore(checkpoint: dict[str, Any], agent: Agent, replay: ReplayBuffer,
+             explore: np.random.Generator) -> TrainState:
+    """Load a checkpoint into the agent, the replay and the RNGs; its counters."""
+    agent.load_state_dict(checkpoint["agent"])
+    replay.load_state_dict(checkpoint["replay"])
+    explore.bit_generator.state = unpack_generator(checkpoint["explore_rng"].numpy())
+    torch.set_rng_state(checkpoint["torch_rng"])
+    return TrainState.from_checkpoint(checkpoint)
+
+
+def _enter_episode(env: NavEnv, state: TrainState, seed: int, replay: ReplayBuffer, log: _EpisodeLog | None, *,
+                   fresh: bool) -> tuple[dict[str, np.ndarray], float]:
+    """Reset to episode `state.episodes`: a `fresh` one starts its replay episode; a resumed one replays
+    the actions it had taken (already in the replay). The observation and the return so far."""
+    observation, _ = env.reset(seed=train_episode_seed(seed, state.episodes))
+    if log is not None:
+        log.begin(env, state.episodes)
+    if fresh:
+        replay.start_episode(_frame(observation, replay), observation["scan"], observation["goal"])
+    episode_return = 0.0
+    for action in state.episode_actions:
+        observation, reward, *_ = env.step(action)
+        episode_return += reward
+        if log is not None:
+            log.write(env)
+    return observation, episode_return
+
+
+def _checkpoint(cfg: TrainConfig, seed: int, state: TrainState, agent: Agent, replay: ReplayBuffer,
+                explore: np.random.Generator, metrics: Metrics) -> dict[str, Any]:
+    return {
+        "config": json.dumps(cfg.to_dict(), sort_keys=True), "seed": seed, "step": state.step,
+        "updates": state.updates, "episodes": state.episodes, "prefilled": state.prefilled,
+        "episode_actions": torch.tensor(state.episode_actions, dtype=torch.int64),
+        "agent": agent.state_dict(), "replay": replay.state_dict(),
+        "explore_rng": pack_generator(explore), "torch_rng": torch.get_rng_state(),
+        "recent_outcomes": list(state.recent), "metrics_bytes": metrics.flush(),
+        "loss_sum": state.loss_sum, "loss_count": state.loss_count,
+    }
 
 
 class _EpisodeLog:
