@@ -20,7 +20,7 @@ from qrkit.log.recorder import DatasetAppender
 from qrkit.parallel import pool_map
 from qrkit.provenance import provenance
 from qrkit.rollout import worker
-from qrkit.rollout.episodes import open_recording, records_quantiles
+from qrkit.rollout.episodes import open_recording
 from qrkit.rollout.metrics import EpisodeResult, rounds_within
 from qrkit.rollout.policies import make_policy, policy_labels
 
@@ -75,7 +75,7 @@ def evaluate(
             datasets.append(open_recording(Path(record_dir) / label, config, probe,
                                            {"seed": seed, "policy": spec, "source": "qrkit eval"}, stamp,
                                            resume=False, overwrite=overwrite))
-            recordings.append(worker.Recording(str(datasets[-1].root), stamp, records_quantiles(probe)))
+            recordings.append(worker.Recording(str(datasets[-1].root), stamp, probe.distributional))
     one = functools.partial(_evaluate_one, seed, episodes, tuple(recordings))
 
     def run(items):

@@ -35,6 +35,8 @@ def trained_sim_config(path: str | Path) -> SimConfig:
 
 
 class CheckpointPolicy:
+    distributional = True  # its Z(s, ·, τ̂), one quantile for the expected-value algorithms
+
     def __init__(self, path: str | Path, config: SimConfig):
         path = resolve_checkpoint(path)
         payload = load_checkpoint(path)

@@ -29,7 +29,7 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
     when the policy has them) to `log` if given."""
     record = env.last_record
     poses, episode_return = [record.pose], 0.0
-    quantiles = log is not None and log.quantiles and records_quantiles(policy)
+    quantiles = log is not None and log.quantiles and policy.distributional
     if log is not None:
         log.write(record)
     while not (record.terminated or record.truncated):
@@ -63,14 +63,10 @@ def open_recording(root: str | Path, config: SimConfig, policy: Policy, recordin
                    episode_seed: Callable[[int], int] | None = None) -> DatasetAppender:
     """The dataset a policy's episodes are recorded into; agents' datasets carry /qrkit/quantiles,
     the distributions behind their actions."""
-    if hasattr(policy, "sha256"):
+    if policy.sha256 is not None:
         recording = {**recording, "policy_sha256": policy.sha256}
     return DatasetAppender(root, config, recording, stamp, resume=resume, overwrite=overwrite,
-                           quantiles=records_quantiles(policy), episode_seed=episode_seed)
-
-
-def records_quantiles(policy: Policy) -> bool:
-    return hasattr(policy, "decide")
+                           quantiles=policy.distributional, episode_seed=episode_seed)
 
 
 def run_episode(env: NavEnv, policy: Policy, seed: int, episode: int = 0) -> EpisodeResult:

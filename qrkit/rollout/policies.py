@@ -18,6 +18,10 @@ from qrkit.sim.kinematics import arc_poses
 
 class Policy(Protocol):
     name: str
+    sha256: str | None
+    """A trained agent's checkpoint digest, recorded with its episodes; None for a built-in policy."""
+    distributional: bool
+    """Whether `decide` gives the return distribution behind each action (logged as /qrkit/quantiles)."""
 
     def reset(self, seed: int) -> None:
         """Start an episode; stochastic policies reseed here so episodes are reproducible."""
@@ -25,11 +29,24 @@ class Policy(Protocol):
     def act(self, observation: dict[str, np.ndarray]) -> int:
         """The action id for this observation."""
 
+    def decide(self, observation: dict[str, np.ndarray]) -> tuple[int, np.ndarray | None]:
+        """`act`'s action and Z(s, ·, τ̂) (actions, quantiles) it was chosen from; None where not
+        `distributional`."""
+
     def describe(self) -> dict[str, object]:
         """What a report needs to tell this policy apart from another of the same name."""
 
 
 class _Builtin:
+    sha256: str | None = None
+    distributional = False
+
+    def act(self, observation: dict[str, np.ndarray]) -> int:
+        raise NotImplementedError
+
+    def decide(self, observation: dict[str, np.ndarray]) -> tuple[int, np.ndarray | None]:
+        return self.act(observation), None
+
     def describe(self) -> dict[str, object]:
         return {"kind": "builtin"}
 

@@ -16,7 +16,7 @@ from qrkit.config import SimConfig
 from qrkit.parallel import pool_map
 from qrkit.provenance import provenance
 from qrkit.rollout import worker
-from qrkit.rollout.episodes import open_recording, records_quantiles
+from qrkit.rollout.episodes import open_recording
 from qrkit.rollout.policies import make_policy
 from qrkit.seeding import episode_seed
 
@@ -46,7 +46,7 @@ def record_dataset(
         for note in index.notes:
             if on_note is not None:
                 on_note(note)
-        recording = worker.Recording(str(index.root), stamp, records_quantiles(probe))
+        recording = worker.Recording(str(index.root), stamp, probe.distributional)
         # Each episode is listed as soon as it is finished, so a kill loses only those in flight.
         for row in pool_map(functools.partial(_record_one, seed, recording), index.missing(episodes),
                             workers=workers, initializer=worker.start, initargs=(config, (policy,)),
