@@ -463,3 +463,39 @@ def test_rerun_mcap_check_full(episode_path, tmp_path):
     bad = subprocess.run([str(RERUN), "mcap", "check", "--full", str(broken)],
                          capture_output=True, text=True, timeout=120, env=env)
     assert bad.returncode != 0
+
+
+@pytest.mark.skipif(not RERUN.exists(), reason=f"no rerun CLI at {RERUN}")
+def test_rerun_import_sees_a_pinhole_and_the_frame_tree(episode_path, tmp_path):
+    """Rerun's own MCAP import turns /camera/camera_info into a Pinhole and /tf, /tf_static into
+    transforms between the frames the messages name (it keeps /world as a message: it draws no markers)."""
+    from rerun.chunk import RrdReader
+
+    rrd = tmp_path / "episode.rrd"
+    result = subprocess.run([str(RERUN), "mcap", "convert", str(episode_path), "-o", str(rrd)], capture_output=True,
+                            text=True, timeout=120, env={**os.environ, "RERUN_ANALYTICS": "0"})
+    assert result.returncode == 0, result.stdout + result.stderr
+    columns: dict[str, dict] = {}
+    for chunk in RrdReader(str(rrd)).stream():
+        batch = chunk.to_record_batch()
+        for field in batch.schema:
+            columns.setdefault(str(chunk.entity_path), {}).setdefault(field.name, []).extend(
+                batch.column(field.name).to_pylist())
+    pinhole = columns[msg.CAMERA_INFO]
+    assert {str(v) for v in _flat(pinhole["Pinhole:parent_frame"])} == {"camera_optical_frame"}
+    assert _flat(pinhole["Pinhole:resolution"])[:2] == [80.0, 80.0]
+    focal = 40 / math.tan(math.radians(CONFIG.camera.fov_deg) / 2)
+    assert _flat(pinhole["Pinhole:image_from_camera"])[:9] == pytest.approx([focal, 0, 0, 0, focal, 0, 39.5, 39.5, 1])
+    pairs = set()
+    for topic in (msg.TF, msg.TF_STATIC):
+        pairs |= set(zip(map(str, _flat(columns[topic]["Transform3D:parent_frame"])),
+                         map(str, _flat(columns[topic]["Transform3D:child_frame"]))))
+    assert pairs == {("odom", "base_link"), ("map", "odom"), ("base_link", "camera_link"),
+                     ("camera_link", "camera_optical_frame"), ("base_link", "laser")}
+
+
+def _flat(values) -> list:
+    out = []
+    for value in values:
+        out.extend(_flat(value) if isinstance(value, list) else [value])
+    return [v for v in out if v is not None]
