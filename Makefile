@@ -49,9 +49,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
-# The rule set is in pyproject.toml ([tool.ruff]).
+# The rule sets are in pyproject.toml ([tool.ruff], [tool.mypy]); mypy reads the venv's packages.
 lint: $(STAMP)
 	$(BIN)/ruff check qrkit cli tests bench docs
+	$(BIN)/mypy --python-executable $(BIN)/python
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q

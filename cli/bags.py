@@ -5,7 +5,8 @@ from __future__ import annotations
 import click
 
 from qrkit.config import SimConfig
-from qrkit_cli.common import config_options
+
+from .common import config_options
 
 ROLES = ("scan", "odom", "cmd", "image", "goal")
 

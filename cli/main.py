@@ -89,6 +89,7 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
         click.echo(f"task: the one {trained} was trained on (choose another with --preset or --config)")
     with Progress("eval", episodes * len(policies), "episodes") as progress:
         def advance(name, result):
+            assert progress.total is not None  # the bar was given its total above
             if progress.position >= progress.total:  # the rounds run goes on past the evaluation episodes
                 progress.grow(progress.total + 1)
             progress.advance(f"{name}: {result.outcome} in {result.steps} steps")
@@ -315,14 +316,13 @@ def reward_audit_command(config: SimConfig, episodes: int, seed: int, gamma: flo
     from qrkit.eval.reward_audit import DRIVERS, audit_reward, write_audit
     from qrkit.files import output_file
 
-    if out is not None:  # checked before the audit runs, not after
-        out = output_file(out, overwrite=True)
+    out_file = output_file(out, overwrite=True) if out is not None else None  # checked before the audit runs
     with Progress("reward-audit", episodes * len(DRIVERS), "episodes") as progress:
         result = audit_reward(config, episodes, seed, gamma, on_episode=lambda name, k: progress.advance(name))
     click.echo(_audit_table(result))
-    if out is not None:
-        write_audit(out, result)
-        click.echo(f"\nresult: {out}")
+    if out_file is not None:
+        write_audit(out_file, result)
+        click.echo(f"\nresult: {out_file}")
 
 
 def _audit_table(result) -> str:

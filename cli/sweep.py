@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import click
 
-from qrkit_cli.progress import duration
+from .progress import duration
 
 
 @click.group("sweep")
@@ -74,20 +74,19 @@ def report_command(root: str, as_json: bool, plot: str | None) -> None:
     from qrkit.files import output_file
     from qrkit.sweep.report import sweep_report
 
-    if plot is not None:
-        plot = output_file(plot, overwrite=True, option="--plot")
-        if plot.suffix.lower() not in PLOT_FORMATS:
-            raise QrkitError(f"--plot {plot}: give a .png, .svg or .pdf file")
+    plot_file = output_file(plot, overwrite=True, option="--plot") if plot is not None else None
+    if plot_file is not None and plot_file.suffix.lower() not in PLOT_FORMATS:
+        raise QrkitError(f"--plot {plot_file}: give a .png, .svg or .pdf file")
     report = sweep_report(root)
     if as_json:
         click.echo(json.dumps(report, indent=1, sort_keys=True, allow_nan=False))
     else:
         click.echo(report_text(report))
-    if plot is not None:
+    if plot_file is not None:
         from qrkit.sweep.plot import write_curve_plot
 
-        write_curve_plot(plot, report)
-        click.echo(f"learning curves: {plot}", err=True)  # stdout stays the report alone
+        write_curve_plot(plot_file, report)
+        click.echo(f"learning curves: {plot_file}", err=True)  # stdout stays the report alone
 
 
 def report_text(report: dict) -> str:

@@ -2,7 +2,12 @@
 
 __version__ = "0.1.0"
 
+from typing import TYPE_CHECKING
+
 from qrkit.sim.registration import register_envs as _register_envs
+
+if TYPE_CHECKING:  # for type checkers only: at run time `__getattr__` imports it when first used
+    from qrkit.log.dataset import Dataset as Dataset
 
 _register_envs()
 

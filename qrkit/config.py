@@ -139,7 +139,7 @@ class ConfigData:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able data (tuples become lists)."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        return json.loads(json.dumps(dataclasses.asdict(self)))  # type: ignore[call-overload]  # subclasses are dataclasses
 
     @classmethod
     def from_dict(cls, data: Any):
@@ -356,7 +356,7 @@ def parse_dataclass(cls: type, data: Any, prefix: str = "") -> Any:
 
 
 def _parse_value(hint: Any, value: Any, name: str) -> Any:
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return parse_dataclass(hint, value, name + ".")
     if hint is str:
         if not isinstance(value, str):

@@ -19,4 +19,5 @@ def run_colour(index: int) -> tuple[int, int, int]:
 
 def unit_rgb(index: int) -> tuple[float, float, float]:
     """`run_colour(index)` as matplotlib takes it."""
-    return tuple(channel / 255 for channel in run_colour(index))
+    red, green, blue = run_colour(index)
+    return red / 255, green / 255, blue / 255

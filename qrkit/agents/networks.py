@@ -77,7 +77,7 @@ class CameraExtractor(nn.Sequential):
             inputs = outputs
         layers.append(nn.Flatten())
         super().__init__(*layers)
-        self.to(memory_format=torch.channels_last)
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # torch's stubs lack this form
         self.features = inputs * conv_output_size(image_size) ** 2
 
     @classmethod
@@ -128,7 +128,7 @@ class LidarExtractor(nn.LSTM):
         return cls(beams=sim.lidar.beams, chunk=agent.scan_chunk, range_max=sim.lidar.range_max,
                    hidden=agent.lstm_hidden)
 
-    def forward(self, scan: Tensor) -> Tensor:
+    def forward(self, scan: Tensor) -> Tensor:  # type: ignore[override]  # an extractor, not a drop-in LSTM
         """scan (B, beams) in metres → (B, hidden)."""
         steps = scan.reshape(scan.shape[0], self.beams // self.chunk, self.chunk)  # (B, T, chunk)
         _, (h_n, _) = super().forward(steps / self.range_max)  # h_n: (1, B, H)
@@ -163,7 +163,10 @@ class GoalExtractor(nn.Module):
         return torch.stack((distance / self.distance_scale, torch.sin(bearing), torch.cos(bearing)), dim=1)
 
 
-EXTRACTORS: dict[str, type[CameraExtractor | LidarExtractor | GoalExtractor]] = {
+Extractor = CameraExtractor | LidarExtractor | GoalExtractor
+"""A module with `key` (the observation it reads), `features` (its output width) and `from_config`."""
+
+EXTRACTORS: dict[str, type[Extractor]] = {
     "camera": CameraExtractor,
     "lidar": LidarExtractor,
     "goal": GoalExtractor,
@@ -185,7 +188,7 @@ class QNetwork(nn.Module):
     hidden: width of the hidden fully connected layer of each stream.
     """
 
-    def __init__(self, extractors: Mapping[str, nn.Module], *, actions: int, quantiles: int, dueling: bool,
+    def __init__(self, extractors: Mapping[str, Extractor], *, actions: int, quantiles: int, dueling: bool,
                  hidden: int):
         super().__init__()
         if actions < 1 or quantiles < 1:
@@ -241,6 +244,7 @@ class QNetwork(nn.Module):
         if self.q_head is not None:
             z = self.q_head(features).view(batch, self.actions, self.quantiles)  # (B, A, N)
         else:
+            assert self.value_head is not None and self.advantage_head is not None  # dueling
             value = self.value_head(features).view(batch, 1, self.quantiles)  # (B, 1, N)
             advantage = self.advantage_head(features).view(batch, self.actions, self.quantiles)  # (B, A, N)
             z = value + advantage - advantage.mean(dim=1, keepdim=True)  # (B, A, N), eq. 6 per quantile

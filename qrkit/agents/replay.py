@@ -99,7 +99,7 @@ class ReplayBuffer:
             raise ValueError(f"need alpha >= 0 and priority_eps > 0, got {self.alpha}, {self.priority_eps}")
         self.slots = self.capacity + (self.frame_stack if self.use_frames else 1)  # M: ring + guard band
         m = self.slots
-        self._frames = np.zeros((m, *self.frame_shape), np.uint8) if self.use_frames else None
+        self._frames: np.ndarray | None = np.zeros((m, *self.frame_shape), np.uint8) if self.use_frames else None
         self._scans = np.zeros((m, self.scan_beams), np.float32)
         self._goals = np.zeros((m, self.goal_dim), np.float32)
         self._steps = np.zeros(m, np.int64)  # step of the slot's observation in its episode
@@ -156,7 +156,8 @@ class ReplayBuffer:
         n1 = n0 + steps + 1
         first = max(0, steps + 1 - m)  # observations before this one would be overwritten by this call
         slots = (n0 + np.arange(first, steps + 1)) % m
-        if self.use_frames:
+        if self._frames is not None:
+            assert frames is not None  # checked above
             self._frames[slots] = frames[first:]
         self._scans[slots] = scans[first:]
         self._goals[slots] = goals[first:]
@@ -182,7 +183,7 @@ class ReplayBuffer:
                              f"got {scan.shape} and {goal.shape}")
         n = self._count
         slot = n % self.slots
-        if self.use_frames:
+        if self._frames is not None:
             frame = np.asarray(frame)
             if frame.dtype != np.uint8 or frame.shape != self.frame_shape:
                 raise ValueError(f"frame must be uint8 {self.frame_shape}, got {frame.dtype} {frame.shape}")
@@ -235,7 +236,7 @@ class ReplayBuffer:
         steps = self._steps[indices]  # step of o_{t+1}, >= 1
         previous = (indices - 1) % self.slots  # slot of o_t, same episode
         image = next_image = None
-        if self.use_frames:
+        if self._frames is not None:
             image = self._frames[self._stack_slots(previous, steps - 1)]  # (B, S, H, W)
             next_image = self._frames[self._stack_slots(indices, steps)]
         return Batch(
@@ -306,7 +307,7 @@ class ReplayBuffer:
         return sum(array.nbytes for array in self._arrays().values()) + self._tree.nbytes
 
     def _arrays(self) -> dict[str, np.ndarray]:
-        arrays = {"frames": self._frames} if self.use_frames else {}
+        arrays: dict[str, np.ndarray] = {"frames": self._frames} if self._frames is not None else {}
         arrays.update(scans=self._scans, goals=self._goals, steps=self._steps, actions=self._actions,
                       rewards=self._rewards, terminated=self._terminated)
         return arrays

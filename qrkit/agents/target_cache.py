@@ -15,6 +15,8 @@ as one that never stopped.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -47,13 +49,13 @@ class TargetCache:
         self.lookups += len(keys)
         self.hits += len(keys) - len(missing)
         if not missing:
-            return torch.stack(found)
+            return torch.stack(cast(list[Tensor], found))  # every row was cached
         computed = compute(torch.tensor(missing, dtype=torch.long))  # (M, A, N)
         for i, row in zip(missing, computed):
             found[i] = row
             if len(self._rows) < self.limit:
                 self._rows.setdefault(keys[i], row)
-        return computed if len(missing) == len(keys) else torch.stack(found)
+        return computed if len(missing) == len(keys) else torch.stack(cast(list[Tensor], found))  # all filled
 
     # -- checkpoints -------------------------------------------------------------------------------
 

@@ -106,12 +106,12 @@ def paired_bootstrap(
         return point, None
     rng = np.random.default_rng(seed)
     per_chunk = max(1, _CHUNK // n)
-    values = []
+    chunks = []
     for start in range(0, resamples, per_chunk):
         picks = rng.integers(0, n, size=(min(per_chunk, resamples - start), n))
         with np.errstate(divide="ignore", invalid="ignore"):
-            values.append(statistic(baseline[picks], policy[picks]))
-    values = np.concatenate(values)
+            chunks.append(statistic(baseline[picks], policy[picks]))
+    values = np.concatenate(chunks)
     values = values[np.isfinite(values)]
     if len(values) * 2 < resamples:
         return point, None
@@ -129,6 +129,7 @@ def compare(baseline: list[EpisodeResult], policy: list[EpisodeResult], *, step_
     pairs = {"successes": [(b, p) for b, p in zip(baseline, policy) if b.success and p.success],
              "episodes": list(zip(baseline, policy))}
     if step_budget is not None:
+        assert baseline_rounds is not None and policy_rounds is not None  # given with a step budget
         pairs["rounds"] = list(zip(baseline_rounds, policy_rounds))  # zip stops at the shorter: the shared worlds
     report = {}
     for metric in METRICS:

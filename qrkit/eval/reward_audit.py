@@ -94,7 +94,7 @@ def write_audit(path: str | Path, result: AuditResult) -> None:
             "seed": result.seed, "penalised_floor": result.penalised_floor,
             "drivers": [{key: None if value != value else value  # NaN (no successes) is not JSON
                          for key, value in dataclasses.asdict(summary).items()} for summary in result.drivers]}
-    write_atomically(path, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode())
+    write_atomically(Path(path), (json.dumps(data, indent=2, allow_nan=False) + "\n").encode())
 
 
 def audit_reward(config: SimConfig, episodes: int, seed: int, gamma: float = 0.99,
@@ -117,6 +117,7 @@ def audit_reward(config: SimConfig, episodes: int, seed: int, gamma: float = 0.9
             world_seed = episode_seed(seed, k)
             for name in DRIVERS:
                 observation, _ = env.reset(seed=world_seed)
+                assert env.world is not None  # set by reset()
                 planned = True
                 if name == "still":
                     act = lambda _obs: still_action  # noqa: E731
@@ -126,10 +127,13 @@ def audit_reward(config: SimConfig, episodes: int, seed: int, gamma: float = 0.9
                     weight = 0.0 if name == "oracle-direct" else _CLEAR_WEIGHT
                     follower = RouteFollower(config, env.world, weight)
                     planned = follower.planned
-                    act = lambda _obs, f=follower: f.act(env.last_record.pose)  # noqa: E731
+                    # mypy infers no lambda with a default argument (it binds this world's follower), nor
+                    # narrows env.last_record inside one (reset() set it)
+                    act = lambda _obs, f=follower: f.act(env.last_record.pose)  # type: ignore[misc, union-attr]  # noqa: E731
                 runs[name].append((*_drive(env, act, observation, gamma), planned))
                 if on_episode is not None:
                     on_episode(name, k)
+            assert env.world is not None  # set by reset()
             shares.append(penalised_floor(config, env.world))
     finally:
         env.close()

@@ -295,6 +295,7 @@ def _first_pass(bag: Path, reader, chosen: dict[str, _Stream]) -> dict[str, _Str
             stream.times.append(time_ns)
             continue
         message = _decode(bag, reader, stream, time_ns, raw)
+        value: tuple[float, ...]  # odometry (x, y, yaw), a command (v, ω), a goal (x, y)
         with _fields(bag, stream, time_ns):
             if role == "odom":
                 p, q = message.pose.pose.position, message.pose.pose.orientation

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +29,9 @@ class CdrDecodeError(QrkitError):
 # primitives) or "<code>[n]" (a fixed array of n).
 
 Field = tuple[str, str]
+Columns = dict[str, Any]
+"""Decoded fields by name, each a numpy array (numbers) or a list of str (strings): typed Any, as the
+field's kind, which the caller knows, says which."""
 
 _STRUCT_CODES = {"<i4": "i", "<u4": "I", "<f4": "f", "<f8": "d", "u1": "B", "?": "?"}
 
@@ -71,7 +75,8 @@ def _packer(fields: tuple[Field, ...], sizes: tuple[int, ...]) -> struct.Struct:
 
 def encode(fields: tuple[Field, ...], values: list) -> bytes:
     """One payload from `values` in field order: numbers, str for strings, numpy arrays for arrays."""
-    args, sizes = [ENCAPSULATION], []
+    args: list[bytes | int | float] = [ENCAPSULATION]  # struct.pack's values
+    sizes = []
     for (name, kind), value in zip(fields, values, strict=True):
         if kind in _STRUCT_CODES:
             args.append(value)
@@ -137,7 +142,7 @@ def _walk(fields: tuple[Field, ...], data: bytes) -> list[_Slot]:
     return slots
 
 
-def decode_columns(fields: tuple[Field, ...], payloads: list[bytes]) -> dict[str, np.ndarray | list[str]]:
+def decode_columns(fields: tuple[Field, ...], payloads: list[bytes]) -> Columns:
     """Each field of every payload: scalars as (N,), arrays as (N, count), strings as lists."""
     if not payloads:
         return {name: _empty_column(kind) for name, kind in fields}

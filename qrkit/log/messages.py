@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from qrkit.config import CameraConfig, LidarConfig, SimConfig
-from qrkit.log.cdr import Field, decode_columns, encode
+from qrkit.log.cdr import Columns, Field, decode_columns, encode
 from qrkit.sim import colours
 from qrkit.sim.records import StepRecord
 from qrkit.sim.reward import TERMS
@@ -251,7 +251,7 @@ def quantile_layout_problems(columns: dict[str, np.ndarray]) -> list[str]:
     return problems
 
 
-def decode(topic: str, payloads: list[bytes]) -> dict[str, np.ndarray | list[str]]:
+def decode(topic: str, payloads: list[bytes]) -> Columns:
     """All messages of one qrkit topic as columns, plus `time_ns` from the header stamps."""
     type_name = ALL_TOPIC_TYPES[topic]
     columns = decode_columns(_fields(type_name, payloads), payloads)

@@ -79,7 +79,8 @@ class EpisodeLog:
 
     def transitions(self, frame_stack: int) -> Transitions:
         """Every transition of the episode, observations built exactly as `NavEnv` builds them."""
-        if self.frames is None or self.scans is None or self.goals is None:
+        if (self.frames is None or self.scans is None or self.goals is None or self.actions is None
+                or self.rewards is None or self.terminated is None or self.truncated is None):
             raise LogError(f"{self.path}: transitions need the topics {', '.join(TRANSITION_TOPICS)}")
         stacked = self.frames[stack_indices(len(self.frames), frame_stack)]  # (T, S, H, W)
         # image and next_image are two views of one array of stacks, offset by one step.

@@ -66,6 +66,7 @@ class EpisodeFile:
         fsync_directory(self._final.parent)
         data = self._final.read_bytes()
         record = self._last
+        assert record is not None and record.outcome is not None  # close() ends a finished episode
         return episode_row(self.index, self.seed, record.step, self._return, record.outcome, record.path_length,
                            self.world.start_goal_distance, data)
 
@@ -90,6 +91,9 @@ def episode_row(index: int, seed: int, steps: int, episode_return: float, outcom
 def _row_of(data: bytes, log: EpisodeLog) -> dict[str, Any]:
     """The row `EpisodeFile.close` gave for the file `data` (read as `log`): its return summed in the
     same order, step by step."""
+    # read with every topic: /qrkit/step's columns are there
+    assert log.rewards is not None and log.steps is not None and log.outcomes is not None
+    assert log.path_lengths is not None
     episode_return = 0.0
     for reward in log.rewards.tolist():
         episode_return += reward
@@ -190,6 +194,7 @@ class DatasetAppender:
             log = parse_episode(path, data)
         except QrkitError:
             return None
+        assert log.terminated is not None and log.truncated is not None and log.outcomes is not None  # all topics
         complete = bool(log.terminated[-1] or log.truncated[-1]) and log.outcomes[-1] in OUTCOMES
         if not complete or log.episode != number or log.episode_seed != episode_seed(number) \
                 or log.config.to_dict() != self._config.to_dict() or (msg.QUANTILES in self._topics) != (

@@ -82,9 +82,11 @@ def verify_episode(log: EpisodeLog) -> Divergence | None:
 
     `log` must hold `VERIFIED_TOPICS`; an imported episode raises `LogError` (see `refuse_imported`)."""
     refuse_imported(log.path, log.metadata)
+    assert log.steps is not None and log.actions is not None  # read with VERIFIED_TOPICS
     env = NavEnv(log.config)
     try:
         env.reset(seed=log.episode_seed)
+        assert env.world is not None and env.last_record is not None  # set by reset() (and each step)
         if env.world.to_dict() != log.world.to_dict():
             return Divergence(log.path, 0, msg.WORLD_TOPIC, "world", "recorded world", "a different world")
         for k in range(len(log.steps)):
@@ -104,6 +106,12 @@ def verify_episode(log: EpisodeLog) -> Divergence | None:
 
 
 def _compare(log: EpisodeLog, k: int, record: StepRecord) -> Divergence | None:
+    # read with VERIFIED_TOPICS: /qrkit/step, /camera/image, /scan and /odom are there
+    assert log.steps is not None and log.times_ns is not None and log.actions is not None
+    assert log.rewards is not None and log.reward_terms is not None and log.terminated is not None
+    assert log.truncated is not None and log.outcomes is not None and log.goals is not None
+    assert log.path_lengths is not None and log.frames is not None and log.scans is not None
+    assert log.poses is not None and log.twists is not None
     x, y, yaw = (float(c) for c in record.pose)
     checks = [
         (msg.STEP, "step", int(log.steps[k]), record.step),

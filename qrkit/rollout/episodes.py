@@ -27,24 +27,28 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
           log: EpisodeFile | None = None) -> EpisodeResult:
     """Run a started episode to its end, logging every step (and the quantiles behind each action
     when the policy has them) to `log` if given."""
-    record = env.last_record
+    record, world = env.last_record, env.world
+    assert record is not None and world is not None, "drive() continues an episode start_episode() began"
     poses, episode_return = [record.pose], 0.0
-    quantiles = log is not None and log.quantiles and policy.distributional
+    quantile_log = log if log is not None and log.quantiles and policy.distributional else None
     if log is not None:
         log.write(record)
     while not (record.terminated or record.truncated):
-        if quantiles:
+        if quantile_log is not None:
             action, z = policy.decide(observation)
-            log.write_quantiles(record.step, record.sim_time_ns, z, action)
+            assert z is not None  # a distributional policy's
+            quantile_log.write_quantiles(record.step, record.sim_time_ns, z, action)
         else:
             action = policy.act(observation)
         observation, reward, *_ = env.step(action)
         record = env.last_record
+        assert record is not None  # step() sets it
         episode_return += reward
         poses.append(record.pose)
         if log is not None:
             log.write(record)
-    straight = env.world.start_goal_distance
+    assert record.outcome is not None  # the episode has ended
+    straight = world.start_goal_distance
     return EpisodeResult(
         episode=episode,
         seed=seed,

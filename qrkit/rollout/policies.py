@@ -18,10 +18,12 @@ from qrkit.sim.kinematics import arc_poses
 
 class Policy(Protocol):
     name: str
-    sha256: str | None
-    """A trained agent's checkpoint digest, recorded with its episodes; None for a built-in policy."""
     distributional: bool
     """Whether `decide` gives the return distribution behind each action (logged as /qrkit/quantiles)."""
+
+    @property
+    def sha256(self) -> str | None:
+        """A trained agent's checkpoint digest, recorded with its episodes; None for a built-in policy."""
 
     def reset(self, seed: int) -> None:
         """Start an episode; stochastic policies reseed here so episodes are reproducible."""

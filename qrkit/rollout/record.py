@@ -60,4 +60,6 @@ def record_dataset(
 
 
 def _record_one(seed: int, recording: worker.Recording, index: int) -> dict[str, Any]:
-    return worker.drive_episode(0, index, seed, recording)[1]
+    row = worker.drive_episode(0, index, seed, recording)[1]
+    assert row is not None  # an episode driven with a recording has its row
+    return row

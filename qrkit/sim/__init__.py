@@ -3,8 +3,13 @@
 `NavEnv` (and with it pybullet) loads on first use, so that reading logs or worlds needs no physics.
 """
 
+from typing import TYPE_CHECKING
+
 from qrkit.sim.records import OUTCOMES, StepRecord
 from qrkit.sim.world import World, generate_world
+
+if TYPE_CHECKING:  # for type checkers only: at run time `__getattr__` imports it when first used
+    from qrkit.sim.env import NavEnv
 
 __all__ = ["NavEnv", "OUTCOMES", "StepRecord", "World", "generate_world"]
 

@@ -55,7 +55,7 @@ class NavEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
-    def __init__(self, config: SimConfig | None = None, preset_name: str | None = None,
+    def __init__(self, config: SimConfig | dict[str, Any] | None = None, preset_name: str | None = None,
                  render_mode: str | None = None):
         if config is not None and preset_name is not None:
             raise ValueError("pass either config or preset_name, not both")
@@ -96,13 +96,13 @@ class NavEnv(gym.Env):
         self._twist = (0.0, 0.0)
         self._step = 0
         self._path_length = 0.0
-        self._frames = None
+        self._frames: np.ndarray | None = None  # the frame stack, built by _observation
         self._trail = [self._pose.copy()]
         record = self._observe(action=-1, terms=dict.fromkeys(TERMS, 0.0), outcome=None)
         return self._observation(record), self._info(record)
 
     def step(self, action):
-        if self.world is None:
+        if self.world is None or self.last_record is None:
             raise RuntimeError("call reset() before step()")
         if self.last_record.terminated or self.last_record.truncated:
             raise RuntimeError("the episode has ended; call reset()")
@@ -142,7 +142,7 @@ class NavEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("NavEnv.render() without a render_mode: pass render_mode='rgb_array'")
             return None
-        if self.world is None:
+        if self.world is None or self.last_record is None:
             raise RuntimeError("call reset() before render()")
         from qrkit.sim.render import render_frame
 
@@ -159,6 +159,7 @@ class NavEnv(gym.Env):
 
     def _first_event(self, poses: np.ndarray) -> tuple[int, str | None]:
         """Index of the sub-pose where the step ends and why: success wins a tie with collision."""
+        assert self.world is not None  # set by reset()
         goal = self.world.goal
         reached = np.hypot(poses[:, 0] - goal[0], poses[:, 1] - goal[1]) < self.config.reward.goal_distance
         success_at = int(np.argmax(reached)) if reached.any() else None
@@ -174,6 +175,7 @@ class NavEnv(gym.Env):
         return float(distance_to_boxes(self._pose[None, :2], self._reward_boxes)[0])
 
     def _goal_distance(self, pose: np.ndarray) -> float:
+        assert self.world is not None  # set by reset()
         return float(math.hypot(self.world.goal[0] - pose[0], self.world.goal[1] - pose[1]))
 
     def _observe(self, *, action: int, terms: dict[str, float], outcome: str | None) -> StepRecord:
@@ -181,6 +183,7 @@ class NavEnv(gym.Env):
         self._pose = pose  # keep yaw bounded over long episodes
         self._scene.place_robot(pose)
         frame = self._scene.render(pose)
+        assert self.world is not None  # set by reset()
         goal = self.world.goal
         bearing = wrap_angle(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - pose[2])
         record = StepRecord(

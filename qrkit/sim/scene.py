@@ -53,7 +53,7 @@ class Scene:
         self._drawn_bodies: list[int] = []
         self._drawn_rgba: list[tuple] = []
         self._drawn_boxes = np.zeros((0, 4))
-        self._shown = np.zeros(0, dtype=bool)
+        self._shown: np.ndarray = np.zeros(0, dtype=bool)
         camera = config.camera
         self._tan_half_fov = math.tan(math.radians(camera.fov_deg) / 2) * camera.width / camera.height
         self._projection = p.computeProjectionMatrixFOV(camera.fov_deg, camera.width / camera.height, camera.near,
@@ -166,7 +166,7 @@ class Scene:
         for index in np.flatnonzero(outside == self._shown):
             rgba = (0.0, 0.0, 0.0, 0.0) if self._shown[index] else self._drawn_rgba[index]
             p.changeVisualShape(self._drawn_bodies[index], -1, rgbaColor=rgba, physicsClientId=self._client)
-        self._shown = ~outside
+        self._shown = ~outside  # type: ignore[assignment]  # numpy's stubs: .all(axis=1) may be a scalar
 
     def _create_box(self, half_extents, rgba, mass: float = 0.0) -> int:
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_extents, physicsClientId=self._client)
@@ -214,7 +214,9 @@ def _inner_wall_meshes(half: float, height: float) -> list[tuple[list, list, lis
         (x0, y0), (x1, y1) = corners[k], corners[(k + 1) % 4]
         inward = [-(y1 - y0) / (2 * half), (x1 - x0) / (2 * half), 0.0]  # corners run counter-clockwise
         panels = max(1, math.ceil(2 * half / _WALL_PANEL))
-        vertices, indices, normals = [], [], []
+        vertices: list[list[float]] = []
+        indices: list[int] = []
+        normals: list[list[float]] = []
         for j in range(panels):
             a = (x0 + (x1 - x0) * j / panels, y0 + (y1 - y0) * j / panels)
             b = (x0 + (x1 - x0) * (j + 1) / panels, y0 + (y1 - y0) * (j + 1) / panels)

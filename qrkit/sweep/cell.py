@@ -72,6 +72,7 @@ def _train(spec: dict[str, Any], cell: Cell, run: Path, log: _Log) -> float | No
     from qrkit.train.config import resolve_device
     from qrkit.train.loop import train
 
+    assert cell.algorithm is not None and cell.seed is not None  # a training cell
     config = train_config(spec, cell.algorithm)
     resume = (run / "config.json").exists()
     device = resolve_device(spec["device"], asked_by=f"{cell.name}: the spec")
@@ -91,6 +92,7 @@ def _train(spec: dict[str, Any], cell: Cell, run: Path, log: _Log) -> float | No
 def _curve(spec: dict[str, Any], cell: Cell, run: Path, folder: Path, log: _Log) -> None:
     from qrkit.eval import evaluate, summarize
 
+    assert cell.algorithm is not None  # a training cell
     steps = curve_steps(spec, cell.algorithm)
     if not steps:
         return

@@ -57,8 +57,9 @@ def sweep_report(root: str | Path) -> dict[str, Any]:
     spec = read_spec(root)
     algorithms, seeds = list(spec["algorithms"]), spec["seeds"]
     resamples, seed = stats.RESAMPLES, spec["eval"]["seed"]
-    reports = {(name, k): _eval_report(root, Cell(name, k), spec) for name in algorithms for k in seeds}
-    finished = {name: [k for k in seeds if reports[name, k] is not None] for name in algorithms}
+    read = {(name, k): _eval_report(root, Cell(name, k), spec) for name in algorithms for k in seeds}
+    reports = {cell: report for cell, report in read.items() if report is not None}  # the finished cells'
+    finished = {name: [k for k in seeds if (name, k) in reports] for name in algorithms}
     metrics = [m for m in METRICS if m.name != "rounds" or spec["eval"]["step_budget"] is not None]
     per_algorithm = {}
     for name in algorithms:

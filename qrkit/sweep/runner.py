@@ -128,7 +128,8 @@ def _ray_map(root: str, spec: dict[str, Any], todo: list[Cell], *, workers: int,
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
-                 logging_level="error", configure_logging=True, log_to_driver=False,
+                 logging_level="error",  # type: ignore[arg-type]  # ray's stub says int; it takes a name too
+                 configure_logging=True, log_to_driver=False,
                  # Ray nices its workers (15) to keep a driver responsive; a cell is the work itself, and
                  # niced it starves beside any other load (measured: 12x slower on this busy machine).
                  runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "RAY_worker_niceness": "0"}})

@@ -249,7 +249,7 @@ def _eval(data: Any) -> dict[str, Any]:
             "baselines": baselines}
 
 
-def _mapping(data: Any, where: str, known: set[str], required: set[str] = frozenset()) -> None:
+def _mapping(data: Any, where: str, known: set[str], required: set[str] | frozenset[str] = frozenset()) -> None:
     if not isinstance(data, dict):
         raise ConfigError(f"{where or 'the spec'}: expected a mapping, got {type(data).__name__}")
     unknown = sorted(str(key) for key in set(data) - known)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,7 @@ def train(
     config: TrainConfig,
     *,
     seed: int = 0,
-    datasets: list[str] = (),
+    datasets: Sequence[str | Path] = (),
     offline: bool = False,
     resume: bool = False,
     overwrite: bool = False,
@@ -51,7 +51,7 @@ def train(
     training; `on_note` hears what resuming had to do (fall back past a damaged checkpoint).
     """
     cfg = config
-    datasets = [str(Path(d)) for d in datasets]
+    names = [str(Path(d)) for d in datasets]
     if offline and not datasets:
         raise QrkitError("--offline trains from logs alone: give at least one --dataset")
     if offline and record_dir is not None:
@@ -61,10 +61,10 @@ def train(
         raise QrkitError("--resume continues a run, --overwrite replaces it: give one")
     run = RunDir(run_dir)
     with run.locked():
-        run.start(settings_of(cfg, seed=seed, datasets=datasets, offline=offline, record=record_dir), resume=resume,
+        run.start(settings_of(cfg, seed=seed, datasets=names, offline=offline, record=record_dir), resume=resume,
                   overwrite=overwrite)
         checkpoint = run.load_last(on_note) if resume else None
-        return _train(run, cfg, checkpoint, seed=seed, datasets=datasets, offline=offline, resume=resume,
+        return _train(run, cfg, checkpoint, seed=seed, datasets=names, offline=offline, resume=resume,
                       record_dir=record_dir, device=device, on_progress=on_progress)
 
 
@@ -246,14 +246,17 @@ class _EpisodeLog:
         self._file: EpisodeFile | None = None
 
     def begin(self, env: NavEnv, episode: int) -> None:
+        assert env.world is not None and env.last_record is not None  # after reset()
         self._file = EpisodeFile(self._root, episode, train_episode_seed(self._seed, episode), self._sim, env.world,
                                  self._stamp)
         self._file.write(env.last_record)
 
     def write(self, env: NavEnv) -> None:
+        assert self._file is not None and env.last_record is not None  # within begin() … end()
         self._file.write(env.last_record)
 
     def end(self) -> None:
+        assert self._file is not None
         self._index.append(self._file.close())
         self._file = None
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from qrkit.agents.replay import ReplayBuffer
@@ -11,7 +12,7 @@ from qrkit.log.dataset import open_dataset
 from qrkit.log.reader import TRANSITION_TOPICS
 
 
-def prefill(replay: ReplayBuffer, roots: list[str | Path], sim: SimConfig) -> int:
+def prefill(replay: ReplayBuffer, roots: Sequence[str | Path], sim: SimConfig) -> int:
     """Add every episode of every dataset to `replay`; returns the number of transitions added."""
     added = 0
     for root in map(Path, roots):
@@ -19,6 +20,9 @@ def prefill(replay: ReplayBuffer, roots: list[str | Path], sim: SimConfig) -> in
         check_compatible(root, dataset.info["config"], sim)
         for log in dataset.episodes(TRANSITION_TOPICS):
             check_compatible(log.path, log.config.to_dict(), sim)  # a stranger's file may not match its info.json
+            # read with TRANSITION_TOPICS: /scan and /qrkit/step are there
+            assert log.scans is not None and log.goals is not None and log.actions is not None
+            assert log.rewards is not None and log.terminated is not None
             replay.add_episode(log.frames if replay.use_frames else None, log.scans, log.goals,
                                log.actions[1:], log.rewards[1:], log.terminated[1:])
             added += len(log.actions) - 1

@@ -113,6 +113,7 @@ class RunDir:
         path = self.last_checkpoint()
         if path is None:
             return None
+        payload: dict[str, Any] | None  # None while no checkpoint has loaded
         try:
             payload = load_checkpoint(path, inside=self.root)
         except CheckpointError as exc:

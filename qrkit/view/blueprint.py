@@ -59,7 +59,7 @@ def build_blueprint(worlds: list[WorldTab], training_steps: int | None, table: b
     training = training_steps is not None
     if table:
         overview.append(rrb.TextDocumentView(name="runs", origin=OVERVIEW_TABLE))
-    if training:
+    if training_steps is not None:
         # A fixed x range over the whole run: left to itself, the plot follows the time cursor and
         # shows only the last ~1000 steps.
         whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seq=0),

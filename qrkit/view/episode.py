@@ -81,6 +81,11 @@ def draw_outcome(rec: rr.RecordingStream, run: Run, step: int, time_ns: int, out
 
 def draw_episode(rec: rr.RecordingStream, run: Run, log: EpisodeLog, config: SimConfig) -> None:
     """Everything `qrkit view` shows of one logged episode."""
+    # read with recording.DRAWN_TOPICS: /odom, /scan, /camera/image and /qrkit/step are there
+    assert log.poses is not None and log.scans is not None and log.frames is not None
+    assert log.steps is not None and log.times_ns is not None and log.rewards is not None
+    assert log.reward_terms is not None and log.goals is not None and log.outcomes is not None
+    assert log.path_lengths is not None
     poses = np.concatenate([log.poses[:, :2], yaws(log.poses)[:, None]], axis=1)
     draw_motion(rec, run, poses, log.steps, log.times_ns, config, scans=(log.scans, Lidar(config.lidar).beam_angles))
 

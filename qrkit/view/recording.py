@@ -140,6 +140,7 @@ class _Drawing:
     def draw_episodes(self, source: Episodes, colour, on_episode: Callable[[str], None]) -> None:
         for index, file in enumerate(source.files):
             log = source.read(index, DRAWN_TOPICS)
+            assert log.poses is not None and log.outcomes is not None and log.path_lengths is not None
             config = log.config
             poses = np.concatenate([log.poses[:, :2], yaws(log.poses)[:, None]], axis=1)
             if not self.first_time(log.world, poses):
@@ -242,7 +243,7 @@ def view(paths: list[str | Path], outputs: Outputs, *, on_start: Callable[[int],
 
 
 def _connect(rec: rr.RecordingStream, outputs: Outputs) -> None:
-    sinks = []
+    sinks: list[rr.GrpcSink | rr.FileSink] = []
     if outputs.spawn:
         # The viewer binary sits beside this interpreter in a venv, which need not be on PATH.
         beside = Path(sys.executable).with_name("rerun")

@@ -83,7 +83,7 @@ def open_sources(paths: list[str | Path]) -> list[Source]:
     """Every PATH opened and labelled: by its name, or by parent/name where names repeat."""
     if not paths:
         raise ViewError("nothing to view: give at least one PATH")
-    first = {}
+    first: dict[Path, str | Path] = {}
     for p in paths:  # a PATH given twice is one input
         first.setdefault(Path(p).resolve(), p)
     sources = [open_source(p) for p in first.values()]

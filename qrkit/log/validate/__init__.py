@@ -38,7 +38,7 @@ The modules: `records` (the record-by-record scan), `chunks` (a chunk and its de
 `dataset` (a folder) and `reports` (what they return).
 """
 
-from qrkit.log.validate.content import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
+from qrkit.log.messages import MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING
 from qrkit.log.validate.dataset import inspect_dataset, inspect_path
 from qrkit.log.validate.episode import inspect_episode
 from qrkit.log.validate.records import MAGIC

@@ -97,7 +97,7 @@ class ContentCheck:
         metadata = dict(records[0].metadata)
         self.report.metadata = metadata
         version = metadata.get("format_version")
-        if version not in map(str, msg.READABLE_VERSIONS):
+        if version not in tuple(map(str, msg.READABLE_VERSIONS)):
             self.problem(f"episode format version {version!r} (this qrkit reads "
                          f"{', '.join(map(str, msg.READABLE_VERSIONS))})")
         for key in ("episode", "episode_seed"):
@@ -277,5 +277,5 @@ def _format_version(scan: RecordScan) -> int:
     for _, _, record in scan.metadata:
         if record.name == METADATA_NAME:
             version = dict(record.metadata).get("format_version")
-            return int(version) if version in map(str, msg.READABLE_VERSIONS) else msg.FORMAT_VERSION
+            return int(version) if version in tuple(map(str, msg.READABLE_VERSIONS)) else msg.FORMAT_VERSION
     return msg.FORMAT_VERSION

@@ -171,6 +171,7 @@ def _check_data_folder(root: Path, listed: set[int], have_rows: bool, report: Da
 
 def _check_info(root: Path, report: DatasetReport, rows: list[Any]) -> None:
     info, where, problems = report.info, root / ds.INFO, report.problems
+    assert info is not None  # checked by the caller
     version = info.get("episode_format_version")
     if version not in msg.READABLE_VERSIONS or isinstance(version, bool):
         problems.append(f"{where}: episode format version {version!r} "

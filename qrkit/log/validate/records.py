@@ -85,7 +85,7 @@ class _DecodeFailure(Exception):
     """A chunk's contents (whose CRC matched) do not parse."""
 
 
-_SUMMARY_RECORDS = {
+_SUMMARY_RECORDS: dict[int, type[rec.McapRecord]] = {
     Opcode.SCHEMA: rec.Schema, Opcode.CHANNEL: rec.Channel, Opcode.STATISTICS: rec.Statistics,
     Opcode.CHUNK_INDEX: rec.ChunkIndex, Opcode.ATTACHMENT_INDEX: rec.AttachmentIndex,
     Opcode.METADATA_INDEX: rec.MetadataIndex, Opcode.SUMMARY_OFFSET: rec.SummaryOffset,

@@ -8,7 +8,6 @@ summary offsets against the summary. Its CRC is checked by the scan.
 from __future__ import annotations
 
 from mcap import records as rec
-from mcap.opcode import Opcode
 
 from qrkit.log.validate.records import RecordScan, opcode_name
 
@@ -88,15 +87,16 @@ def _check_indexes(scan: RecordScan, by_type: dict[type, list]) -> None:
         for index, wanted in zip(indexes, expected):
             if index != wanted:
                 fields = [name for name in vars(wanted) if getattr(index, name) != getattr(wanted, name)]
-                offset = wanted.chunk_start_offset if what == "chunk" else wanted.offset
+                offset = getattr(wanted, "chunk_start_offset" if what == "chunk" else "offset")
                 scan.problem(f"the {what} index for the record at offset {offset} does not match it "
                              f"({', '.join(fields)})")
 
 
 def _check_summary_offsets(scan: RecordScan) -> None:
     footer = scan.footer
+    assert footer is not None  # check_summary runs on a file with a footer
     starts = {pos: (end, opcode) for pos, end, opcode, _ in scan.summary}
-    offsets = [(pos, r) for pos, _, opcode, r in scan.summary if opcode == Opcode.SUMMARY_OFFSET]
+    offsets = [(pos, r) for pos, _, _, r in scan.summary if isinstance(r, rec.SummaryOffset)]
     first = offsets[0][0] if offsets else 0
     if footer.summary_offset_start != first:
         scan.problem(f"the footer puts the summary offsets at {footer.summary_offset_start}, they are at {first}")
