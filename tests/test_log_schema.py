@@ -26,6 +26,10 @@ ALL_TYPES = sorted({
     "geometry_msgs/msg/PoseWithCovariance", "geometry_msgs/msg/Pose", "geometry_msgs/msg/Point",
     "geometry_msgs/msg/Quaternion", "geometry_msgs/msg/TwistWithCovariance", "geometry_msgs/msg/Twist",
     "geometry_msgs/msg/Vector3", "geometry_msgs/msg/TransformStamped", "geometry_msgs/msg/Transform",
+    # format 2: the camera model and the scene markers
+    "sensor_msgs/msg/CameraInfo", "sensor_msgs/msg/RegionOfInterest", "visualization_msgs/msg/MarkerArray",
+    "visualization_msgs/msg/Marker", "std_msgs/msg/ColorRGBA", "builtin_interfaces/msg/Duration",
+    "sensor_msgs/msg/CompressedImage", "visualization_msgs/msg/UVCoordinate", "visualization_msgs/msg/MeshFile",
 })
 
 
@@ -36,8 +40,9 @@ def jazzy():
 
 def test_standard_types_cover_every_topic_but_step():
     assert STANDARD_TYPES == [
-        "geometry_msgs/msg/TwistStamped", "nav_msgs/msg/Odometry", "sensor_msgs/msg/Image",
-        "sensor_msgs/msg/LaserScan", "tf2_msgs/msg/TFMessage",
+        "geometry_msgs/msg/TwistStamped", "nav_msgs/msg/Odometry", "sensor_msgs/msg/CameraInfo",
+        "sensor_msgs/msg/Image", "sensor_msgs/msg/LaserScan", "tf2_msgs/msg/TFMessage",
+        "visualization_msgs/msg/MarkerArray",
     ]
 
 

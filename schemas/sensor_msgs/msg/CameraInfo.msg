@@ -8,4 +8,4 @@ float64[9] r
 float64[12] p
 uint32 binning_x
 uint32 binning_y
-RegionOfInterest roi
+sensor_msgs/RegionOfInterest roi

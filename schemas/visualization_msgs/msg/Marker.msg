@@ -29,8 +29,8 @@ geometry_msgs/Point[] points
 std_msgs/ColorRGBA[] colors
 string texture_resource
 sensor_msgs/CompressedImage texture
-UVCoordinate[] uv_coordinates
+visualization_msgs/UVCoordinate[] uv_coordinates
 string text
 string mesh_resource
-MeshFile mesh_file
+visualization_msgs/MeshFile mesh_file
 bool mesh_use_embedded_materials

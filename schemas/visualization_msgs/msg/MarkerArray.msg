@@ -1,1 +1,1 @@
-Marker[] markers
+visualization_msgs/Marker[] markers
