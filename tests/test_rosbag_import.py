@@ -8,6 +8,8 @@ are Table II written out here from the drive's own poses and ranges, not qrkit's
 from __future__ import annotations
 
 import math
+import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -471,3 +473,66 @@ def test_scan_resampling_fills_bins_and_leaves_what_the_bag_does_not_see():
     assert sparse.uncovered == 0
     reading = steps.read_scan(np.arange(36, dtype=np.float32) / 10 + 1, 0.0, 12.0, sparse, lidar)
     assert reading.ranges[90] == pytest.approx(2.8) and not reading.touching  # 0° is bag beam 18
+
+
+# -- what the red team found: files rosbags must never be handed, and inputs bounded first ------------
+
+
+def test_special_files_and_wrong_magic_are_refused_before_rosbags_reads(tmp_path):
+    fifo = tmp_path / "pipe.mcap"
+    os.mkfifo(fifo)
+    one_line_error(run("import", fifo, "--out", tmp_path / "a", "--goal", "1,1"), "pipe.mcap: not a regular file")
+    folder = write_bag(tmp_path / "folder", seconds=3)
+    [inner] = folder.glob("*.mcap")
+    inner.unlink()
+    os.mkfifo(inner)  # a folder whose bag file blocks
+    one_line_error(run("import", folder, "--out", tmp_path / "a", "--goal", "1,1"), "not a regular file")
+    sparse = tmp_path / "huge.bag"  # no newline for gigabytes: rosbags' ROS 1 reader would read it whole
+    with sparse.open("wb") as stream:
+        stream.truncate(3 << 30)
+    one_line_error(run("import", sparse, "--out", tmp_path / "a", "--goal", "1,1"), "does not start as a .bag")
+
+
+def test_chunks_that_inflate_past_the_bound_are_refused_before_they_inflate(tmp_path, monkeypatch):
+    from qrkit.interop import rosbag_files
+
+    mcap = write_bag(tmp_path / "bag", seconds=6)
+    ros1 = write_bag(tmp_path / "bag.bag", seconds=6, ros1=True)
+    monkeypatch.setattr(rosbag_files, "MAX_CHUNK_BYTES", 1000)  # the recorded chunks are larger than this
+    one_line_error(run("import", mcap, "--out", tmp_path / "a", "--goal", "1,1"), "inflates to", "at most 1000")
+    one_line_error(run("import", ros1, "--out", tmp_path / "a", "--goal", "1,1"), "inflates to", "at most 1000")
+
+
+def test_damaged_sqlite3_rows_and_unbounded_options_are_one_line(tmp_path):
+    import sqlite3
+
+    bag = write_bag(tmp_path / "bag", seconds=6, storage=StoragePlugin.SQLITE3)
+    [database] = bag.glob("*.db3")
+    with sqlite3.connect(database) as db:  # a row with no data, as a hand-edited database may hold
+        db.execute("CREATE TABLE m2 AS SELECT * FROM messages")
+        db.execute("DROP TABLE messages")
+        db.execute("ALTER TABLE m2 RENAME TO messages")
+        db.execute("UPDATE messages SET data = NULL WHERE id = (SELECT MIN(id) FROM messages)")
+    one_line_error(run("import", bag, "--out", tmp_path / "a", "--goal", "1,1"), "a damaged", "message")
+    good = write_bag(tmp_path / "good", seconds=6)
+    one_line_error(run("import", good, "--out", tmp_path / "a", "--goal", "1e300,0"), "within ±1e+06")
+    tiny = tmp_path / "tiny.yaml"
+    tiny.write_text("robot: {control_period: 1.0e-10}\n")
+    one_line_error(run("import", good, "--out", tmp_path / "a", "--goal", "1,1", "--config", tiny), "at least 1 ms")
+
+
+def test_overwrite_never_replaces_a_readme_qrkit_import_did_not_write(tmp_path):
+    good = write_bag(tmp_path / "good", seconds=6)
+    recorded = tmp_path / "recorded"
+    shutil.copytree(SAMPLE, recorded)  # a recorded dataset with its own README.md
+    before = (recorded / "README.md").read_bytes()
+    one_line_error(run("import", good, "--out", recorded, "--goal", "1,1", "--overwrite"), "not a card qrkit import")
+    assert (recorded / "README.md").read_bytes() == before and (recorded / "meta" / "info.json").exists()
+    (recorded / "README.md").unlink()
+    (recorded / "README.md").symlink_to(tmp_path / "notes.md")
+    one_line_error(run("import", good, "--out", recorded, "--goal", "1,1", "--overwrite"), "not a regular file")
+    assert len(list((recorded / "data").glob("*.mcap"))) == 4  # nothing removed
+    imported = tmp_path / "imported"
+    assert run("import", good, "--out", imported, "--goal", "1,1").exit_code == 0
+    again = run("import", good, "--out", imported, "--goal", "1,1", "--overwrite")  # its own card: replaced
+    assert again.exit_code == 0, again.output

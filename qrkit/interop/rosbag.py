@@ -38,8 +38,9 @@ from qrkit.config import SimConfig
 from qrkit.files import LOCK_FILE, output_file, write_atomically
 from qrkit.interop import rosbag_steps as steps
 from qrkit.interop.rosbag_card import card_text
+from qrkit.interop.rosbag_files import check_bag_files, check_ros1_chunks
 from qrkit.interop.rosbag_steps import BagImportError
-from qrkit.log.dataset import INFO, DatasetError
+from qrkit.log.dataset import INFO, DatasetError, read_info
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.log.writer import IMPORTED
 from qrkit.provenance import provenance
@@ -115,14 +116,17 @@ def import_bag(bag: str | Path, out: str | Path, config: SimConfig, *, goal: tup
         if role not in ROLE_TYPES:
             raise BagImportError(f"--topic {role}=…: no such role (roles: {', '.join(ROLE_TYPES)})")
     if goal is not None:
-        if len(goal) != 2 or not all(math.isfinite(c) for c in goal):
-            raise BagImportError(f"--goal {goal}: give two finite numbers X,Y")
+        if len(goal) != 2 or not all(math.isfinite(c) and abs(c) < _ABSURD for c in goal):
+            raise BagImportError(f"--goal {goal}: give two numbers X,Y in metres, each within ±{_ABSURD:g}")
         if "goal" in overrides:
             raise BagImportError("give either --goal or --topic goal=NAME, not both")
     if not image and "image" in overrides:
         raise BagImportError("give either --no-image or --topic image=NAME, not both")
     _check_out(out, overwrite)  # before reading: a bag can take minutes
     period_ns = round(config.robot.control_period * 1e9)
+    if period_ns < 1_000_000:
+        raise BagImportError(f"robot.control_period {config.robot.control_period:g} s: a bag's steps need at "
+                             "least 1 ms")
     with _open_bag(bag) as reader:
         chosen = _choose_topics(bag, reader, overrides, goal_given=goal is not None, image=image)
         streams = _first_pass(bag, reader, chosen)
@@ -154,6 +158,13 @@ def _check_out(out: Path, overwrite: bool) -> None:
             raise DatasetError(f"{out}: exists and is not empty; pass --overwrite to replace it")
         if not (out / INFO).exists():
             raise DatasetError(f"{out}: not a qrkit dataset; refusing to delete it for --overwrite")
+    card = out / CARD
+    if os.path.lexists(card):
+        if not card.is_file() or card.is_symlink():
+            raise DatasetError(f"{card}: exists and is not a regular file; move it away first")
+        recording = read_info(out).get("recording") if (out / INFO).exists() else None
+        if not isinstance(recording, dict) or recording.get("card") != CARD:
+            raise DatasetError(f"{card}: not a card qrkit import wrote; move it away first (it would be replaced)")
 
 
 # -- Reading the bag ---------------------------------------------------------------------------
@@ -173,6 +184,7 @@ def _kind(bag: Path) -> str:
 def _rosbags_errors(where: str) -> Iterator[None]:
     """Whatever rosbags raises on a damaged bag, as one line naming `where`. Only rosbags' own calls run
     inside, so no error of qrkit's is mistaken for the bag's."""
+    import zstandard
     from rosbags.highlevel import AnyReaderError
     from rosbags.rosbag1 import ReaderError as Ros1Error
     from rosbags.rosbag2 import ReaderError as Ros2Error
@@ -183,7 +195,8 @@ def _rosbags_errors(where: str) -> Iterator[None]:
         yield
     except (AnyReaderError, Ros1Error, Ros2Error, SerdeError, TypesysError, sqlite3.Error, struct.error, EOFError,
             ValueError, KeyError, IndexError, TypeError, AttributeError, AssertionError, OverflowError,
-            RecursionError, FileNotFoundError) as exc:
+            RecursionError, FileNotFoundError, zstandard.ZstdError,
+            RuntimeError) as exc:  # RuntimeError: lz4's word for a damaged frame
         text = " ".join(str(exc).split())[:300]
         raise BagImportError(f"{where}: {type(exc).__name__}: {text}") from None
 
@@ -200,10 +213,13 @@ def _open_bag(bag: Path):
     if bag.is_dir() and not (bag / "metadata.yaml").is_file():
         raise BagImportError(f"{bag}: a folder without metadata.yaml is not a ROS 2 bag (a single bag file ends "
                              "in .mcap, .db3 or .bag)")
+    check_bag_files(bag)
     with _rosbags_errors(f"{bag}: not a readable ROS bag"):
         # Bags without message definitions (older sqlite3 ones) are read with the standard ROS 2 types.
         reader = AnyReader([bag], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
+    if bag.suffix == ".bag":
+        check_ros1_chunks(bag, [info.pos for one in reader.readers for info in one.chunk_infos])
     try:
         yield reader
     finally:
@@ -263,6 +279,10 @@ def _messages(bag: Path, reader, streams: dict[str, _Stream]) -> Iterator[tuple[
         if item is None:
             return
         connection, time_ns, raw = item
+        if not isinstance(raw, bytes | bytearray | memoryview) or not isinstance(time_ns, int) \
+                or not 0 <= time_ns < 1 << 63:
+            raise BagImportError(f"{bag}: a damaged {connection.topic} message (its data or time is not a ROS "
+                                 "message's)")
         if len(raw) > MAX_MESSAGE_BYTES:
             raise BagImportError(f"{bag}: {connection.topic} message at {time_ns} ns has {len(raw)} bytes "
                                  f"(at most {MAX_MESSAGE_BYTES})")
