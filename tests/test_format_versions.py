@@ -83,3 +83,23 @@ def test_resuming_a_format_1_dataset_is_refused(tmp_path):
     with pytest.raises(DatasetError, match="episode format 1, this qrkit writes 2; record the rest into a new"):
         DatasetAppender(root, config, info["recording"], provenance(), resume=True, overwrite=False)
     assert sorted(p.relative_to(root) for p in root.rglob("*")) == sorted(p.relative_to(OLD) for p in OLD.rglob("*"))
+
+
+def test_format_2_messages_are_bounded_and_the_camera_model_checked(tmp_path):
+    """A message longer than any qrkit task's is one problem, found before it is decoded (a 300 kB file of
+    8 MB camera models once took 5 GB); a camera model other than the config's is a problem too."""
+    from qrkit.log.reader import LogError, parse_episode
+    from untrusted import _rewrite
+
+    good = (Path(__file__).resolve().parents[1] / "datasets/sample-small/data/episode_000003.mcap").read_bytes()
+    long = _rewrite(good, edit_message=lambda topic, data: data + bytes(1 << 20) if topic == msg.CAMERA_INFO else data)
+    report = inspect_bytes(tmp_path / "long.mcap", long)
+    assert any("/camera/camera_info: a message of" in p and "more than any qrkit file's" in p for p in report.problems)
+    with pytest.raises(LogError, match="more than any"):
+        parse_episode(tmp_path / "long.mcap", long, topics=[msg.CAMERA_INFO])
+    def shifted(topic: str, data: bytes) -> bytes:  # roi.x_offset 1: a model of another region
+        return data[:-17] + b"\x01" + data[-16:] if topic == msg.CAMERA_INFO else data
+
+    other = _rewrite(good, edit_message=shifted)
+    problems = inspect_bytes(tmp_path / "other.mcap", other).problems
+    assert any("messages are not the config's camera model" in p for p in problems), problems

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from qrkit.config import CameraConfig, LidarConfig, SimConfig
+from qrkit.config import MAX_ACTIONS, SIM_LIMITS, CameraConfig, LidarConfig, SimConfig
 from qrkit.log.cdr import Columns, Field, decode_columns, encode
 from qrkit.sim import colours
 from qrkit.sim.records import StepRecord
@@ -249,6 +249,35 @@ def quantile_layout_problems(columns: dict[str, np.ndarray]) -> list[str]:
     elif not (columns["taus"] == quantile_midpoints(n)).all():
         problems.append(f"{QUANTILES}: taus are not the quantile midpoints (2i+1)/2N for N = {n}")
     return problems
+
+
+_MAX_QUANTILES = 1024  # agent.quantiles' limit (qrkit.agents.config.AGENT_LIMITS, a layer above)
+
+
+def payload_bound(topic: str, config: SimConfig | None, world: World | None = None) -> int:
+    """The most bytes one message of `topic` can take in a file of `config`'s task, or of any task the
+    config limits allow when None (with frame ids of up to 64 bytes): decoding a longer one would cost
+    memory for nothing, as no qrkit file holds one."""
+    if config is None:
+        limit = {name: int(value) for name, (value, _) in SIM_LIMITS.items()}
+        pixels, beams, actions = limit["camera.width"] * limit["camera.height"], limit["lidar.beams"], MAX_ACTIONS
+    else:
+        pixels = config.camera.width * config.camera.height
+        beams, actions = config.lidar.beams, len(config.robot.actions)
+    fixed = {IMAGE: pixels, SCAN: 4 * beams, QUANTILES: 4 * (actions + 1) * _MAX_QUANTILES}
+    if topic == WORLD:
+        cubes = len(world.obstacles) if world is not None else SIM_LIMITS["world.num_obstacles"][0]
+        return int(cubes + 6) * _MARKER_BYTES * 2
+    return fixed.get(topic, 0) + 1024
+
+
+def oversized(topic: str, payloads: list[bytes], config: SimConfig, world: World | None = None) -> str | None:
+    """What is wrong when a message of `topic` is longer than `payload_bound` allows, else None."""
+    bound = payload_bound(topic, config, world)
+    longest = max(map(len, payloads), default=0)
+    if longest <= bound:
+        return None
+    return f"{topic}: a message of {longest} bytes, more than any of this task's can be ({bound})"
 
 
 def decode(topic: str, payloads: list[bytes]) -> Columns:

@@ -123,6 +123,10 @@ def stack_indices(count: int, frame_stack: int) -> np.ndarray:
     return np.maximum(np.arange(count)[:, None] - np.arange(frame_stack - 1, -1, -1)[None, :], 0)
 
 
+READ_TOPICS = (msg.STEP, msg.IMAGE, msg.SCAN, msg.ODOM, msg.QUANTILES)
+"""The topics an `EpisodeLog` holds, read when no others are asked for (the rest are for other tools)."""
+
+
 def read_episode(
     path: str | Path,
     topics: Iterable[str] | None = None,
@@ -144,7 +148,7 @@ def read_episode(
 def parse_episode(path: Path, data: bytes, topics: Iterable[str] | None = None, start_ns: int | None = None,
                   end_ns: int | None = None) -> EpisodeLog:
     """`read_episode` on `data`, the bytes of the file at `path` (which errors name)."""
-    wanted = set(msg.ALL_TOPIC_TYPES if topics is None else topics)
+    wanted = set(READ_TOPICS if topics is None else topics)
     unknown = wanted - set(msg.ALL_TOPIC_TYPES)
     if unknown:
         raise LogError(f"unknown topic {sorted(unknown)[0]!r} (known: {', '.join(msg.ALL_TOPIC_TYPES)})")
@@ -157,6 +161,10 @@ def parse_episode(path: Path, data: bytes, topics: Iterable[str] | None = None, 
         if isinstance(exc, LogError):
             raise
         raise LogError(f"{path}: not a readable qrkit episode ({type(exc).__name__}: {exc})") from None
+    for topic, items in payloads.items():
+        too_long = msg.oversized(topic, items, log.config, log.world)
+        if too_long is not None:
+            raise LogError(f"{path}: {too_long}")
     try:
         _decode_columns(log, payloads)
     except DATA_ERRORS as exc:

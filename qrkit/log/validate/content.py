@@ -135,9 +135,19 @@ class ContentCheck:
     def decode_messages(self) -> None:
         """Decode every message of each qrkit topic with qrkit's decoder, and check its header."""
         for state in self.scan.states.values():
+            if state.too_long:
+                self.problem(f"{state.topic}: a message of {state.too_long} bytes, more than any qrkit file's can be "
+                             f"({state.bound})")
             if not state.decodable or not state.payloads or state.topic in self.columns:
                 continue
             topic = state.topic
+            too_long = None if self.config is None else msg.oversized(topic, state.payloads, self.config, self.world)
+            if too_long is not None:
+                self.problem(too_long)
+                state.payloads = []
+                continue
+            if topic == msg.CAMERA_INFO and self.config is not None:
+                self._check_camera_info(state.payloads)
             try:
                 columns = msg.decode(topic, state.payloads)
             except DATA_ERRORS:
@@ -160,6 +170,16 @@ class ContentCheck:
             if topic == msg.WORLD:
                 self.world_markers = state.payloads[0]
             state.payloads = []
+
+    def _check_camera_info(self, payloads: list[bytes]) -> None:
+        """Every message is the camera model of the config, but for its stamp (the first 12 bytes:
+        the encapsulation and the stamp), which the stamp check sees."""
+        assert self.config is not None
+        expected = msg.encode_camera_info(0, self.config.camera)[12:]
+        wrong = sum(payload[12:] != expected for payload in payloads)
+        if wrong:
+            self.problem(f"{msg.CAMERA_INFO}: {wrong} of {len(payloads)} messages are not the config's camera "
+                         "model (size, intrinsics, frame)")
 
     def _report_undecodable(self, state: ChannelState) -> None:
         """Decode one message at a time to say which ones fail."""

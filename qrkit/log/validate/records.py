@@ -20,6 +20,7 @@ from mcap import records as rec
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 
+from qrkit.log import messages as msg
 from qrkit.log.chunks import (
     CHUNK_HEADER,
     DATA_ERRORS,
@@ -70,7 +71,7 @@ class Tally:
 
 
 class ChannelState:
-    __slots__ = ("count", "last_time", "topic", "decodable", "payloads", "times")
+    __slots__ = ("count", "last_time", "topic", "decodable", "payloads", "times", "bound", "too_long")
 
     def __init__(self, topic: str, decodable: bool) -> None:
         self.count = 0
@@ -79,6 +80,9 @@ class ChannelState:
         self.decodable = decodable  # a qrkit topic with qrkit's schema and encoding
         self.payloads: list[bytes] = []  # kept to decode each topic in one batch at the end
         self.times: list[int] = []
+        # No qrkit message of any task is longer: a longer one is reported, and no more are kept.
+        self.bound = msg.payload_bound(topic, None) if decodable else 0
+        self.too_long = 0
 
 
 class _DecodeFailure(Exception):
@@ -272,9 +276,13 @@ class RecordScan:
             self.min_time = log_time
         if self.max_time is None or log_time > self.max_time:
             self.max_time = log_time
-        if state.decodable:
-            state.payloads.append(bytes(body[MESSAGE_HEADER.size:]))
-            state.times.append(log_time)
+        if state.decodable and not state.too_long:
+            payload = bytes(body[MESSAGE_HEADER.size:])
+            if len(payload) > state.bound:
+                state.too_long, state.payloads, state.times = len(payload), [], []
+            else:
+                state.payloads.append(payload)
+                state.times.append(log_time)
 
     def _chunk(self, pos: int, end: int, body: memoryview) -> None:
         try:
