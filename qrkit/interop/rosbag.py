@@ -205,6 +205,7 @@ def _rosbags_errors(where: str) -> Iterator[None]:
 def _open_bag(bag: Path):
     try:
         from rosbags.highlevel import AnyReader
+        from rosbags.rosbag1 import Reader as Ros1Reader
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
         raise BagImportError("rosbags is not installed: pip install 'qrkit[ros]'") from None
@@ -218,8 +219,9 @@ def _open_bag(bag: Path):
         # Bags without message definitions (older sqlite3 ones) are read with the standard ROS 2 types.
         reader = AnyReader([bag], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
-    if bag.suffix == ".bag":
-        check_ros1_chunks(bag, [info.pos for one in reader.readers for info in one.chunk_infos])
+    ros1 = [one for one in reader.readers if isinstance(one, Ros1Reader)]
+    if ros1:
+        check_ros1_chunks(bag, [info.pos for one in ros1 for info in one.chunk_infos])
     try:
         yield reader
     finally:
@@ -279,7 +281,7 @@ def _messages(bag: Path, reader, streams: dict[str, _Stream]) -> Iterator[tuple[
         if item is None:
             return
         connection, time_ns, raw = item
-        if not isinstance(raw, bytes | bytearray | memoryview) or not isinstance(time_ns, int) \
+        if not isinstance(raw, bytes) or not isinstance(time_ns, int) \
                 or not 0 <= time_ns < 1 << 63:
             raise BagImportError(f"{bag}: a damaged {connection.topic} message (its data or time is not a ROS "
                                  "message's)")
