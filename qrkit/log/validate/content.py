@@ -202,28 +202,7 @@ class ContentCheck:
             return
         step = self.columns.get(msg.STEP)
         if step is not None:
-            numbers = [int(n) for n in step["step"]]
-            self.report.steps = numbers[-1]
-            self.report.outcome = step["outcome"][-1] or None
-            count = len(numbers)
-            if numbers != list(range(count)):
-                self.problem(f"{msg.STEP}: steps are not numbered 0, 1, 2, …")
-            episodes = sorted({int(e) for e in step["episode"]})
-            if self.report.episode is not None and episodes != [self.report.episode]:
-                self.problem(f"{msg.STEP}: episode numbers {episodes}, metadata says {self.report.episode}")
-            ended = np.asarray(step["terminated"], dtype=bool) | np.asarray(step["truncated"], dtype=bool)
-            if not ended[-1] or step["outcome"][-1] not in OUTCOMES:
-                self.problem(f"{msg.STEP}: the last step does not end the episode (outcome {step['outcome'][-1]!r})")
-            if ended[:-1].any() or any(step["outcome"][:-1]):
-                self.problem(f"{msg.STEP}: the episode ends before its last step")
-            expected = dict.fromkeys(msg.per_step_topics(self.version), count) | {
-                msg.CMD_VEL: count - 1, msg.TF_STATIC: len(msg.STATIC_FRAMES[self.version]), msg.WORLD: 1,
-                msg.QUANTILES: count - 1,
-            }
-            for state in self.scan.states.values():
-                if state.decodable and state.count != expected[state.topic]:
-                    self.problem(f"{state.topic}: {state.count} messages, expected {expected[state.topic]} "
-                                 f"for {count - 1} steps")
+            self._check_steps(step)
             self._check_quantiles(step)
         elif any(state.decodable and state.topic == msg.STEP and not state.count
                  for state in self.scan.states.values()):
@@ -233,18 +212,56 @@ class ContentCheck:
         if self.world is not None and self.world_markers is not None \
                 and self.world_markers != msg.encode_world(self.world, self.config):
             self.problem(f"{msg.WORLD}: the markers are not those of the {WORLD_ATTACHMENT!r} world")
-        if step is not None:  # sim time is step × control period, and episodes stop at max_steps
-            period, max_steps = self.config.robot.control_period, self.config.episode.max_steps
-            times = [int(t) for t in step["time_ns"]]
-            if times != [round(k * period * 1e9) for k in numbers]:
-                self.problem(f"{msg.STEP}: stamps are not step × control period ({period} s)")
-            cut_short = IMPORTED in self.report.metadata  # an imported recording may end before max_steps
-            if numbers[-1] > max_steps or (self.report.outcome == "timeout" and numbers[-1] != max_steps
-                                           and not cut_short):
-                self.problem(f"{msg.STEP}: {numbers[-1]} steps ending in {self.report.outcome!r}, "
-                             f"the config says max_steps {max_steps}")
+        if step is not None:
+            self._check_timing(step, self.config)
+        lidar = self._check_sizes(self.config)
+        goals = None if step is None else np.stack([step["goal_distance"], step["goal_angle"]], axis=1)
+        for text in value_problems(self.config, actions=None if step is None else step["action"],
+                                   rewards=None if step is None else step["reward"], goals=goals,
+                                   scans=None if lidar is None else np.asarray(lidar["ranges"])):
+            self.problem(text)
+
+    def _check_steps(self, step: dict[str, Any]) -> None:
+        """Steps numbered from 0 in one episode that ends at its last step, and each topic's message count."""
+        numbers = [int(n) for n in step["step"]]
+        self.report.steps = numbers[-1]
+        self.report.outcome = step["outcome"][-1] or None
+        count = len(numbers)
+        if numbers != list(range(count)):
+            self.problem(f"{msg.STEP}: steps are not numbered 0, 1, 2, …")
+        episodes = sorted({int(e) for e in step["episode"]})
+        if self.report.episode is not None and episodes != [self.report.episode]:
+            self.problem(f"{msg.STEP}: episode numbers {episodes}, metadata says {self.report.episode}")
+        ended = np.asarray(step["terminated"], dtype=bool) | np.asarray(step["truncated"], dtype=bool)
+        if not ended[-1] or step["outcome"][-1] not in OUTCOMES:
+            self.problem(f"{msg.STEP}: the last step does not end the episode (outcome {step['outcome'][-1]!r})")
+        if ended[:-1].any() or any(step["outcome"][:-1]):
+            self.problem(f"{msg.STEP}: the episode ends before its last step")
+        expected = dict.fromkeys(msg.per_step_topics(self.version), count) | {
+            msg.CMD_VEL: count - 1, msg.TF_STATIC: len(msg.STATIC_FRAMES[self.version]), msg.WORLD: 1,
+            msg.QUANTILES: count - 1,
+        }
+        for state in self.scan.states.values():
+            if state.decodable and state.count != expected[state.topic]:
+                self.problem(f"{state.topic}: {state.count} messages, expected {expected[state.topic]} "
+                             f"for {count - 1} steps")
+
+    def _check_timing(self, step: dict[str, Any], config: SimConfig) -> None:
+        """Sim time is step × control period, and episodes stop at max_steps."""
+        numbers = [int(n) for n in step["step"]]
+        period, max_steps = config.robot.control_period, config.episode.max_steps
+        if [int(t) for t in step["time_ns"]] != [round(k * period * 1e9) for k in numbers]:
+            self.problem(f"{msg.STEP}: stamps are not step × control period ({period} s)")
+        cut_short = IMPORTED in self.report.metadata  # an imported recording may end before max_steps
+        if numbers[-1] > max_steps or (self.report.outcome == "timeout" and numbers[-1] != max_steps
+                                       and not cut_short):
+            self.problem(f"{msg.STEP}: {numbers[-1]} steps ending in {self.report.outcome!r}, "
+                         f"the config says max_steps {max_steps}")
+
+    def _check_sizes(self, config: SimConfig) -> dict[str, Any] | None:
+        """Images and scans of the config's sizes; the scan columns when their ranges can be checked."""
         image, lidar = self.columns.get(msg.IMAGE), self.columns.get(msg.SCAN)
-        height, width = self.config.camera.height, self.config.camera.width
+        height, width = config.camera.height, config.camera.width
         if image is not None:
             sizes = set(zip((int(h) for h in image["height"]), (int(w) for w in image["width"])))
             pixels = {len(row) for row in image["data"]}
@@ -253,14 +270,10 @@ class ContentCheck:
                              f"the config says {height}×{width}")
         if lidar is not None:
             beams = {len(row) for row in lidar["ranges"]}
-            if beams != {self.config.lidar.beams}:
-                self.problem(f"{msg.SCAN}: scans of {sorted(beams)} beams, the config says {self.config.lidar.beams}")
-                lidar = None
-        goals = None if step is None else np.stack([step["goal_distance"], step["goal_angle"]], axis=1)
-        for text in value_problems(self.config, actions=None if step is None else step["action"],
-                                   rewards=None if step is None else step["reward"], goals=goals,
-                                   scans=None if lidar is None else np.asarray(lidar["ranges"])):
-            self.problem(text)
+            if beams != {config.lidar.beams}:
+                self.problem(f"{msg.SCAN}: scans of {sorted(beams)} beams, the config says {config.lidar.beams}")
+                return None
+        return lidar
 
     def _check_quantiles(self, step: dict[str, Any]) -> None:
         """An estimate for each state before the last, in order, over the config's actions, naming the action

@@ -89,6 +89,12 @@ class _DecodeFailure(Exception):
     """A chunk's contents (whose CRC matched) do not parse."""
 
 
+_DATA_RECORDS: dict[int, str] = {
+    Opcode.SCHEMA: "_schema_record", Opcode.CHANNEL: "_channel_record", Opcode.MESSAGE: "_unchunked_message",
+    Opcode.CHUNK: "_chunk", Opcode.MESSAGE_INDEX: "_message_index_record", Opcode.METADATA: "_metadata_record",
+    Opcode.ATTACHMENT: "_attachment_record", Opcode.DATA_END: "_data_end_record",
+}
+"""The handler of each record the data section may hold (header and footer aside)."""
 _SUMMARY_RECORDS: dict[int, type[rec.McapRecord]] = {
     Opcode.SCHEMA: rec.Schema, Opcode.CHANNEL: rec.Channel, Opcode.STATISTICS: rec.Statistics,
     Opcode.CHUNK_INDEX: rec.ChunkIndex, Opcode.ATTACHMENT_INDEX: rec.AttachmentIndex,
@@ -192,7 +198,6 @@ class RecordScan:
         return record
 
     def _record(self, opcode: int, pos: int, end: int, body: memoryview) -> None:
-        in_summary = self.data_end is not None
         if opcode != Opcode.MESSAGE_INDEX and self.last_chunk is not None:
             self.last_chunk = None  # a chunk's message indexes follow it directly
         if opcode == Opcode.HEADER:
@@ -201,42 +206,51 @@ class RecordScan:
             self.header = self._read(rec.Header, pos, body)
         elif opcode == Opcode.FOOTER:
             self._footer(self._read(rec.Footer, pos, body), pos)
-        elif in_summary:
+        elif self.data_end is not None:
             self._summary_record(opcode, pos, end, body)
-        elif opcode == Opcode.SCHEMA:
-            self._schema(self._read(rec.Schema, pos, body), pos)
-        elif opcode == Opcode.CHANNEL:
-            self._channel(self._read(rec.Channel, pos, body), pos)
-        elif opcode == Opcode.MESSAGE:
-            self.unchunked_messages += 1
-            try:
-                self._message(pos, body)
-            except _DecodeFailure as exc:
-                raise Fatal(str(exc)) from None
-        elif opcode == Opcode.CHUNK:
-            self._chunk(pos, end, body)
-        elif opcode == Opcode.MESSAGE_INDEX:
-            self._message_index(self._read(rec.MessageIndex, pos, body), pos, end)
-        elif opcode == Opcode.METADATA:
-            self.metadata.append((pos, end - pos, self._read(rec.Metadata, pos, body)))
-        elif opcode == Opcode.ATTACHMENT:
-            attachment = self._read(rec.Attachment, pos, body)
-            crc_at = len(_serialized_body(attachment)) - 4  # the record may be padded
-            (crc,) = struct.unpack_from("<I", body, crc_at)
-            if crc == 0:
-                self.problem(f"attachment {attachment.name!r} at offset {pos} has no CRC")
-            elif zlib.crc32(body[:crc_at]) != crc:
-                self.problem(f"attachment {attachment.name!r} at offset {pos} fails its CRC check: the file is corrupt")
-            self.attachments.append((pos, end - pos, attachment))
-        elif opcode == Opcode.DATA_END:
-            data_end = self._read(rec.DataEnd, pos, body)
-            if data_end.data_section_crc and zlib.crc32(self.view[:pos]) != data_end.data_section_crc:
-                self.problem("the data section fails its CRC check: the file is corrupt")
-            self.data_end = end
+        elif opcode in _DATA_RECORDS:
+            getattr(self, _DATA_RECORDS[opcode])(pos, end, body)
         elif opcode in _SUMMARY_RECORDS:
             raise Fatal(f"a {opcode_name(opcode)} record in the data section at offset {pos}")
         else:
             raise Fatal(f"unknown record opcode {opcode:#04x} at offset {pos}: the file is corrupt")
+
+    # -- the data section's records, by `_DATA_RECORDS` ---------------------------------------------
+
+    def _schema_record(self, pos: int, end: int, body: memoryview) -> None:
+        self._schema(self._read(rec.Schema, pos, body), pos)
+
+    def _channel_record(self, pos: int, end: int, body: memoryview) -> None:
+        self._channel(self._read(rec.Channel, pos, body), pos)
+
+    def _unchunked_message(self, pos: int, end: int, body: memoryview) -> None:
+        self.unchunked_messages += 1
+        try:
+            self._message(pos, body)
+        except _DecodeFailure as exc:
+            raise Fatal(str(exc)) from None
+
+    def _message_index_record(self, pos: int, end: int, body: memoryview) -> None:
+        self._message_index(self._read(rec.MessageIndex, pos, body), pos, end)
+
+    def _metadata_record(self, pos: int, end: int, body: memoryview) -> None:
+        self.metadata.append((pos, end - pos, self._read(rec.Metadata, pos, body)))
+
+    def _attachment_record(self, pos: int, end: int, body: memoryview) -> None:
+        attachment = self._read(rec.Attachment, pos, body)
+        crc_at = len(_serialized_body(attachment)) - 4  # the record may be padded
+        (crc,) = struct.unpack_from("<I", body, crc_at)
+        if crc == 0:
+            self.problem(f"attachment {attachment.name!r} at offset {pos} has no CRC")
+        elif zlib.crc32(body[:crc_at]) != crc:
+            self.problem(f"attachment {attachment.name!r} at offset {pos} fails its CRC check: the file is corrupt")
+        self.attachments.append((pos, end - pos, attachment))
+
+    def _data_end_record(self, pos: int, end: int, body: memoryview) -> None:
+        data_end = self._read(rec.DataEnd, pos, body)
+        if data_end.data_section_crc and zlib.crc32(self.view[:pos]) != data_end.data_section_crc:
+            self.problem("the data section fails its CRC check: the file is corrupt")
+        self.data_end = end
 
     def _schema(self, schema: rec.Schema, pos: int) -> None:
         known = self.schemas.setdefault(schema.id, schema)
