@@ -399,13 +399,16 @@ def fill_synthetic(replay: ReplayBuffer, observations: int, sim: SimConfig, seed
     episode = 0
     while written < observations:
         t = min(episode_steps, max(observations - written - 1, 1))
-        frames = (rng.integers(0, 256, (t + 1, replay.frame_shape[0], replay.frame_shape[1]), dtype=np.uint8)
-                  if replay.use_frames else None)
-        scans = rng.uniform(sim.lidar.range_min, sim.lidar.range_max, (t + 1, replay.scan_beams)).astype(np.float32)
-        goals = np.stack([rng.uniform(0, sim.world.size, t + 1), rng.uniform(-np.pi, np.pi, t + 1)], 1)
+        arrays = {}
+        if "image" in replay.observations:
+            arrays["image"] = rng.integers(0, 256, (t + 1, sim.camera.height, sim.camera.width), dtype=np.uint8)
+        arrays["scan"] = rng.uniform(sim.lidar.range_min, sim.lidar.range_max, (t + 1, sim.lidar.beams)).astype(
+            np.float32)
+        arrays["goal"] = np.stack([rng.uniform(0, sim.world.size, t + 1), rng.uniform(-np.pi, np.pi, t + 1)],
+                                  1).astype(np.float32)
         terminated = np.zeros(t, np.bool_)
         terminated[-1] = episode % 2 == 0  # half the episodes end terminal, half truncated
-        replay.add_episode(frames, scans, goals.astype(np.float32), rng.integers(0, actions, t),
+        replay.add_episode({key: arrays[key] for key in replay.observations}, rng.integers(0, actions, t),
                            rng.standard_normal(t).astype(np.float32), terminated)
         written += t + 1
         transitions += t
@@ -431,7 +434,7 @@ class NaiveUpdate:
     def loss(self, batch: Batch, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
         kappa = self.config.kappa
         observation, next_observation = ({key: torch.tensor(x) for key, x in arrays.items()}
-                                         for arrays in batch.observations())
+                                         for arrays in (batch.observation, batch.next_observation))
         with torch.no_grad():
             target_next = self.target(next_observation, self.tau)  # (B, A, N)
             online_next = self.online(next_observation, self.tau)  # (B, A, N)

@@ -24,15 +24,15 @@ def bandit_agent(algo: str, per: bool, seed: int = 0, precision: str = "float32"
     replay = build_replay(config.agent, config.sim, seed=seed)
     rng = np.random.default_rng(seed)
     scan, goal = np.full(180, 5.0, np.float32), np.array([3.0, 0.0], np.float32)
-    frame = image = None
+    observation = {"scan": scan, "goal": goal}
     if "camera" in config.agent.sensors:
         frame = np.random.default_rng(99).integers(0, 256, (80, 80), dtype=np.uint8)
-        image = np.repeat(frame[None], config.sim.camera.frame_stack, axis=0)
+        observation["image"] = np.repeat(frame[None], config.sim.camera.frame_stack, axis=0)
     for _ in range(300):
         action = int(rng.integers(11))
-        replay.start_episode(frame, scan, goal)
-        replay.add(action, float(action == BEST), frame, scan, goal, terminated=True)
-    return agent, replay, {"image": image, "scan": scan, "goal": goal}, config.agent
+        replay.start_episode(observation)
+        replay.add(action, float(action == BEST), observation, terminated=True)
+    return agent, replay, observation, config.agent
 
 
 def learn(agent, replay, updates: int = 150) -> None:
@@ -89,14 +89,16 @@ def test_camera_only_agent_tells_scenes_apart_by_the_camera_alone():
     config = train_preset("fast")
     config.agent.algo, config.agent.observation, config.agent.learning_rate = "qr-d3qn", "camera", 1e-3
     agent, replay = Agent(config.agent, config.sim, seed=0), build_replay(config.agent, config.sim, seed=0)
-    assert agent.online.sensors == ("camera", "goal") and agent.online.keys == ("image", "goal") and replay.use_frames
+    assert agent.online.sensors == ("camera", "goal") and agent.online.keys == ("image", "goal")
+    assert list(replay.observations) == ["image", "goal"] and replay.observations["image"].stacked
     frames = np.random.default_rng(5).integers(0, 256, (2, 80, 80), dtype=np.uint8)
     best = (3, 7)
     scan, goal, rng = np.full(180, 5.0, np.float32), np.array([3.0, 0.0], np.float32), np.random.default_rng(0)
     for episode in range(400):
         scene, action = episode % 2, int(rng.integers(11))
-        replay.start_episode(frames[scene], scan, goal)
-        replay.add(action, float(action == best[scene]), frames[scene], scan, goal, terminated=True)
+        seen = {"image": frames[scene][None], "scan": scan, "goal": goal}
+        replay.start_episode(seen)
+        replay.add(action, float(action == best[scene]), seen, terminated=True)
     learn(agent, replay, 120)
     for scene in (0, 1):
         seen = {"image": np.repeat(frames[scene][None], 4, axis=0), "scan": scan, "goal": goal}

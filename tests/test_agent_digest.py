@@ -99,13 +99,14 @@ def synthetic_replay(replay, rng: np.random.Generator, transitions: int = 200) -
     added, frames = 0, []
     while added < transitions:
         frame, scan, goal = observation()
-        replay.start_episode(frame, scan, goal)
+        replay.start_episode({"image": frame[None], "scan": scan, "goal": goal})
         frames = [frame] * 4
         length = int(rng.integers(3, 13))
         for step in range(length):
             frame, scan, goal = observation()
             terminated = step == length - 1 and bool(rng.random() < 0.5)
-            replay.add(int(rng.integers(11)), float(rng.normal()), frame, scan, goal, terminated)
+            replay.add(int(rng.integers(11)), float(rng.normal()), {"image": frame[None], "scan": scan, "goal": goal},
+                       terminated)
             frames = [*frames[1:], frame]
             added += 1
     return {"image": np.stack(frames), "scan": scan, "goal": goal}

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from qrkit.agents.replay import Batch, ReplayBuffer
+from qrkit.agents.replay import Batch, ObservationSpec, ReplayBuffer
 
 FRAME = (3, 4)  # tiny frames: 12 bytes, the first 4 hold the observation id
 STACK = 4
@@ -101,43 +101,61 @@ def reference(episodes: list[Episode]) -> Reference:
     )
 
 
+def obs(frame: np.ndarray | None, scan, goal) -> dict[str, np.ndarray]:
+    """An env-style observation: the image a stack whose newest frame is `frame` (none without one)."""
+    observation = {"scan": np.asarray(scan), "goal": np.asarray(goal)}
+    if frame is not None:
+        observation["image"] = np.stack([np.zeros_like(frame), frame])  # the buffer keeps only the newest
+    return observation
+
+
 def add_step_by_step(buffer: ReplayBuffer, episode: Episode) -> list[int]:
-    buffer.start_episode(episode.frames[0], episode.scans[0], episode.goals[0])
-    return [buffer.add(episode.actions[t], episode.rewards[t], episode.frames[t + 1], episode.scans[t + 1],
-                       episode.goals[t + 1], episode.terminated[t]) for t in range(len(episode.actions))]
+    buffer.start_episode(obs(episode.frames[0], episode.scans[0], episode.goals[0]))
+    return [buffer.add(episode.actions[t], episode.rewards[t],
+                       obs(episode.frames[t + 1], episode.scans[t + 1], episode.goals[t + 1]), episode.terminated[t])
+            for t in range(len(episode.actions))]
 
 
 def add_whole(buffer: ReplayBuffer, episode: Episode) -> None:
-    buffer.add_episode(episode.frames, episode.scans, episode.goals, episode.actions, episode.rewards,
+    arrays = {"image": episode.frames, "scan": episode.scans, "goal": episode.goals}
+    buffer.add_episode({key: arrays[key] for key in buffer.observations}, episode.actions, episode.rewards,
                        episode.terminated)
 
 
 def check_batch(batch: Batch, ref: Reference, use_frames: bool = True) -> np.ndarray:
     """Compare every field with the reference; → the next-observation ids of the batch."""
-    ids = batch.next_scan[:, 0].astype(np.int64)
+    now, after = batch.observation, batch.next_observation
+    ids = after["scan"][:, 0].astype(np.int64)
     assert np.all(ref.step[ids] >= 1)  # a transition, not an episode start
-    np.testing.assert_array_equal(batch.scan, ref.scan[ids - 1])
-    np.testing.assert_array_equal(batch.goal, ref.goal[ids - 1])
-    np.testing.assert_array_equal(batch.next_scan, ref.scan[ids])
-    np.testing.assert_array_equal(batch.next_goal, ref.goal[ids])
+    np.testing.assert_array_equal(now["scan"], ref.scan[ids - 1])
+    np.testing.assert_array_equal(now["goal"], ref.goal[ids - 1])
+    np.testing.assert_array_equal(after["scan"], ref.scan[ids])
+    np.testing.assert_array_equal(after["goal"], ref.goal[ids])
     np.testing.assert_array_equal(batch.action, ref.action[ids])
     np.testing.assert_array_equal(batch.reward, ref.reward[ids])
     np.testing.assert_array_equal(batch.terminated, ref.terminated[ids].astype(np.float32))
     np.testing.assert_array_equal(batch.next_serial, ids)  # the buffer's write number of o_{t+1}: its id here
     if use_frames:
-        np.testing.assert_array_equal(batch.image, ref.stack[ids - 1])
-        np.testing.assert_array_equal(batch.next_image, ref.stack[ids])
-        for stacks in (batch.image, batch.next_image):  # no stack reaches into another episode
+        np.testing.assert_array_equal(now["image"], ref.stack[ids - 1])
+        np.testing.assert_array_equal(after["image"], ref.stack[ids])
+        for stacks in (now["image"], after["image"]):  # no stack reaches into another episode
             np.testing.assert_array_equal(ref.episode[ids_of(stacks)], np.repeat(ref.episode[ids][:, None], STACK, 1))
     else:
-        assert batch.image is None and batch.next_image is None
+        assert list(now) == list(after) == ["scan", "goal"]
     assert batch.indices.dtype == batch.next_serial.dtype == batch.action.dtype == np.int64
     assert batch.reward.dtype == batch.terminated.dtype == batch.weights.dtype == np.float32
     return ids
 
 
-def tiny_buffer(capacity: int, **kwargs) -> ReplayBuffer:
-    return ReplayBuffer(capacity, frame_shape=FRAME, frame_stack=STACK, scan_beams=BEAMS, **kwargs)
+def specs(frame: tuple[int, int] | None = FRAME, beams: int = BEAMS) -> dict[str, ObservationSpec]:
+    """The camera's frames (stacked; none when `frame` is None), the scan and the goal, as the agent stores them."""
+    image = {} if frame is None else {"image": ObservationSpec(frame, np.uint8, stacked=True, state_name="frames")}
+    return {**image, "scan": ObservationSpec((beams,), np.float32, state_name="scans"),
+            "goal": ObservationSpec((2,), np.float32, state_name="goals")}
+
+
+def tiny_buffer(capacity: int, use_frames: bool = True, **kwargs) -> ReplayBuffer:
+    return ReplayBuffer(capacity, specs(FRAME if use_frames else None), frame_stack=STACK, **kwargs)
 
 
 LENGTHS = [1, 2, 3, 5, 8, 13, 4, 2, 7, 21, 1, 6, 0, 3, 9, 2]
@@ -172,8 +190,8 @@ def test_first_stack_of_an_episode_repeats_its_first_frame():
     first = add_step_by_step(buffer, episodes[1])[0]
     batch = buffer.sample(200, beta=0.0)
     row = int(np.flatnonzero(batch.indices == first)[0])
-    np.testing.assert_array_equal(ids_of(batch.image[row]), [103, 103, 103, 103])
-    np.testing.assert_array_equal(ids_of(batch.next_image[row]), [103, 103, 103, 104])
+    np.testing.assert_array_equal(ids_of(batch.observation["image"][row]), [103, 103, 103, 103])
+    np.testing.assert_array_equal(ids_of(batch.next_observation["image"][row]), [103, 103, 103, 104])
 
 
 def test_terminal_transition_keeps_its_next_observation():
@@ -181,15 +199,15 @@ def test_terminal_transition_keeps_its_next_observation():
     buffer = tiny_buffer(50, prioritized=False)
     terminal = add_step_by_step(buffer, episodes[0])[-1]
     with pytest.raises(RuntimeError):  # after a terminal step only a new episode may follow
-        buffer.add(0, 0.0, frame_of(99), np.zeros(BEAMS), np.zeros(2), False)
+        buffer.add(0, 0.0, obs(frame_of(99), np.zeros(BEAMS), np.zeros(2)), False)
     add_step_by_step(buffer, episodes[1])
     batch = buffer.sample(300, beta=0.0)
     rows = np.flatnonzero(batch.indices == terminal)
     assert rows.size and np.all(batch.terminated[rows] == 1.0)
     assert np.count_nonzero(batch.terminated) == rows.size  # the only terminal transition
-    np.testing.assert_array_equal(ids_of(batch.image[rows[0]]), [2, 3, 4, 5])
-    np.testing.assert_array_equal(ids_of(batch.next_image[rows[0]]), [3, 4, 5, 6])
-    np.testing.assert_array_equal(batch.next_scan[rows[0]], [6.0, 6.0, 6.0])
+    np.testing.assert_array_equal(ids_of(batch.observation["image"][rows[0]]), [2, 3, 4, 5])
+    np.testing.assert_array_equal(ids_of(batch.next_observation["image"][rows[0]]), [3, 4, 5, 6])
+    np.testing.assert_array_equal(batch.next_observation["scan"][rows[0]], [6.0, 6.0, 6.0])
 
 
 def test_without_frames_no_frame_is_stored():
@@ -197,23 +215,27 @@ def test_without_frames_no_frame_is_stored():
     without = tiny_buffer(100, use_frames=False)
     assert with_frames.nbytes - without.nbytes >= 100 * 12
     assert "frames" not in without.state_dict()
-    without.start_episode(None, np.ones(BEAMS), np.zeros(2))
-    without.add(3, 1.5, None, np.full(BEAMS, 2.0), np.ones(2), True)
+    without.start_episode(obs(None, np.ones(BEAMS), np.zeros(2)))
+    without.add(3, 1.5, obs(frame_of(1), np.full(BEAMS, 2.0), np.ones(2)), True)  # a frame it does not store
     batch = without.sample(4, beta=0.4)
-    assert batch.image is None and batch.next_image is None
-    np.testing.assert_array_equal(batch.scan, np.ones((4, BEAMS), np.float32))
-    np.testing.assert_array_equal(batch.next_scan, np.full((4, BEAMS), 2.0, np.float32))
+    assert "image" not in batch.observation and "image" not in batch.next_observation
+    np.testing.assert_array_equal(batch.observation["scan"], np.ones((4, BEAMS), np.float32))
+    np.testing.assert_array_equal(batch.next_observation["scan"], np.full((4, BEAMS), 2.0, np.float32))
     np.testing.assert_array_equal(batch.action, [3, 3, 3, 3])
 
 
 def test_rejects_malformed_observations():
     buffer = tiny_buffer(10)
     with pytest.raises(ValueError):
-        buffer.start_episode(frame_of(0).astype(np.float32), np.zeros(BEAMS), np.zeros(2))
+        buffer.start_episode(obs(frame_of(0).astype(np.float32), np.zeros(BEAMS), np.zeros(2)))
     with pytest.raises(ValueError):
-        buffer.start_episode(frame_of(0), np.zeros(BEAMS + 1), np.zeros(2))
+        buffer.start_episode(obs(frame_of(0), np.zeros(BEAMS + 1), np.zeros(2)))
+    with pytest.raises(ValueError):  # a bare frame is not the env's stack
+        buffer.start_episode({**obs(None, np.zeros(BEAMS), np.zeros(2)), "image": frame_of(0)})
+    with pytest.raises(ValueError, match="'image'"):
+        buffer.start_episode(obs(None, np.zeros(BEAMS), np.zeros(2)))
     with pytest.raises(RuntimeError):
-        buffer.add(0, 0.0, frame_of(1), np.zeros(BEAMS), np.zeros(2), False)
+        buffer.add(0, 0.0, obs(frame_of(1), np.zeros(BEAMS), np.zeros(2)), False)
     with pytest.raises(ValueError):
         buffer.sample(4, beta=0.4)  # empty
     episode = make_episodes([3], [True])[0]
@@ -227,7 +249,7 @@ def test_rejects_malformed_observations():
 
 def lidar_buffer(transitions: int, **kwargs) -> tuple[ReplayBuffer, np.ndarray]:
     """A frameless buffer holding one episode of `transitions` steps → (buffer, their indices)."""
-    buffer = ReplayBuffer(transitions, scan_beams=BEAMS, use_frames=False, **kwargs)
+    buffer = tiny_buffer(transitions, use_frames=False, **kwargs)
     episode = make_episodes([transitions], [False])[0]
     return buffer, np.array(add_step_by_step(buffer, episode))
 
@@ -269,30 +291,30 @@ def test_stratified_sampling_with_equal_priorities_draws_each_once():
 
 
 def test_new_transitions_get_the_running_max_priority():
-    buffer = ReplayBuffer(4, scan_beams=BEAMS, use_frames=False, alpha=0.5)
-    buffer.start_episode(None, np.zeros(BEAMS), np.zeros(2))
-    first = buffer.add(0, 0.0, None, np.zeros(BEAMS), np.zeros(2), False)
+    buffer = tiny_buffer(4, use_frames=False, alpha=0.5)
+    buffer.start_episode(obs(None, np.zeros(BEAMS), np.zeros(2)))
+    first = buffer.add(0, 0.0, obs(None, np.zeros(BEAMS), np.zeros(2)), False)
     assert buffer.priorities(np.array([first]))[0] == 1.0 == buffer.max_priority
     buffer.update_priorities(np.array([first]), np.array([-8.0]))  # |δ| counts
     top = (8.0 + 1e-6) ** 0.5
     assert buffer.max_priority == top
-    second = buffer.add(0, 0.0, None, np.zeros(BEAMS), np.zeros(2), False)
+    second = buffer.add(0, 0.0, obs(None, np.zeros(BEAMS), np.zeros(2)), False)
     assert buffer.priorities(np.array([second]))[0] == top
     buffer.update_priorities(np.array([first, second]), np.array([0.5, 0.25]))  # the max never falls
-    third = buffer.add(0, 0.0, None, np.zeros(BEAMS), np.zeros(2), False)
+    third = buffer.add(0, 0.0, obs(None, np.zeros(BEAMS), np.zeros(2)), False)
     assert buffer.priorities(np.array([third]))[0] == top == buffer.max_priority
 
 
 def test_transitions_leaving_the_window_get_zero_priority_and_stay_there():
     buffer = tiny_buffer(3)  # 3 + 4 slots: the two oldest transitions sit in the guard band
-    buffer.start_episode(frame_of(0), np.zeros(BEAMS), np.zeros(2))
-    slots = [buffer.add(0, 0.0, frame_of(i), np.full(BEAMS, i), np.zeros(2), False) for i in range(1, 6)]
+    buffer.start_episode(obs(frame_of(0), np.zeros(BEAMS), np.zeros(2)))
+    slots = [buffer.add(0, 0.0, obs(frame_of(i), np.full(BEAMS, i), np.zeros(2)), False) for i in range(1, 6)]
     assert len(set(slots)) == 5
     np.testing.assert_array_equal(buffer.priorities(np.array(slots)), [0.0, 0.0, 1.0, 1.0, 1.0])
     buffer.update_priorities(np.array(slots[:2]), np.array([5.0, 5.0]))  # stale indices: skipped
     np.testing.assert_array_equal(buffer.priorities(np.array(slots)), [0.0, 0.0, 1.0, 1.0, 1.0])
     assert buffer.max_priority == 1.0 and len(buffer) == 3
-    assert set(buffer.sample(100, beta=0.4).next_scan[:, 0].tolist()) == {3.0, 4.0, 5.0}
+    assert set(buffer.sample(100, beta=0.4).next_observation["scan"][:, 0].tolist()) == {3.0, 4.0, 5.0}
 
 
 def test_uniform_sampling():
@@ -350,8 +372,8 @@ def test_add_episode_equals_step_by_step(use_frames):
     episode.terminated[-1] = False
     add_whole(bulk, episode)
     add_step_by_step(steps, episode)
-    bulk.add(1, 1.0, frame_of(9), np.zeros(BEAMS), np.zeros(2), True)
-    steps.add(1, 1.0, frame_of(9), np.zeros(BEAMS), np.zeros(2), True)
+    bulk.add(1, 1.0, obs(frame_of(9), np.zeros(BEAMS), np.zeros(2)), True)
+    steps.add(1, 1.0, obs(frame_of(9), np.zeros(BEAMS), np.zeros(2)), True)
     assert_same_state(bulk.state_dict(), steps.state_dict())
 
 
@@ -380,7 +402,13 @@ def continue_training(buffer: ReplayBuffer) -> list[Batch]:
 def assert_same_batches(a: list[Batch], b: list[Batch]) -> None:
     for x, y in zip(a, b, strict=True):
         for field in Batch.__dataclass_fields__:
-            np.testing.assert_array_equal(getattr(x, field), getattr(y, field), err_msg=field)
+            a, b = getattr(x, field), getattr(y, field)
+            if isinstance(a, dict):
+                assert a.keys() == b.keys(), field
+                for key in a:
+                    np.testing.assert_array_equal(a[key], b[key], err_msg=f"{field}[{key!r}]")
+            else:
+                np.testing.assert_array_equal(a, b, err_msg=field)
 
 
 def test_state_dict_round_trip_continues_bit_identically():
@@ -400,7 +428,7 @@ def test_state_dict_is_a_snapshot_and_survives_torch_weights_only_load():
     original = filled_buffer()
     state = original.state_dict()
     before = continue_training(filled_buffer())
-    original.start_episode(frame_of(7), np.zeros(BEAMS), np.zeros(2))  # mutating after the snapshot
+    original.start_episode(obs(frame_of(7), np.zeros(BEAMS), np.zeros(2)))  # mutating after the snapshot
     stream = io.BytesIO()
     torch.save({k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in state.items()}, stream)
     stream.seek(0)
@@ -416,6 +444,45 @@ def test_load_state_dict_rejects_another_configuration():
         tiny_buffer(18).load_state_dict(state)
     with pytest.raises(ValueError, match="alpha"):
         tiny_buffer(17, alpha=0.5).load_state_dict(state)
+    with pytest.raises(ValueError, match="'scans'"):  # an array the buffer stores is not there
+        tiny_buffer(17).load_state_dict({k: v for k, v in state.items() if k != "scans"})
+    with pytest.raises(ValueError, match="'frames' has shape"):
+        ReplayBuffer(17, specs((4, 3)), frame_stack=STACK).load_state_dict(state)
+
+
+def legacy_state(buffer: ReplayBuffer, use_frames: bool = True, scans: np.ndarray | None = None) -> dict:
+    """`buffer`'s state as the fixed-ring buffer (frames, scans and goals) wrote it, format 1: with its
+    frame_height, frame_width, scan_beams, goal_dim and use_frames, and, for a buffer without the scan,
+    the scans it stored all the same."""
+    state = buffer.state_dict()
+    state = {"format": 1, "capacity": state.pop("capacity"), "frame_height": FRAME[0], "frame_width": FRAME[1],
+             "frame_stack": state.pop("frame_stack"), "scan_beams": BEAMS, "goal_dim": 2,
+             "use_frames": int(use_frames), **{k: v for k, v in state.items() if k != "format"}}
+    if scans is not None:
+        state["scans"] = scans
+    return state
+
+
+@pytest.mark.parametrize("keys", [("image", "scan", "goal"), ("scan", "goal"), ("image", "goal")])
+def test_loads_a_state_from_before_per_key_storage(keys):
+    spec = {key: value for key, value in specs().items() if key in keys}
+    def buffer(seed: int) -> ReplayBuffer:
+        return ReplayBuffer(17, spec, frame_stack=STACK, seed=seed)
+
+    original = buffer(9)
+    for episode in make_episodes(LENGTHS[:9], TERMINAL[:9]):
+        add_step_by_step(original, episode)
+    old_scans = None if "scan" in keys else np.ones((original.slots, BEAMS), np.float32)  # camera-only runs had them
+    state = legacy_state(original, use_frames="image" in keys, scans=old_scans)
+    restored = buffer(123)
+    restored.load_state_dict(state)
+    assert_same_state(original.state_dict(), restored.state_dict())
+    for _ in range(3):
+        a, b = original.sample(6, beta=0.5), restored.sample(6, beta=0.5)
+        assert_same_batches([a], [b])
+        assert list(a.observation) == list(keys)
+        original.update_priorities(a.indices, a.reward)
+        restored.update_priorities(b.indices, b.reward)
 
 
 # -- memory --------------------------------------------------------------------------------------------
@@ -423,7 +490,7 @@ def test_load_state_dict_rejects_another_configuration():
 
 def test_paper_configuration_fits_half_a_gigabyte():
     capacity, frame, stack, beams = 40_000, (80, 80), 4, 180  # Table III: experience pool 40000
-    buffer = ReplayBuffer(capacity, frame_shape=frame, frame_stack=stack, scan_beams=beams)
+    buffer = ReplayBuffer(capacity, specs(frame, beams), frame_stack=stack)
     state = buffer.state_dict()
     stored = sum(v.nbytes for k, v in state.items() if isinstance(v, np.ndarray) and k != "rng_state")
     assert buffer.nbytes == stored  # nbytes counts every storage array

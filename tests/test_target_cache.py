@@ -48,6 +48,12 @@ def test_the_limit_bounds_what_is_kept():
         TargetCache(limit=-1)
 
 
+def observation(rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """A random camera frame (a stack of one: the replay keeps the newest), scan and goal, drawn in that order."""
+    return {"image": rng.integers(0, 256, (1, 80, 80), dtype=np.uint8),
+            "scan": rng.uniform(0.1, 10, 180).astype(np.float32), "goal": rng.uniform(-3, 3, 2).astype(np.float32)}
+
+
 def camera_agent(seed: int = 0):
     """The paper agent (camera + lidar, double, dueling, PER) on a small replay of synthetic episodes."""
     config = train_preset("paper").agent
@@ -57,14 +63,10 @@ def camera_agent(seed: int = 0):
     replay = build_replay(config, sim, seed=seed)
     rng = np.random.default_rng(seed)
     for length, terminal in ((9, True), (14, False), (6, True), (11, True), (20, False)):
-        replay.start_episode(rng.integers(0, 256, (80, 80), dtype=np.uint8), rng.uniform(0.1, 10,
-                                                                                         180).astype(np.float32),
-                             rng.uniform(-3, 3, 2).astype(np.float32))
+        replay.start_episode(observation(rng))
         for t in range(length):
-            replay.add(int(rng.integers(11)), float(rng.standard_normal()), rng.integers(0, 256, (80, 80),
-                                                                                         dtype=np.uint8),
-                       rng.uniform(0.1, 10, 180).astype(np.float32), rng.uniform(-3, 3, 2).astype(np.float32),
-                       terminated=terminal and t == length - 1)
+            action, reward = int(rng.integers(11)), float(rng.standard_normal())
+            replay.add(action, reward, observation(rng), terminated=terminal and t == length - 1)
     return agent, replay
 
 
@@ -81,7 +83,7 @@ def test_cached_rows_are_what_the_target_network_gives_and_sync_clears_them():
     learn(agent, replay, 6, seed=1)  # the online net moves on; the target net and its rows do not
     assert 0 < len(agent.target_cache) <= len(replay) and agent.target_cache.hits > 0
     batch = replay.sample(32, beta=0.4, rng=np.random.default_rng(2))
-    observation = agent._tensors(batch.observations()[1])
+    observation = agent._tensors(batch.next_observation)
     with torch.no_grad():
         direct = agent.target(observation, agent.tau)
         cached = agent._target_next(batch.next_serial, observation)

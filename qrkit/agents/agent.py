@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import torch
@@ -18,7 +18,7 @@ from qrkit.agents.losses import (
     select_next_actions,
 )
 from qrkit.agents.networks import EXTRACTORS, QNetwork
-from qrkit.agents.replay import Batch, ReplayBuffer
+from qrkit.agents.replay import Batch, ObservationSpec, ReplayBuffer
 from qrkit.agents.target_cache import TargetCache
 from qrkit.config import SimConfig
 
@@ -35,13 +35,22 @@ def autocast(precision: str, device: torch.device):
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
 
 
+# What the replay stores of each sensor (by its name in `EXTRACTORS`, under its extractor's observation
+# key): one slot's array, whether the env stacks it, and the array's name in replay checkpoints.
+REPLAY_ARRAYS: dict[str, Callable[[SimConfig], ObservationSpec]] = {
+    "camera": lambda sim: ObservationSpec((sim.camera.height, sim.camera.width), np.uint8, stacked=True,
+                                          state_name="frames"),
+    "lidar": lambda sim: ObservationSpec((sim.lidar.beams,), np.float32, state_name="scans"),
+    "goal": lambda sim: ObservationSpec((2,), np.float32, state_name="goals"),
+}
+
+
 def build_replay(agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
+    """The replay the agent learns from: an array for each of its sensors, Table III's size and PER."""
     return ReplayBuffer(
         agent.replay_size,
-        frame_shape=(sim.camera.height, sim.camera.width),
+        {EXTRACTORS[name].key: REPLAY_ARRAYS[name](sim) for name in agent.sensors},
         frame_stack=sim.camera.frame_stack,
-        scan_beams=sim.lidar.beams,
-        use_frames="camera" in agent.sensors,
         prioritized=agent.per,
         alpha=agent.per_alpha,
         priority_eps=agent.per_eps,
@@ -85,7 +94,7 @@ class Agent:
 
     def update(self, batch: Batch, gamma: float) -> tuple[float, np.ndarray]:
         """One gradient step on `batch`; returns the mean loss and each sample's loss (its new priority)."""
-        observation, next_observation = (self._tensors(arrays) for arrays in batch.observations())
+        observation, next_observation = self._tensors(batch.observation), self._tensors(batch.next_observation)
         action = torch.from_numpy(batch.action).to(self.device)
         reward = torch.from_numpy(batch.reward).to(self.device)
         terminated = torch.from_numpy(batch.terminated).to(self.device)
@@ -140,7 +149,7 @@ class Agent:
         if "target_cache" in state:  # checkpoints from before the cache resume with an empty one
             self.target_cache.load_state_dict(state["target_cache"], self.device)
 
-    def _tensors(self, arrays: Mapping[str, np.ndarray | None]) -> dict[str, torch.Tensor]:
-        """The arrays the network reads (its `keys`; the others may be None), as tensors on the device."""
+    def _tensors(self, arrays: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        """The arrays the network reads (its `keys`; others are ignored), as tensors on the device."""
         return {key: torch.from_numpy(np.ascontiguousarray(arrays[key])).to(self.device) for key in self.online.keys}
 

@@ -1,19 +1,21 @@
 """Replay memory: each observation stored once, frame stacks rebuilt by index, optional proportional PER.
 
 ## Layout
-One ring of M slots holds per-step observations (frame uint8 (H, W), scan, goal) and each slot's
-step in its episode (0 = the observation after reset). The transition t = (o_t, a_t, r_t, o_{t+1},
-terminated_t) lives in the slot of its *next* observation o_{t+1}: that slot also holds a_t, r_t and
-terminated_t, and o_t is the slot before it. A slot with step 0 starts an episode and is no
-transition. A transition's index (what `sample` returns and `update_priorities` takes) is its slot.
+One ring of M slots holds per-step observations, an array per observation key (`ObservationSpec`;
+the agent's: the camera's frame uint8 (H, W), the scan, the goal), and each slot's step in its
+episode (0 = the observation after reset). The transition t = (o_t, a_t, r_t, o_{t+1}, terminated_t)
+lives in the slot of its *next* observation o_{t+1}: that slot also holds a_t, r_t and terminated_t,
+and o_t is the slot before it. A slot with step 0 starts an episode and is no transition. A
+transition's index (what `sample` returns and `update_priorities` takes) is its slot.
 
-The stack of the observation in slot k with step s is slots k − min(j, s) for j = S−1 … 0 (oldest
-first): positions before the episode's first observation repeat that observation, exactly as
-`NavEnv` stacks after reset, so a stack never reaches into another episode.
+A stacked key (the camera's) holds one frame per slot, the newest of the env's stack. The stack of
+the observation in slot k with step s is slots k − min(j, s) for j = S−1 … 0 (oldest first):
+positions before the episode's first observation repeat that observation, exactly as `NavEnv`
+stacks after reset, so a stack never reaches into another episode.
 
 ## Overwriting
-M = capacity + S (capacity + 1 without frames). Only transitions whose next observation is among the
-newest `capacity` observations are sampleable; the S older slots are a guard band holding the frames
+M = capacity + S (capacity + 1 without a stacked key). Only transitions whose next observation is
+among the newest `capacity` observations are sampleable; the S older slots are a guard band holding the frames
 those transitions' stacks may still need (a stack reaches at most S slots behind its next
 observation). When observation n is written, the transition of observation n − capacity leaves the
 window and its priority is set to 0, so a transition whose frames may be overwritten is never drawn.
@@ -29,6 +31,7 @@ prioritization the leaves are 1 and indices are drawn uniformly (i.i.d.) among t
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,9 +40,39 @@ from qrkit.agents.sumtree import SumTree
 from qrkit.seeding import pack_generator, unpack_generator
 
 STATE_FORMAT = 1
-_CONFIG_INTS = ("capacity", "frame_height", "frame_width", "frame_stack", "scan_beams", "goal_dim",
-                "use_frames", "prioritized")
+_CONFIG_INTS = ("capacity", "frame_stack", "prioritized")
 _CONFIG_FLOATS = ("alpha", "priority_eps")
+# Format 1 states from before per-key storage also hold frame_height, frame_width, scan_beams, goal_dim
+# and use_frames; the arrays' shapes say as much, and loading ignores them.
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """How the replay stores one observation key: an array of `shape` and `dtype` per slot.
+
+    stacked: the env's observation is a stack of the last `frame_stack` of these arrays, oldest first
+    (the camera's frames): a slot holds only the newest (`newest`), and `sample` rebuilds the stack.
+    state_name: the array's name in `state_dict()`, the key itself by default.
+    """
+
+    shape: tuple[int, ...]
+    dtype: type = np.float32
+    stacked: bool = False
+    state_name: str | None = None
+
+    def newest(self, value: np.ndarray) -> np.ndarray:
+        """What a slot stores of the env's observation under this key."""
+        return value[-1] if self.stacked else value
+
+    def check(self, key: str, value: np.ndarray, leading: tuple[int, ...] = ()) -> np.ndarray:
+        """`value` as an array of `leading + shape`; an integer key (a frame) takes only its own dtype."""
+        value = np.asarray(value)
+        dtype = np.dtype(self.dtype)
+        kind_ok = value.dtype == dtype if dtype.kind in "biu" else value.dtype.kind in "biuf"
+        if not kind_ok or value.shape != (*leading, *self.shape):
+            raise ValueError(f"observation {key!r} must be {dtype} {(*leading, *self.shape)}, got "
+                             f"{value.dtype} {value.shape}")
+        return value
 
 
 @dataclass
@@ -48,60 +81,51 @@ class Batch:
 
     indices: np.ndarray  # (B,) int64, transition slots for update_priorities
     next_serial: np.ndarray  # (B,) int64, the write number of o_{t+1}: unique over the buffer's life, it names s′
-    image: np.ndarray | None  # (B, S, H, W) uint8, oldest frame first; None without frames
-    scan: np.ndarray  # (B, beams) float32
-    goal: np.ndarray  # (B, goal_dim) float32
+    observation: dict[str, np.ndarray]  # s by key, as NavEnv names them: a stacked key (B, S, ...) oldest first
     action: np.ndarray  # (B,) int64
     reward: np.ndarray  # (B,) float32
-    next_image: np.ndarray | None  # (B, S, H, W) uint8 or None
-    next_scan: np.ndarray  # (B, beams) float32
-    next_goal: np.ndarray  # (B, goal_dim) float32
+    next_observation: dict[str, np.ndarray]  # s′, keyed as `observation`
     terminated: np.ndarray  # (B,) float32: 1.0 where o_{t+1} is terminal (no bootstrap)
     weights: np.ndarray  # (B,) float32 importance weights, max 1 (all 1 when uniform)
 
     def __len__(self) -> int:
         return len(self.indices)
 
-    def observations(self) -> tuple[dict[str, np.ndarray | None], dict[str, np.ndarray | None]]:
-        """s and s′ by observation key, as NavEnv names them (the images None without frames)."""
-        return ({"image": self.image, "scan": self.scan, "goal": self.goal},
-                {"image": self.next_image, "scan": self.next_scan, "goal": self.next_goal})
-
 
 class ReplayBuffer:
-    """Ring of observations + transitions with proportional prioritized (or uniform) sampling."""
+    """Ring of observations + transitions with proportional prioritized (or uniform) sampling.
+
+    observations: the stored keys and how (`ObservationSpec`); frame_stack: S, the length of a stacked
+    key's stacks.
+    """
 
     def __init__(
         self,
         capacity: int,
-        frame_shape: tuple[int, int] = (80, 80),
+        observations: Mapping[str, ObservationSpec],
         frame_stack: int = 4,
-        scan_beams: int = 180,
-        goal_dim: int = 2,
-        use_frames: bool = True,
         prioritized: bool = True,
         alpha: float = 0.6,
         priority_eps: float = 1e-6,
         seed: int = 0,
     ):
         self.capacity = int(capacity)
-        self.frame_shape = (int(frame_shape[0]), int(frame_shape[1]))
+        self.observations = dict(observations)
         self.frame_stack = int(frame_stack)
-        self.scan_beams = int(scan_beams)
-        self.goal_dim = int(goal_dim)
-        self.use_frames = bool(use_frames)
         self.prioritized = bool(prioritized)
         self.alpha = float(alpha)
         self.priority_eps = float(priority_eps)
-        if self.capacity < 1 or self.frame_stack < 1 or min(self.frame_shape) < 1:
-            raise ValueError("capacity, frame_stack and frame_shape must be >= 1")
+        if self.capacity < 1 or self.frame_stack < 1:
+            raise ValueError("capacity and frame_stack must be >= 1")
+        if any(min(spec.shape, default=1) < 1 for spec in self.observations.values()):
+            raise ValueError("observation shapes must be >= 1")
         if not self.alpha >= 0 or not self.priority_eps > 0:
             raise ValueError(f"need alpha >= 0 and priority_eps > 0, got {self.alpha}, {self.priority_eps}")
-        self.slots = self.capacity + (self.frame_stack if self.use_frames else 1)  # M: ring + guard band
+        stacked = any(spec.stacked for spec in self.observations.values())
+        self.slots = self.capacity + (self.frame_stack if stacked else 1)  # M: ring + guard band
         m = self.slots
-        self._frames: np.ndarray | None = np.zeros((m, *self.frame_shape), np.uint8) if self.use_frames else None
-        self._scans = np.zeros((m, self.scan_beams), np.float32)
-        self._goals = np.zeros((m, self.goal_dim), np.float32)
+        self._observations: dict[str, np.ndarray] = {key: np.zeros((m, *spec.shape), spec.dtype)
+                                                     for key, spec in self.observations.items()}
         self._steps = np.zeros(m, np.int64)  # step of the slot's observation in its episode
         self._actions = np.zeros(m, np.int64)  # a_t of the transition ending here (-1 at episode starts)
         self._rewards = np.zeros(m, np.float32)
@@ -119,48 +143,41 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self._size
 
-    def start_episode(self, frame: np.ndarray | None, scan: np.ndarray, goal: np.ndarray) -> None:
-        """Record the observation after reset (an open episode just ends: truncation)."""
-        self._write(frame, scan, goal, step=0, action=-1, reward=0.0, terminated=False)
+    def start_episode(self, observation: Mapping[str, np.ndarray]) -> None:
+        """Record the observation after reset, NavEnv's dict (an open episode just ends: truncation)."""
+        self._write(observation, step=0, action=-1, reward=0.0, terminated=False)
         self._episode_step = 0
 
-    def add(self, action: int, reward: float, frame: np.ndarray | None, scan: np.ndarray, goal: np.ndarray,
-            terminated: bool) -> int:
-        """Record a_t, r_t, terminated_t and o_{t+1} (frame ignored without frames) → the transition's index."""
+    def add(self, action: int, reward: float, observation: Mapping[str, np.ndarray], terminated: bool) -> int:
+        """Record a_t, r_t, terminated_t and o_{t+1} (NavEnv's dict; keys not stored are ignored) → the
+        transition's index."""
         if self._episode_step < 0:
             raise RuntimeError("no open episode: call start_episode() after reset and after a terminal step")
         step = self._episode_step + 1
-        slot = self._write(frame, scan, goal, step=step, action=action, reward=reward, terminated=terminated)
+        slot = self._write(observation, step=step, action=action, reward=reward, terminated=terminated)
         self._episode_step = -1 if terminated else step
         return slot
 
-    def add_episode(self, frames: np.ndarray | None, scans: np.ndarray, goals: np.ndarray, actions: np.ndarray,
-                    rewards: np.ndarray, terminated: np.ndarray) -> None:
-        """A whole episode at once: o_0..o_T and T steps; the same state as start_episode + T × add."""
+    def add_episode(self, observations: Mapping[str, np.ndarray], actions: np.ndarray, rewards: np.ndarray,
+                    terminated: np.ndarray) -> None:
+        """A whole episode at once: o_0..o_T (per key (T+1, ...), what the slots store: a stacked key's
+        single frames) and T steps; the same state as start_episode + T × add."""
         actions = np.asarray(actions)
         rewards = np.asarray(rewards)
         terminated = np.asarray(terminated, dtype=np.bool_)
         steps = actions.shape[0] if actions.ndim == 1 else -1
-        scans, goals = np.asarray(scans), np.asarray(goals)
-        if (steps < 0 or rewards.shape != (steps,) or terminated.shape != (steps,)
-                or scans.shape != (steps + 1, self.scan_beams) or goals.shape != (steps + 1, self.goal_dim)):
-            raise ValueError("add_episode needs actions, rewards, terminated (T,) and scans, goals (T+1, ...)")
-        if self.use_frames:
-            frames = np.asarray(frames)
-            if frames.dtype != np.uint8 or frames.shape != (steps + 1, *self.frame_shape):
-                raise ValueError(f"frames must be uint8 {(steps + 1, *self.frame_shape)}, got "
-                                 f"{frames.dtype} {frames.shape}")
+        if steps < 0 or rewards.shape != (steps,) or terminated.shape != (steps,):
+            raise ValueError("add_episode needs actions, rewards, terminated (T,)")
+        arrays = {key: spec.check(key, _value(observations, key), (steps + 1,))
+                  for key, spec in self.observations.items()}
         if terminated[:-1].any():
             raise ValueError("only an episode's last step can be terminal")
         m, n0 = self.slots, self._count
         n1 = n0 + steps + 1
         first = max(0, steps + 1 - m)  # observations before this one would be overwritten by this call
         slots = (n0 + np.arange(first, steps + 1)) % m
-        if self._frames is not None:
-            assert frames is not None  # checked above
-            self._frames[slots] = frames[first:]
-        self._scans[slots] = scans[first:]
-        self._goals[slots] = goals[first:]
+        for key, array in arrays.items():
+            self._observations[key][slots] = array[first:]
         self._steps[slots] = np.arange(first, steps + 1)
         self._actions[slots] = np.concatenate(([-1], actions.astype(np.int64)))[first:]
         self._rewards[slots] = np.concatenate(([0.0], rewards.astype(np.float32)))[first:]
@@ -176,20 +193,14 @@ class ReplayBuffer:
         self._size = int(np.count_nonzero(self._steps[window] > 0))
         self._episode_step = -1 if steps and terminated[-1] else steps
 
-    def _write(self, frame, scan, goal, *, step: int, action: int, reward: float, terminated: bool) -> int:
-        scan, goal = np.asarray(scan), np.asarray(goal)
-        if scan.shape != (self.scan_beams,) or goal.shape != (self.goal_dim,):
-            raise ValueError(f"scan must be ({self.scan_beams},) and goal ({self.goal_dim},), "
-                             f"got {scan.shape} and {goal.shape}")
+    def _write(self, observation: Mapping[str, np.ndarray], *, step: int, action: int, reward: float,
+               terminated: bool) -> int:
+        values = {key: spec.check(key, spec.newest(np.asarray(_value(observation, key))))
+                  for key, spec in self.observations.items()}
         n = self._count
         slot = n % self.slots
-        if self._frames is not None:
-            frame = np.asarray(frame)
-            if frame.dtype != np.uint8 or frame.shape != self.frame_shape:
-                raise ValueError(f"frame must be uint8 {self.frame_shape}, got {frame.dtype} {frame.shape}")
-            self._frames[slot] = frame
-        self._scans[slot] = scan
-        self._goals[slot] = goal
+        for key, array in values.items():
+            self._observations[key][slot] = array
         self._steps[slot] = step
         self._actions[slot] = action
         self._rewards[slot] = reward
@@ -235,21 +246,20 @@ class ReplayBuffer:
     def _gather(self, indices: np.ndarray, weights: np.ndarray) -> Batch:
         steps = self._steps[indices]  # step of o_{t+1}, >= 1
         previous = (indices - 1) % self.slots  # slot of o_t, same episode
-        image = next_image = None
-        if self._frames is not None:
-            image = self._frames[self._stack_slots(previous, steps - 1)]  # (B, S, H, W)
-            next_image = self._frames[self._stack_slots(indices, steps)]
+        observation, next_observation = {}, {}
+        for key, array in self._observations.items():
+            if self.observations[key].stacked:
+                observation[key] = array[self._stack_slots(previous, steps - 1)]  # (B, S, ...)
+                next_observation[key] = array[self._stack_slots(indices, steps)]
+            else:
+                observation[key], next_observation[key] = array[previous], array[indices]
         return Batch(
             indices=indices,
             next_serial=self._serials(indices),
-            image=image,
-            scan=self._scans[previous],
-            goal=self._goals[previous],
+            observation=observation,
             action=self._actions[indices],
             reward=self._rewards[indices],
-            next_image=next_image,
-            next_scan=self._scans[indices],
-            next_goal=self._goals[indices],
+            next_observation=next_observation,
             terminated=self._terminated[indices].astype(np.float32),
             weights=weights,
         )
@@ -307,18 +317,18 @@ class ReplayBuffer:
         return sum(array.nbytes for array in self._arrays().values()) + self._tree.nbytes
 
     def _arrays(self) -> dict[str, np.ndarray]:
-        arrays: dict[str, np.ndarray] = {"frames": self._frames} if self._frames is not None else {}
-        arrays.update(scans=self._scans, goals=self._goals, steps=self._steps, actions=self._actions,
-                      rewards=self._rewards, terminated=self._terminated)
+        arrays = {spec.state_name or key: self._observations[key] for key, spec in self.observations.items()}
+        arrays.update(steps=self._steps, actions=self._actions, rewards=self._rewards, terminated=self._terminated)
         return arrays
 
     def state_dict(self) -> dict:
         """Everything, as copies: Python int/float scalars and numpy arrays (see `load_state_dict`).
 
-        Arrays: frames uint8 (M, H, W) (only with frames), scans float32 (M, beams), goals float32
-        (M, goal_dim), steps int64 (M,), actions int64 (M,), rewards float32 (M,), terminated bool (M,),
-        priority_tree float64 (2P,), rng_state int64 (10,) (the PCG64 state and increment as four
-        32-bit words each, then has_uint32 and uinteger). Every array converts with torch.from_numpy.
+        Arrays: one per observation key, named by its `state_name`, (M, ...) of its dtype (the camera's
+        frames uint8 (M, H, W), scans float32 (M, beams), goals float32 (M, goal_dim)), steps int64
+        (M,), actions int64 (M,), rewards float32 (M,), terminated bool (M,), priority_tree float64
+        (2P,), rng_state int64 (10,) (the PCG64 state and increment as four 32-bit words each, then
+        has_uint32 and uinteger). Every array converts with torch.from_numpy.
         """
         state = {"format": STATE_FORMAT, **self._config()}
         state.update(count=self._count, size=self._size, episode_step=self._episode_step,
@@ -329,14 +339,20 @@ class ReplayBuffer:
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore a `state_dict()`; arrays may be numpy arrays or CPU tensors, scalars ints/floats/0-d."""
+        """Restore a `state_dict()`; arrays may be numpy arrays or CPU tensors, scalars ints/floats/0-d.
+
+        Every array this buffer stores must be there with its shape; arrays it does not store are
+        ignored (a camera-only buffer from before per-key storage also held the scans).
+        """
         if int(state["format"]) != STATE_FORMAT:
             raise ValueError(f"replay state format {int(state['format'])}, expected {STATE_FORMAT}")
         mine = self._config()
         theirs = {key: int(state[key]) for key in _CONFIG_INTS} | {key: float(state[key]) for key in _CONFIG_FLOATS}
         differ = [f"{key}: {theirs[key]} != {mine[key]}" for key in mine if theirs[key] != mine[key]]
-        if differ:
-            raise ValueError("replay state is for another buffer configuration (" + "; ".join(differ) + ")")
+        missing = [name for name in self._arrays() if name not in state]
+        if differ or missing:
+            raise ValueError("replay state is for another buffer configuration ("
+                             + "; ".join(differ + [f"no {name!r}" for name in missing]) + ")")
         for name, array in self._arrays().items():
             value = np.asarray(state[name])
             if value.shape != array.shape:
@@ -350,8 +366,11 @@ class ReplayBuffer:
         self._rng.bit_generator.state = unpack_generator(np.asarray(state["rng_state"]))
 
     def _config(self) -> dict:
-        return {"capacity": self.capacity, "frame_height": self.frame_shape[0], "frame_width": self.frame_shape[1],
-                "frame_stack": self.frame_stack, "scan_beams": self.scan_beams, "goal_dim": self.goal_dim,
-                "use_frames": int(self.use_frames), "prioritized": int(self.prioritized),
+        return {"capacity": self.capacity, "frame_stack": self.frame_stack, "prioritized": int(self.prioritized),
                 "alpha": self.alpha, "priority_eps": self.priority_eps}
 
+
+def _value(observation: Mapping[str, np.ndarray], key: str) -> np.ndarray:
+    if key not in observation:
+        raise ValueError(f"the observation has no {key!r} (it has {', '.join(map(repr, observation))})")
+    return observation[key]

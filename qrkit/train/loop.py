@@ -134,8 +134,7 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                 epsilon = linear(agent_cfg.epsilon_start, agent_cfg.epsilon_final, step / agent_cfg.epsilon_decay_steps)
                 action = agent.act(observation, epsilon, explore)
                 observation, reward, terminated, truncated, info = env.step(action)
-                replay.add(action, reward, _frame(observation, replay), observation["scan"], observation["goal"],
-                           terminated)
+                replay.add(action, reward, observation, terminated)
                 state.episode_actions.append(action)
                 episode_return += reward
                 if log is not None:
@@ -212,7 +211,7 @@ def _enter_episode(env: NavEnv, state: TrainState, seed: int, replay: ReplayBuff
     if log is not None:
         log.begin(env, state.episodes)
     if fresh:
-        replay.start_episode(_frame(observation, replay), observation["scan"], observation["goal"])
+        replay.start_episode(observation)
     episode_return = 0.0
     for action in state.episode_actions:
         observation, reward, *_ = env.step(action)
@@ -267,10 +266,6 @@ class _EpisodeLog:
 
     def close(self) -> None:
         self._index.close()
-
-
-def _frame(observation: dict[str, np.ndarray], replay) -> np.ndarray | None:
-    return observation["image"][-1] if replay.use_frames else None
 
 
 def _rate(outcomes, name: str) -> float | None:

@@ -9,7 +9,10 @@ from qrkit.agents.replay import ReplayBuffer
 from qrkit.config import SimConfig, check_compatible
 from qrkit.errors import QrkitError
 from qrkit.log.dataset import open_dataset
-from qrkit.log.reader import TRANSITION_TOPICS
+from qrkit.log.reader import TRANSITION_TOPICS, EpisodeLog
+
+LOG_COLUMNS = {"image": "frames", "scan": "scans", "goal": "goals"}
+"""The `EpisodeLog` column that holds each observation key, one array per step (the camera's single frames)."""
 
 
 def prefill(replay: ReplayBuffer, roots: Sequence[str | Path], sim: SimConfig) -> int:
@@ -20,12 +23,17 @@ def prefill(replay: ReplayBuffer, roots: Sequence[str | Path], sim: SimConfig) -
         check_compatible(root, dataset.info["config"], sim)
         for log in dataset.episodes(TRANSITION_TOPICS):
             check_compatible(log.path, log.config.to_dict(), sim)  # a stranger's file may not match its info.json
-            # read with TRANSITION_TOPICS: /scan and /qrkit/step are there
-            assert log.scans is not None and log.goals is not None and log.actions is not None
-            assert log.rewards is not None and log.terminated is not None
-            replay.add_episode(log.frames if replay.use_frames else None, log.scans, log.goals,
-                               log.actions[1:], log.rewards[1:], log.terminated[1:])
+            # read with TRANSITION_TOPICS: /camera/image, /scan and /qrkit/step are there
+            assert log.actions is not None and log.rewards is not None and log.terminated is not None
+            replay.add_episode(_observations(log, replay), log.actions[1:], log.rewards[1:], log.terminated[1:])
             added += len(log.actions) - 1
     if roots and added == 0:
         raise QrkitError(f"no transitions in {', '.join(map(str, roots))}")
     return added
+
+
+def _observations(log: EpisodeLog, replay: ReplayBuffer) -> dict:
+    """The log's arrays of the keys the replay stores."""
+    columns = {key: getattr(log, LOG_COLUMNS[key]) for key in replay.observations}
+    assert all(column is not None for column in columns.values())  # read with TRANSITION_TOPICS
+    return columns
