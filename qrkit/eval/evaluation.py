@@ -78,29 +78,18 @@ def evaluate(
             recordings.append(worker.Recording(str(datasets[-1].root), stamp, probe.distributional))
     one = functools.partial(_evaluate_one, seed, episodes, tuple(recordings))
 
-    def run(items):
-        for (index, _), (result, row) in zip(items, pool_map(
-                one, items, workers=workers, initializer=worker.start, initargs=(config, tuple(policies)),
-                cleanup=worker.stop)):
-            evaluations[index].results.append(result)
-            if row is not None:
-                datasets[index].append(row)
-            if on_episode is not None:
-                on_episode(policies[index], result)
-
+    items = [(i, k) for i in range(len(policies)) for k in range(episodes)]
     try:
-        run([(i, k) for i in range(len(policies)) for k in range(episodes)])
-        while step_budget is not None:
-            more = []
-            for i, evaluation in enumerate(evaluations):
-                missing = step_budget - evaluation.steps_run
-                if missing > 0:  # guess from the steps per round so far; repeat until covered
-                    per_round = max(evaluation.steps_run / len(evaluation.results), 1.0)
-                    start = len(evaluation.results)
-                    more += [(i, k) for k in range(start, start + math.ceil(missing / per_round) + 1)]
-            if not more:
-                break
-            run(more)
+        while items:  # the evaluation episodes, then rounds until each policy's cover the step budget
+            for (index, _), (result, row) in zip(items, pool_map(
+                    one, items, workers=workers, initializer=worker.start, initargs=(config, tuple(policies)),
+                    cleanup=worker.stop)):
+                evaluations[index].results.append(result)
+                if row is not None:
+                    datasets[index].append(row)
+                if on_episode is not None:
+                    on_episode(policies[index], result)
+            items = _more_rounds(evaluations, step_budget)
     finally:
         for dataset in datasets:
             dataset.close()
@@ -108,6 +97,19 @@ def evaluate(
         for evaluation in evaluations:
             evaluation.rounds = rounds_within(evaluation.results, step_budget)
     return evaluations
+
+
+def _more_rounds(evaluations: list[PolicyEvaluation], step_budget: int | None) -> list[tuple[int, int]]:
+    """The next (policy, episode) items of the rounds run: for each policy short of `step_budget`, as many
+    episodes as its steps per round so far say it needs, and one more (repeated until covered)."""
+    more: list[tuple[int, int]] = []
+    for i, evaluation in enumerate(evaluations):
+        missing = 0 if step_budget is None else step_budget - evaluation.steps_run
+        if missing > 0:
+            per_round = max(evaluation.steps_run / len(evaluation.results), 1.0)
+            start = len(evaluation.results)
+            more += [(i, k) for k in range(start, start + math.ceil(missing / per_round) + 1)]
+    return more
 
 
 def _evaluate_one(seed: int, episodes: int, recordings: tuple[worker.Recording, ...],
