@@ -15,7 +15,8 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
-# reward check -> record -> train (live, prefilled from the recording) -> eval against the baselines -> view;
+# reward check -> record -> export (Minari) and import (a ROS bag) -> train (offline from the import; live,
+# prefilled from the recording) -> eval against the baselines -> view;
 # then the committed paper-lidar agent on the paper's own task; then a smoke sweep across seeds.
 demo: $(STAMP)
 	mkdir -p runs
@@ -23,6 +24,13 @@ demo: $(STAMP)
 	$(BIN)/qrkit record --out runs/demo-dataset --preset small --policy scripted --episodes 8 --seed 0 --overwrite
 	$(BIN)/qrkit info runs/demo-dataset
 	$(BIN)/qrkit verify runs/demo-dataset
+	MINARI_DATASETS_PATH=runs/minari $(BIN)/qrkit export runs/demo-dataset --format minari --out qrkit/demo-small-v0 \
+		--overwrite
+	# a ROS 2 bag recorded elsewhere stands in for a robot's: one of the sample's episodes, with its world's goal
+	$(BIN)/qrkit import datasets/sample-small/data/episode_000001.mcap --out runs/demo-imported --preset small \
+		--goal=-3.6571,-2.3429 --overwrite
+	rm -rf runs/demo-offline
+	$(BIN)/qrkit train --out runs/demo-offline --preset fast --dataset runs/demo-imported --offline --steps 300
 	rm -rf runs/demo-train
 	$(BIN)/qrkit train --out runs/demo-train --preset fast --steps 15000 --dataset runs/demo-dataset
 	$(BIN)/qrkit eval scripted runs/demo-train random --preset small --episodes 20 --seed 0 --step-budget 2000 \
@@ -37,6 +45,8 @@ demo: $(STAMP)
 	@echo "artifacts:"
 	@echo "  runs/demo-reward-audit.json  what the paper task's reward pays still, scripted and oracle drivers"
 	@echo "  runs/demo-dataset     recorded scripted episodes (ROS 2 MCAP dataset)"
+	@echo "  runs/minari/qrkit/demo-small-v0  the recording as a Minari dataset (MINARI_DATASETS_PATH=runs/minari)"
+	@echo "  runs/demo-imported    a ROS bag imported as a dataset, with its card README.md; runs/demo-offline trained from it"
 	@echo "  runs/demo-train       the trained agent: config, metrics.jsonl, checkpoints"
 	@echo "  runs/demo-eval.json   eval report: per episode, aggregate, paired comparison"
 	@echo "  runs/demo-paths.png   every policy's path on the first 4 worlds"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -55,3 +56,13 @@ def test_export_refuses_an_existing_name_and_a_malformed_one(tmp_path, monkeypat
     assert runner.invoke(cli, ["export", str(SAMPLE), "--out", "sample-v0", "--overwrite"]).exit_code == 0
     malformed = runner.invoke(cli, ["export", str(SAMPLE), "--out", "not a name"])
     assert malformed.exit_code == 2 and "Malformed dataset ID" in malformed.output
+
+
+def test_a_relative_minari_datasets_path_is_taken_from_the_working_folder(tmp_path, monkeypatch):
+    """Minari joins a relative root onto itself; the export hands it the absolute one, and puts it back."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", "runs/minari")
+    result = CliRunner().invoke(cli, ["export", str(SAMPLE), "--out", "qrkit/rel-v0"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "runs/minari/qrkit/rel-v0/data/main_data.hdf5").is_file()
+    assert os.environ["MINARI_DATASETS_PATH"] == "runs/minari"

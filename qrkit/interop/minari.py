@@ -13,7 +13,9 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -33,9 +35,31 @@ class ExportError(QrkitError):
 def export_minari(dataset: Dataset, name: str, *, overwrite: bool = False) -> Any:
     """Write `dataset` as the Minari dataset `name` ("namespace/name-v0" or "name-v0") and return it."""
     try:
-        import minari
+        import minari  # noqa: F401 (only to say it is missing)
     except ImportError:
         raise ExportError("Minari is not installed: pip install 'qrkit[minari]'") from None
+    with _absolute_datasets_path():
+        return _export(dataset, name, overwrite)
+
+
+@contextlib.contextmanager
+def _absolute_datasets_path() -> Iterator[None]:
+    """Minari joins a relative MINARI_DATASETS_PATH onto itself (runs/minari/…/data/runs/minari/…): it gets
+    the absolute path for the export."""
+    root = os.environ.get("MINARI_DATASETS_PATH")
+    if root is None or os.path.isabs(root):
+        yield
+        return
+    os.environ["MINARI_DATASETS_PATH"] = os.path.abspath(root)
+    try:
+        yield
+    finally:
+        os.environ["MINARI_DATASETS_PATH"] = root
+
+
+def _export(dataset: Dataset, name: str, overwrite: bool) -> Any:
+    import minari
+
     if name in minari.list_local_datasets():
         if not overwrite:
             raise ExportError(f"Minari dataset {name!r} exists; choose another --out or pass --overwrite")
