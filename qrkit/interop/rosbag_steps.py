@@ -307,7 +307,12 @@ def compressed_gray(data: np.ndarray) -> np.ndarray:
     if size is None:
         raise BagImportError("a compressed image that is neither JPEG nor PNG (or has no size in its header)")
     _check_size(*size)
-    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # a damaged image is our one line to say
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
     if image is None:
         raise BagImportError("a compressed image that does not decode")
     return image
