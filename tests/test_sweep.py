@@ -189,8 +189,9 @@ def test_a_damaged_sweep_file_is_one_line(uninterrupted_root, tmp_path, file, da
     _one_line_error(CliRunner().invoke(cli, ["sweep", "report", str(root)]), message)
 
 
-def test_the_committed_comparison_regenerates_the_readme_tables():
-    root = Path(__file__).resolve().parent.parent / "results" / "fast-comparison"
+@pytest.mark.parametrize("name", ["fast-comparison", "paper-lidar-comparison"])
+def test_the_committed_comparison_regenerates_the_readme_tables(name):
+    root = Path(__file__).resolve().parent.parent / "results" / name
     result = CliRunner().invoke(cli, ["sweep", "report", str(root)], catch_exceptions=False)
     assert result.output == (root / "report.txt").read_text()
     readme = (root.parent.parent / "README.md").read_text()
