@@ -12,7 +12,7 @@ import numpy as np
 from qrkit.errors import QrkitError
 from qrkit.log import messages as msg
 from qrkit.log.dataset import DatasetError, open_dataset
-from qrkit.log.reader import EpisodeLog, LogError, read_episode
+from qrkit.log.reader import READ_TOPICS, EpisodeLog, LogError, read_episode
 from qrkit.log.writer import IMPORTED
 from qrkit.sim import NavEnv, StepRecord
 from qrkit.sim.reward import TERMS
@@ -34,7 +34,7 @@ class Divergence:
                 f"recorded {self.recorded}, re-simulated {self.simulated}")
 
 
-VERIFIED_TOPICS = tuple(msg.TOPIC_TYPES)
+VERIFIED_TOPICS = tuple(topic for topic in READ_TOPICS if topic != msg.QUANTILES)
 """What `verify_episode` needs read: /qrkit/quantiles is the agent's, nothing to re-simulate."""
 
 
