@@ -53,7 +53,7 @@ import numpy as np
 import torch
 from bench_log import time_plain_read  # the same baseline as the reader benchmark (bench/ is on sys.path)
 
-from qrkit.agents.agent import Agent, build_replay
+from qrkit.agents.agent import Agent, Update, build_replay
 from qrkit.agents.config import AgentConfig
 from qrkit.agents.losses import quantile_midpoints
 from qrkit.agents.networks import parameter_count, q_values
@@ -431,7 +431,7 @@ class NaiveUpdate:
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=self.config.learning_rate, foreach=False)
         self.tau = quantile_midpoints(self.online.quantiles)
 
-    def loss(self, batch: Batch, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    def loss(self, batch: Batch, gamma: float) -> tuple[torch.Tensor, torch.Tensor, float]:
         kappa = self.config.kappa
         observation, next_observation = ({key: torch.tensor(x) for key, x in arrays.items()}
                                          for arrays in (batch.observation, batch.next_observation))
@@ -440,25 +440,26 @@ class NaiveUpdate:
             online_next = self.online(next_observation, self.tau)  # (B, A, N)
             next_action = q_values(online_next).argmax(dim=1)  # double DQN
         current_all = self.online(observation, self.tau)  # (B, A, N)
-        per_sample = []
+        per_sample, taken = [], []
         for b in range(len(batch)):
             bootstrap = 0.0 if batch.terminated[b] else gamma
             target = float(batch.reward[b]) + bootstrap * target_next[b, next_action[b]]  # (N,)
             current = current_all[b, int(batch.action[b])]  # (N,)
+            taken.append(float(current.detach().mean()))
             u = target[None, :] - current[:, None]  # (N, N): u_ij = target_j - current_i
             huber = torch.where(u.abs() <= kappa, 0.5 * u ** 2, kappa * (u.abs() - 0.5 * kappa))
             weight = (self.tau[:, None] - (u.detach() < 0).float()).abs()
             per_sample.append((weight * huber / kappa).sum(dim=0).mean())  # sum over i, mean over j
         per_sample = torch.stack(per_sample)  # (B,)
-        return (torch.tensor(batch.weights) * per_sample).mean(), per_sample
+        return (torch.tensor(batch.weights) * per_sample).mean(), per_sample, float(np.mean(taken))
 
-    def update(self, batch: Batch, gamma: float) -> tuple[float, np.ndarray]:
-        loss, per_sample = self.loss(batch, gamma)
+    def update(self, batch: Batch, gamma: float) -> Update:
+        loss, per_sample, q_mean = self.loss(batch, gamma)
         self.optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm, foreach=False)
         self.optimizer.step()
-        return float(loss.detach()), per_sample.detach().numpy()
+        return Update(float(loss.detach()), per_sample.detach().numpy(), q_mean)
 
 
 def agent_loss(agent: Agent, batch: Batch, gamma: float) -> torch.Tensor:
@@ -467,15 +468,14 @@ def agent_loss(agent: Agent, batch: Batch, gamma: float) -> torch.Tensor:
     probe.online, probe.target = copy.deepcopy(agent.online), copy.deepcopy(agent.target)
     probe.optimizer = torch.optim.SGD(probe.online.parameters(), lr=0.0)
     probe.target_cache = TargetCache(limit=0)  # computes every row, and leaves the agent's cache alone
-    loss, _ = probe.update(batch, gamma)
-    return loss
+    return probe.update(batch, gamma).loss
 
 
 def time_updates(learner, replay: ReplayBuffer, updates: int, gamma: float) -> float:
     start = time.perf_counter()
     for _ in range(updates):
         batch = replay.sample(32, beta=0.4)
-        _, priorities = learner.update(batch, gamma)
+        priorities = learner.update(batch, gamma).priorities
         replay.update_priorities(batch.indices, priorities)
     return (time.perf_counter() - start) / updates
 

@@ -41,7 +41,7 @@ def period(per: bool, cached: bool, transitions: int, updates: int) -> tuple[flo
     def run(count: int) -> None:
         for _ in range(count):
             batch = replay.sample(config.agent.batch_size, beta=0.4)
-            _, priorities = agent.update(batch, config.agent.gamma)
+            priorities = agent.update(batch, config.agent.gamma).priorities
             replay.update_priorities(batch.indices, priorities)
 
     run(10)  # warm-up: oneDNN builds its kernels on first use

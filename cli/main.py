@@ -288,7 +288,7 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
 
 def _train_status(row: dict) -> str:
     success = "-" if row["success_rate"] is None else f"{row['success_rate']:.0%}"
-    status = f"success {success} (last 100 episodes), loss {row['loss']:.3g}"
+    status = f"success {success} (last 100 episodes), loss {row['loss']:.3g}, Q {row['q_mean']:.3g}"
     return status + (f", eps {row['epsilon']:.2f}" if "epsilon" in row else "")
 
 
@@ -444,7 +444,7 @@ def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None) -
     the trajectory growing step by step, robot pose, lidar hits, camera frames, each reward term,
     return, goal distance, the return quantiles where they were logged, and the outcome. Runs that
     drove the same world are overlaid in distinct colours; an eval report draws every policy's path
-    on each of its worlds. Training runs: return, success rate, loss and epsilon against steps (on the
+    on each of its worlds. Training runs: return, success rate, loss, mean Q and epsilon against steps (on the
     train_step timeline).
     """
     from qrkit.view import choose_outputs, view

@@ -38,7 +38,7 @@ def bandit_agent(algo: str, per: bool, seed: int = 0, precision: str = "float32"
 def learn(agent, replay, updates: int = 150) -> None:
     for step in range(updates):
         batch = replay.sample(32, beta=0.4 + 0.6 * step / updates)
-        _, priorities = agent.update(batch, gamma=0.99)
+        priorities = agent.update(batch, gamma=0.99).priorities
         replay.update_priorities(batch.indices, priorities)
 
 
@@ -53,13 +53,23 @@ def test_every_variant_learns_a_bandit(algo, per):
     assert z.mean(-1)[BEST] == pytest.approx(1.0, abs=0.25)
 
 
+def test_update_reports_the_mean_q_of_the_actions_taken():
+    agent, replay, observation, _ = bandit_agent("qr-d3qn", False)
+    learn(agent, replay)
+    batch = replay.sample(32, beta=1.0)
+    q = agent.quantiles(observation).mean(-1)  # every row of the bandit has this observation
+    expected = float(q[batch.action].mean())
+    assert expected != pytest.approx(float(q.mean()), rel=1e-2)  # the taken actions', not every action's
+    assert agent.update(batch, gamma=0.99).q_mean == pytest.approx(expected, rel=1e-5)
+
+
 def test_same_seed_same_weights_other_seed_other_weights(weights_digest):
     hashes = []
     for seed in (5, 5, 6):
         agent, replay, _, _ = bandit_agent("qr-d3qn", True, seed=seed)
         for _ in range(20):
             batch = replay.sample(32, beta=0.4)
-            _, priorities = agent.update(batch, gamma=0.99)
+            priorities = agent.update(batch, gamma=0.99).priorities
             replay.update_priorities(batch.indices, priorities)
         hashes.append(weights_digest(agent.online.state_dict()))
     assert hashes[0] == hashes[1] != hashes[2]

@@ -125,7 +125,7 @@ def updates_digest(preset: str, observation: str, algo: str, per: bool, precisio
     feed_tensors(digest, agent.online.state_dict())  # the initial weights
     for update in range(3):
         batch = replay.sample(32, beta=0.5)
-        loss, priorities = agent.update(batch, gamma=0.99)
+        loss, priorities, _ = agent.update(batch, gamma=0.99)
         replay.update_priorities(batch.indices, priorities)
         digest.update(struct.pack("<d", loss) + priorities.astype(np.float64).tobytes())
         if update == 1:

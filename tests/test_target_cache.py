@@ -74,7 +74,7 @@ def learn(agent, replay, updates: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
     for _ in range(updates):
         batch = replay.sample(32, beta=0.4, rng=rng)
-        _, priorities = agent.update(batch, gamma=0.99)
+        priorities = agent.update(batch, gamma=0.99).priorities
         replay.update_priorities(batch.indices, priorities)
 
 

@@ -167,18 +167,17 @@ def test_a_camera_only_run_trains_and_its_checkpoint_drives(tmp_path):
     assert result.exit_code == 0, result.output
 
 
-def test_the_logged_loss_is_the_mean_over_the_interval(tmp_path, monkeypatch):
+def test_the_logged_loss_and_q_are_the_means_over_the_interval(tmp_path, monkeypatch):
     from qrkit.agents.agent import Agent
     from qrkit.train.config import train_preset
     from qrkit.train.loop import train
 
-    losses = []
+    updates = []
     update = Agent.update
 
     def recording_update(self, batch, gamma):
-        loss, priorities = update(self, batch, gamma)
-        losses.append(loss)
-        return loss, priorities
+        updates.append(update(self, batch, gamma))
+        return updates[-1]
 
     monkeypatch.setattr(Agent, "update", recording_update)
     config = train_preset("fast")
@@ -187,12 +186,15 @@ def test_the_logged_loss_is_the_mean_over_the_interval(tmp_path, monkeypatch):
     rows = [row for row in without_timing(tmp_path / "run" / "metrics.jsonl") if row["kind"] == "train"]
     # Updates run from step 1000 (learning_starts), one per step: the row at 1000 has one, then 100 each.
     assert [row["step"] for row in rows] == list(range(100, 1300, 100))
-    assert all(row["loss"] != row["loss"] for row in rows[:9])  # NaN: no update yet
-    assert rows[9]["loss"] == losses[0]
+    assert all(row[key] != row[key] for row in rows[:9] for key in ("loss", "q_mean"))  # NaN: no update yet
+    assert (rows[9]["loss"], rows[9]["q_mean"]) == (updates[0].loss, updates[0].q_mean)
     for k, row in enumerate(rows[10:]):
-        interval = losses[1 + 100 * k:1 + 100 * (k + 1)]
-        assert len(interval) == 100 and row["loss"] == pytest.approx(sum(interval) / 100, rel=1e-12)
-        assert row["loss"] != interval[-1]  # not the last batch's
+        interval = updates[1 + 100 * k:1 + 100 * (k + 1)]
+        assert len(interval) == 100
+        for key in ("loss", "q_mean"):
+            values = [getattr(u, key) for u in interval]
+            assert row[key] == pytest.approx(sum(values) / 100, rel=1e-12)
+            assert row[key] != values[-1]  # not the last batch's
 
 
 def test_threads_sets_torch_threads(tmp_path):

@@ -384,8 +384,8 @@ METRIC_ROWS = [
     {"kind": "episode", "step": 30, "return": 3.25, "outcome": "success"},
     {"kind": "train", "step": 50, "loss": float("nan"), "success_rate": None, "epsilon": 0.9},
     {"kind": "episode", "step": 61, "return": 12.0, "outcome": "success"},
-    {"kind": "train", "step": 100, "loss": 0.75, "success_rate": 0.5, "epsilon": 0.8},
-    {"kind": "train", "step": 150, "loss": 0.5, "success_rate": 2 / 3, "epsilon": 0.7},
+    {"kind": "train", "step": 100, "loss": 0.75, "q_mean": -1.5, "success_rate": 0.5, "epsilon": 0.8},
+    {"kind": "train", "step": 150, "loss": 0.5, "q_mean": 2.25, "success_rate": 2 / 3, "epsilon": 0.7},
 ]
 
 
@@ -397,6 +397,7 @@ def test_training_curves_equal_metrics_jsonl(tmp_path):
     assert (summary.worlds, summary.episodes, summary.training_runs) == (0, 0, 2)
     recording = Recording(path)
     expected = {"return": ([7, 30, 61], [-24.5, 3.25, 12.0]), "loss": ([100, 150], [0.75, 0.5]),  # NaN left out
+                "q_mean": ([100, 150], [-1.5, 2.25]),
                 "success_rate": ([100, 150], [0.5, 2 / 3]), "epsilon": ([50, 100, 150], [0.9, 0.8, 0.7])}
     for metric, (steps, values) in expected.items():
         entity = f"/training/{metric}/my-run"
@@ -406,6 +407,14 @@ def test_training_curves_equal_metrics_jsonl(tmp_path):
         recording.static["/training/return/other-run"]["SeriesLines:colors"]
     assert "/training/loss/other-run" not in recording.entities()
     assert {("TimeSeries", f"/training/{m}") for m in expected} <= {v[:2] for v in recording.blueprint_views}
+
+
+def test_a_run_from_before_a_metric_was_logged_gets_no_empty_plot_of_it(tmp_path):
+    rows = [{key: value for key, value in row.items() if key != "q_mean"} for row in METRIC_ROWS]
+    path = tmp_path / "old.rrd"
+    view([write_run(tmp_path / "old-run", rows)], Outputs(save=path, spawn=False))
+    plots = {v[1] for v in Recording(path).blueprint_views if v[0] == "TimeSeries"}
+    assert plots == {"/training/return", "/training/success_rate", "/training/loss", "/training/epsilon"}
 
 
 def test_a_real_training_run_is_read_as_train_writes_it(tmp_path):

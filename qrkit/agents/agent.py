@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Mapping
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -58,6 +59,18 @@ def build_replay(agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
     )
 
 
+class Update(NamedTuple):
+    """What one gradient step reports."""
+
+    loss: float
+    """The batch's mean loss, importance-weighted under PER."""
+    priorities: np.ndarray
+    """Each sample's loss, its new priority."""
+    q_mean: float
+    """The online network's mean Q(s, a) over the batch, for the actions taken. Watched over a run it
+    shows divergence: estimates that climb past any return the rewards allow."""
+
+
 class Agent:
     """Online and target networks with their optimizer; the training loop owns replay and env."""
 
@@ -92,8 +105,8 @@ class Agent:
 
     # -- learning ------------------------------------------------------------------------------
 
-    def update(self, batch: Batch, gamma: float) -> tuple[float, np.ndarray]:
-        """One gradient step on `batch`; returns the mean loss and each sample's loss (its new priority)."""
+    def update(self, batch: Batch, gamma: float) -> Update:
+        """One gradient step on `batch`."""
         observation, next_observation = self._tensors(batch.observation), self._tensors(batch.next_observation)
         action = torch.from_numpy(batch.action).to(self.device)
         reward = torch.from_numpy(batch.reward).to(self.device)
@@ -117,7 +130,7 @@ class Agent:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
         self.optimizer.step()
-        return float(loss.detach()), per_sample.detach().cpu().numpy()
+        return Update(float(loss.detach()), per_sample.detach().cpu().numpy(), float(current.detach().mean()))
 
     def _target_next(self, serials: np.ndarray, observation: dict[str, torch.Tensor]) -> torch.Tensor:
         """Z_target(s′, ·) in float32, a pass only for the s′ not cached since the last sync."""

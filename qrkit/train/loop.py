@@ -85,6 +85,8 @@ class TrainState:
     # orders of magnitude under PER. The partial sums ride in checkpoints, so resumed rows match.
     loss_sum: float = 0.0
     loss_count: int = 0
+    q_sum: float = 0.0
+    """The sum of the updates' mean Q(s, a) since the last row (over `loss_count` updates)."""
 
     @classmethod
     def from_checkpoint(cls, checkpoint: dict[str, Any]) -> TrainState:
@@ -92,7 +94,8 @@ class TrainState:
                    prefilled=checkpoint["prefilled"], episode_actions=checkpoint["episode_actions"].tolist(),
                    recent=deque(checkpoint["recent_outcomes"], maxlen=100),
                    # checkpoints from before the mean start the interval afresh
-                   loss_sum=checkpoint.get("loss_sum", 0.0), loss_count=checkpoint.get("loss_count", 0))
+                   loss_sum=checkpoint.get("loss_sum", 0.0), loss_count=checkpoint.get("loss_count", 0),
+                   q_sum=checkpoint.get("q_sum", 0.0))
 
 
 @dataclass
@@ -158,9 +161,10 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                 # eq. 9's exponent (the paper writes 0.4 + 0.6/N), read as beta annealed 0.4 → 1
                 beta = linear(agent_cfg.per_beta_start, 1.0, step / cfg.steps)
                 batch = replay.sample(agent_cfg.batch_size, beta)
-                loss, priorities = agent.update(batch, agent_cfg.gamma)
-                state.loss_sum, state.loss_count = state.loss_sum + loss, state.loss_count + 1
-                replay.update_priorities(batch.indices, priorities)
+                update = agent.update(batch, agent_cfg.gamma)
+                state.loss_sum, state.loss_count = state.loss_sum + update.loss, state.loss_count + 1
+                state.q_sum += update.q_mean
+                replay.update_priorities(batch.indices, update.priorities)
                 state.updates += 1
             if step % agent_cfg.target_update == 0:
                 agent.sync_target()
@@ -170,13 +174,14 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                 elapsed = time.perf_counter() - started
                 row = {"kind": "train", "step": step, "updates": state.updates,
                        "loss": state.loss_sum / state.loss_count if state.loss_count else float("nan"),
+                       "q_mean": state.q_sum / state.loss_count if state.loss_count else float("nan"),
                        "steps_per_s": (step - started_step) / max(elapsed, 1e-9),
                        "success_rate": _rate(state.recent, "success"),
                        "collision_rate": _rate(state.recent, "collision")}
                 if env is not None:
                     row["epsilon"] = epsilon
                 metrics.write(row)
-                state.loss_sum, state.loss_count = 0.0, 0
+                state.loss_sum, state.loss_count, state.q_sum = 0.0, 0, 0.0
                 if on_progress is not None:
                     on_progress(row)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
@@ -230,7 +235,7 @@ def _checkpoint(cfg: TrainConfig, seed: int, state: TrainState, agent: Agent, re
         "agent": agent.state_dict(), "replay": replay.state_dict(),
         "explore_rng": pack_generator(explore), "torch_rng": torch.get_rng_state(),
         "recent_outcomes": list(state.recent), "metrics_bytes": metrics.flush(),
-        "loss_sum": state.loss_sum, "loss_count": state.loss_count,
+        "loss_sum": state.loss_sum, "loss_count": state.loss_count, "q_sum": state.q_sum,
     }
 
 

@@ -13,6 +13,7 @@ are also logged static, so every world tab shows them whichever is selected; `st
 
 from __future__ import annotations
 
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 
 import rerun.blueprint as rrb
@@ -46,15 +47,17 @@ class WorldTab:
 
 
 OVERVIEW_TABLE = "/overview/table"
-# Where each training curve's legend covers the least: success rises, ε and usually the loss fall.
+# Where each training curve's legend covers the least: success and Q rise, ε and usually the loss fall.
 _LEGEND_CORNERS = {"return": rrb.Corner2D.RightBottom, "success_rate": rrb.Corner2D.RightBottom,
-                   "loss": rrb.Corner2D.RightTop, "epsilon": rrb.Corner2D.RightTop}
+                   "loss": rrb.Corner2D.RightTop, "q_mean": rrb.Corner2D.RightBottom,
+                   "epsilon": rrb.Corner2D.RightTop}
 
 
-def build_blueprint(worlds: list[WorldTab], training_steps: int | None, table: bool = True,
-                    active_tab: int | None = None) -> rrb.Blueprint:
-    """`training_steps`: the last step of the training curves (None without any); `active_tab` opens
-    on that tab instead of the first (0 is the overview)."""
+def build_blueprint(worlds: list[WorldTab], training_steps: int | None, training_curves: AbstractSet[str],
+                    table: bool = True, active_tab: int | None = None) -> rrb.Blueprint:
+    """`training_steps`: the last step of the training curves (None without any); `training_curves`:
+    the metrics of `CURVES` drawn, each a plot; `active_tab` opens on that tab instead of the first
+    (0 is the overview)."""
     overview: list[rrb.View | rrb.Container] = []
     training = training_steps is not None
     if table:
@@ -66,7 +69,7 @@ def build_blueprint(worlds: list[WorldTab], training_steps: int | None, table: b
                                                       end=rrb.TimeRangeBoundary.absolute(seq=training_steps)))
         overview.append(rrb.Grid(*[rrb.TimeSeriesView(name=title, origin=f"/training/{metric}", axis_x=whole,
                                                       plot_legend=rrb.PlotLegend(corner=_LEGEND_CORNERS[metric]))
-                                   for metric, (_, _, title) in CURVES.items()]))
+                                   for metric, (_, _, title) in CURVES.items() if metric in training_curves]))
     tabs = ([rrb.Vertical(*overview, row_shares=[1, 3] if len(overview) == 2 else None,
                           name="overview")] if overview else []) + [_world_tab(w) for w in worlds]
     return rrb.Blueprint(

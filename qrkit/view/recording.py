@@ -99,6 +99,7 @@ class _Drawing:
         self.episodes = 0
         self.training_runs = 0
         self.training_steps: int | None = None  # the last step of any training curve
+        self.training_curves: set[str] = set()  # the metrics some training run drew
         self.tallies: dict[str, RunTally] = {}
         self._paths: dict[str, list[np.ndarray]] = {}  # world content → the paths drawn on it
         self.duplicates = 0
@@ -181,8 +182,8 @@ class _Drawing:
                 self.draw_report(source, colour, on_episode)
         for source, colour in zip(sources, colours):
             if isinstance(source, TrainingRun):
-                draw_training(self.rec, style.entity_name(source.label), source.label, colour[source.label],
-                              source.rows)
+                self.training_curves |= draw_training(self.rec, style.entity_name(source.label), source.label,
+                                                      colour[source.label], source.rows)
                 self.training_runs += 1
                 last = max((row["step"] for row in source.rows if isinstance(row.get("step"), int)), default=0)
                 self.training_steps = max(self.training_steps or 0, last)
@@ -231,7 +232,8 @@ def view(paths: list[str | Path], outputs: Outputs, *, on_start: Callable[[int],
         if drawing.tallies:
             rec.log(OVERVIEW_TABLE, rr.TextDocument(drawing.overview_table(), media_type="text/markdown"), static=True)
         rec.send_blueprint(build_blueprint(list(drawing.worlds.values()), drawing.training_steps,
-                                           table=bool(drawing.tallies), active_tab=open_tab))
+                                           drawing.training_curves, table=bool(drawing.tallies),
+                                           active_tab=open_tab))
         rec.flush()
     except BaseException:
         rec.disconnect()

@@ -1,4 +1,4 @@
-"""A training run's curves from its metrics.jsonl: return, success rate, loss and ε against env steps.
+"""A training run's curves from its metrics.jsonl: return, success rate, loss, mean Q and ε against env steps.
 
 They go on their own `train_step` timeline: a run's steps count the whole training (tens of
 thousands), an episode's `step` counts one episode, and one axis for both would squash the episodes.
@@ -24,6 +24,7 @@ CURVES = {
     "return": ("episode", "return", "episode return"),
     "success_rate": ("train", "success_rate", "success rate (last 100 episodes)"),
     "loss": ("train", "loss", "loss"),
+    "q_mean": ("train", "q_mean", "mean Q(s, a) of the updates"),
     "epsilon": ("train", "epsilon", "ε"),
 }
 
@@ -64,7 +65,10 @@ def curve(rows: list[dict[str, Any]], kind: str, key: str) -> tuple[np.ndarray, 
     return steps, np.array([p[1] for p in points], np.float64)
 
 
-def draw_training(rec: rr.RecordingStream, key: str, label: str, colour, rows: list[dict[str, Any]]) -> None:
+def draw_training(rec: rr.RecordingStream, key: str, label: str, colour, rows: list[dict[str, Any]]) -> set[str]:
+    """Log the run's curves under /training/<metric>/`key`; the metrics it had values for (a run
+    from before a metric was logged lacks it)."""
+    drawn = set()
     for metric, (kind, field, _) in CURVES.items():
         steps, values = curve(rows, kind, field)
         if not len(steps):
@@ -73,3 +77,5 @@ def draw_training(rec: rr.RecordingStream, key: str, label: str, colour, rows: l
         rec.log(path, rr.SeriesLines(colors=[colour], names=[label]), static=True)
         rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, sequence=steps)],
                          columns=rr.Scalars.columns(scalars=values))
+        drawn.add(metric)
+    return drawn
