@@ -160,16 +160,26 @@ def record_command(out, episodes, seed, policy, config, workers, resume, overwri
 @click.argument("path", type=click.Path(exists=True))
 @click.option("--json", "as_json", is_flag=True, help="Print the full report as JSON.")
 def info_command(path: str, as_json: bool) -> None:
-    """Summarise and validate PATH: a dataset folder or one episode .mcap.
+    """Summarise and validate PATH: a dataset folder or one episode .mcap; or summarise a training
+    run folder.
 
-    Shows episodes, steps, outcomes, sizes and topics, and checks CRCs, the summary and its
-    statistics, timestamps, schemas and (for a dataset) each file's sha256 against the index.
-    Exits 1 when anything is wrong, naming the file and the problem.
+    A dataset or episode: episodes, steps, outcomes, sizes and topics, with CRCs, the summary and
+    its statistics, timestamps, schemas and (for a dataset) each file's sha256 checked against the
+    index; exits 1 when anything is wrong, naming the file and the problem. A run (qrkit train
+    --out): steps done of its budget, its last checkpoint, how its episodes ended in each tenth of the
+    budget, and its latest success rate, loss, mean Q and ε.
     """
     import json
 
     from qrkit.log.validate import DatasetReport, inspect_path
+    from qrkit.train.run import is_run_dir
 
+    if is_run_dir(Path(path)):
+        from qrkit.train.summary import summarise_run
+
+        summary = summarise_run(path)
+        click.echo(json.dumps(summary.to_dict(), indent=2) if as_json else _run_summary(summary))
+        return
     report = inspect_path(path)
     if as_json:
         click.echo(json.dumps(report.to_dict(), indent=2))
@@ -186,6 +196,25 @@ def info_command(path: str, as_json: bool) -> None:
             click.echo(f"note: {note}")
     if not report.ok:
         raise SystemExit(1)
+
+
+def _run_summary(summary) -> str:
+    checkpoint = summary.checkpoint or "none yet"
+    total = sum(summary.outcomes.values())
+    lines = [f"{summary.root}: qrkit training run, {summary.step} of {summary.steps} steps "
+             f"({summary.step / summary.steps:.0%}), last checkpoint {checkpoint}",
+             f"episodes: {total}" + (" (" + ", ".join(f"{name} {n}" for name, n in summary.outcomes.items()) + ")"
+                                      if total else "")]
+    names = sorted({name for stretch in summary.stretches for name in stretch.outcomes})
+    if names:
+        lines.append(f"{'steps':<20}{'episodes':>9}" + "".join(f"{name:>10}" for name in names))
+        for stretch in summary.stretches:
+            shares = "".join(f"{stretch.outcomes.get(name, 0) / stretch.episodes:>10.1%}" if stretch.episodes
+                             else f"{'-':>10}" for name in names)
+            lines.append(f"{f'{stretch.start}-{stretch.end}':<20}{stretch.episodes:>9}{shares}")
+    if summary.latest:
+        lines.append(f"latest (step {summary.latest['step']}): {_train_status(summary.latest)}")
+    return "\n".join(lines)
 
 
 def _dataset_summary(report) -> str:
@@ -288,7 +317,8 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
 
 def _train_status(row: dict) -> str:
     success = "-" if row["success_rate"] is None else f"{row['success_rate']:.0%}"
-    status = f"success {success} (last 100 episodes), loss {row['loss']:.3g}, Q {row['q_mean']:.3g}"
+    status = f"success {success} (last 100 episodes), loss {row['loss']:.3g}"
+    status += f", Q {row['q_mean']:.3g}" if "q_mean" in row else ""  # runs from before it was logged lack it
     return status + (f", eps {row['epsilon']:.2f}" if "epsilon" in row else "")
 
 

@@ -55,6 +55,42 @@ def test_a_run_writes_config_metrics_and_checkpoints(uninterrupted):
     assert len(list((uninterrupted / "checkpoints").glob("*.pt"))) == 2  # older ones are dropped
 
 
+def test_info_summarises_a_run_from_its_folder(uninterrupted):
+    rows = without_timing(uninterrupted / "metrics.jsonl")
+    episodes = [row for row in rows if row["kind"] == "episode"]
+    result = CliRunner().invoke(cli, ["info", str(uninterrupted), "--json"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert (summary["step"], summary["steps"], summary["checkpoint"]) == (1200, 1200, "checkpoints/step_000001200.pt")
+    assert sum(summary["outcomes"].values()) == len(episodes)
+    assert [(s["start"], s["end"]) for s in summary["stretches"]] == [(k, k + 120) for k in range(0, 1200, 120)]
+    for stretch in summary["stretches"]:
+        ended = [row["outcome"] for row in episodes if stretch["start"] < row["step"] <= stretch["end"]]
+        assert sum(stretch["outcomes"].values()) == len(ended)
+        assert all(stretch["outcomes"][name] == ended.count(name) for name in set(ended))
+    last = [row for row in rows if row["kind"] == "train"][-1]
+    assert summary["latest"] == {key: last[key] for key in ("step", "success_rate", "loss", "q_mean", "epsilon")}
+    text = CliRunner().invoke(cli, ["info", str(uninterrupted)], catch_exceptions=False).output
+    assert text.startswith(f"{uninterrupted}: qrkit training run, 1200 of 1200 steps (100%), last checkpoint ")
+    assert "latest (step 1200): success " in text and f"Q {last['q_mean']:.3g}, eps" in text
+    assert len(text.splitlines()) == 2 + 1 + 10 + 1  # heading, episodes, table header, 10 stretches, latest
+
+
+def test_info_on_a_strangers_run_folder_is_one_line_or_leaves_out_what_it_cannot_trust(uninterrupted, tmp_path):
+    root = tmp_path / "run"
+    shutil.copytree(uninterrupted, root)
+    with (root / "metrics.jsonl").open("a") as stream:
+        stream.write(json.dumps({"kind": "episode", "step": "soon", "outcome": "success"}) + "\n")
+    result = CliRunner().invoke(cli, ["info", str(root), "--json"], catch_exceptions=False)
+    assert result.exit_code == 0 and json.loads(result.output)["outcomes"] == \
+        json.loads(CliRunner().invoke(cli, ["info", str(uninterrupted), "--json"]).output)["outcomes"]
+    settings = json.loads((root / "config.json").read_text())
+    settings["config"]["steps"] = "many"
+    (root / "config.json").write_text(json.dumps(settings))
+    result = CliRunner().invoke(cli, ["info", str(root)])
+    assert result.exit_code == 2 and "no step budget" in result.output and len(result.output.splitlines()) == 1
+
+
 def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path, weights_digest):
     root = tmp_path / "killed"
     record = ["--record", str(root / "episodes")]

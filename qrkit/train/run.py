@@ -19,7 +19,7 @@ from qrkit.agents.checkpoint import (
 )
 from qrkit.config import changed_fields
 from qrkit.errors import QrkitError
-from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, read_json, write_atomically
+from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, read_json, read_regular, write_atomically
 from qrkit.train.config import TrainConfig
 
 RUN_CONFIG = "config.json"
@@ -59,7 +59,7 @@ class RunDir:
         if resume:
             if not path.is_file():
                 raise RunError(f"{self.root}: no run to resume (no {RUN_CONFIG})")
-            recorded = _read_settings(path)
+            recorded = read_settings(path)
             changed = changed_fields(recorded, settings)
             if changed == ["config.steps"] and settings["config"]["steps"] > recorded["config"]["steps"]:
                 write_atomically(path, _settings_bytes(settings))  # extended: the run now aims further
@@ -145,6 +145,33 @@ class RunDir:
         return self.root / relative
 
 
+def is_run_dir(path: Path) -> bool:
+    return (path / RUN_CONFIG).is_file() and (path / METRICS).is_file()
+
+
+def read_metrics(root: Path) -> list[dict[str, Any]]:
+    """The rows of `root`/metrics.jsonl; a torn last line (a run killed mid-write) is ignored."""
+    path = root / METRICS
+    try:
+        lines = read_regular(path, limit=1 << 28, inside=root).decode().split("\n")
+    except UnicodeDecodeError as exc:
+        raise RunError(f"{path}: cannot read ({exc})") from None
+    rows = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except ValueError:
+            if number == len(lines):
+                break
+            raise RunError(f"{path}: line {number} is not JSON") from None
+        if not isinstance(row, dict) or "step" not in row:
+            raise RunError(f"{path}: line {number} is not a metrics row (no step)")
+        rows.append(row)
+    return rows
+
+
 class Metrics:
     """Appends JSON rows to metrics.jsonl, first cut back to `keep_bytes` (a resumed run's checkpoint's rows)."""
 
@@ -167,7 +194,8 @@ class Metrics:
         self._stream.close()
 
 
-def _read_settings(path: Path) -> dict[str, Any]:
+def read_settings(path: Path) -> dict[str, Any]:
+    """A run's config.json: what it was started with (`settings_of`)."""
     settings = read_json(path, limit=1 << 20, what="run config", error=RunError)
     if not isinstance(settings, dict) or not isinstance(settings.get("config"), dict):
         raise RunError(f"{path}: not a run config")

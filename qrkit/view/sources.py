@@ -11,8 +11,8 @@ from qrkit.config import SimConfig
 from qrkit.errors import QrkitError
 from qrkit.log.dataset import INFO, Dataset, open_dataset
 from qrkit.log.reader import EpisodeLog, read_episode
+from qrkit.train.run import is_run_dir, read_metrics
 from qrkit.view.report import ReportEpisode, report_episodes
-from qrkit.view.training import is_run_dir, read_metrics
 
 
 class ViewError(QrkitError):

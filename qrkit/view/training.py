@@ -6,17 +6,11 @@ thousands), an episode's `step` counts one episode, and one axis for both would 
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rerun as rr
-
-from qrkit.errors import QrkitError
-from qrkit.files import read_regular
-from qrkit.train.run import METRICS, RUN_CONFIG
 
 TIMELINE = "train_step"
 # metric entity name → (row kind, row key, title); `train` rows come every log_every steps.
@@ -27,33 +21,6 @@ CURVES = {
     "q_mean": ("train", "q_mean", "mean Q(s, a) of the updates"),
     "epsilon": ("train", "epsilon", "ε"),
 }
-
-
-def is_run_dir(path: Path) -> bool:
-    return (path / RUN_CONFIG).is_file() and (path / METRICS).is_file()
-
-
-def read_metrics(root: Path) -> list[dict[str, Any]]:
-    """The rows of `root`/metrics.jsonl; a torn last line (a run killed mid-write) is ignored."""
-    path = root / METRICS
-    try:
-        lines = read_regular(path, limit=1 << 28, inside=root).decode().split("\n")
-    except UnicodeDecodeError as exc:
-        raise QrkitError(f"{path}: cannot read ({exc})") from None
-    rows = []
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except ValueError:
-            if number == len(lines):
-                break
-            raise QrkitError(f"{path}: line {number} is not JSON") from None
-        if not isinstance(row, dict) or "step" not in row:
-            raise QrkitError(f"{path}: line {number} is not a metrics row (no step)")
-        rows.append(row)
-    return rows
 
 
 def curve(rows: list[dict[str, Any]], kind: str, key: str) -> tuple[np.ndarray, np.ndarray]:
