@@ -26,15 +26,32 @@ class QrkitGroup(click.Group):
     """Turns every `QrkitError` raised below it into a `UserError`, and so every `OSError` too: a full
     disk, a read-only folder or a vanished file is the machine's state, not a bug, and deserves one
     line naming the file rather than a traceback (the work done so far is kept: files are replaced
-    atomically and `--resume` continues)."""
+    atomically and `--resume` continues). Click's own complaints about the command line become one
+    line too, naming the --help to read, instead of the usage, a hint and the error on three."""
+
+    def make_context(self, *args, **kwargs):
+        try:
+            return super().make_context(*args, **kwargs)
+        except click.UsageError as exc:
+            raise one_line(exc) from None
 
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
+        except click.UsageError as exc:
+            raise one_line(exc) from None
         except QrkitError as exc:
             raise UserError(str(exc)) from None
         except OSError as exc:
             raise UserError(os_error_line(exc)) from None
+
+
+def one_line(exc: click.UsageError) -> click.ClickException:
+    """`exc` as "Error: …; see 'qrkit train --help'"; a command given no arguments where it needs
+    some still shows its help (click's NoArgsIsHelpError)."""
+    if isinstance(exc, click.exceptions.NoArgsIsHelpError) or exc.ctx is None:
+        return exc
+    return UserError(f"{exc.format_message().rstrip('.')}; see '{exc.ctx.command_path} --help'")
 
 
 def os_error_line(exc: OSError) -> str:

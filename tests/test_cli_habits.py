@@ -32,6 +32,24 @@ def test_no_command_prints_the_pybullet_banner(args):
     assert BANNER not in result.stdout and BANNER not in result.stderr
 
 
+@pytest.mark.parametrize(("args", "message"), [
+    (["train", "--preset", "nope"], "Error: Invalid value for '--preset': 'nope' is not one of 'paper', 'small', "
+                                    "'paper-lidar', 'fast'; see 'qrkit train --help'"),
+    (["nope"], "Error: No such command 'nope'; see 'qrkit --help'"),
+    (["--bogus"], "Error: No such option '--bogus'; see 'qrkit --help'"),
+    (["sweep", "run", "--what"], "Error: No such option '--what'; see 'qrkit sweep run --help'"),
+    (["eval"], "Error: Missing argument 'POLICY...'; see 'qrkit eval --help'"),
+])
+def test_a_wrong_command_line_is_one_line_naming_the_help_to_read(args, message):
+    result = _run(*args)
+    assert (result.returncode, result.stdout, result.stderr) == (2, "", message + "\n")
+
+
+def test_a_group_without_its_command_still_shows_its_help():
+    result = _run("sweep")
+    assert result.returncode == 2 and "Commands:" in result.stderr + result.stdout
+
+
 def test_reading_logs_loads_neither_physics_nor_torch():
     code = ("import sys, qrkit, qrkit.log, qrkit.log.validate, qrkit.sim; "
             "print(sorted(m for m in ('pybullet', 'torch') if m in sys.modules))")
@@ -62,9 +80,11 @@ def test_one_preset_vocabulary_for_every_command(tmp_path):
     assert result.exit_code == 0, result.output
     settings = json.loads((tmp_path / "run" / "config.json").read_text())["config"]
     assert settings["sim"]["world"]["size"] == 10.0 and settings["agent"]["observation"] == "camera+lidar"
-    errors = [CliRunner().invoke(cli, [*command, "--preset", "tiny"]).output.strip().splitlines()[-1]
-              for command in (["train", "--out", str(tmp_path / "x")], ["eval", "scripted"], ["config"])]
-    assert len(set(errors)) == 1 and "'paper', 'small', 'paper-lidar', 'fast'" in errors[0]
+    commands = (["train", "--out", str(tmp_path / "x")], ["eval", "scripted"], ["config"])
+    errors = [CliRunner().invoke(cli, [*command, "--preset", "tiny"]).output.strip() for command in commands]
+    assert [error.split("; see ")[1] for error in errors] == [f"'cli {command[0]} --help'" for command in commands]
+    assert len({error.split("; see ")[0] for error in errors}) == 1
+    assert "'paper', 'small', 'paper-lidar', 'fast'" in errors[0]
 
 
 def test_runs_name_what_changed_extend_and_overwrite(tmp_path):
