@@ -438,6 +438,76 @@ def test_damaged_and_oversized_bags_are_one_line(tmp_path):
         steps.compressed_gray(np.frombuffer(png, np.uint8))
 
 
+def _png_with_idat(png: bytes, body: bytes) -> bytes:
+    """`png` with its one IDAT chunk's data replaced by `body`, under a matching CRC."""
+    import struct
+    import zlib
+
+    i = png.index(b"IDAT")
+    n = int.from_bytes(png[i - 4:i], "big")
+    return png[:i - 4] + struct.pack(">I", len(body)) + b"IDAT" + body + struct.pack(">I", zlib.crc32(b"IDAT" + body)) \
+        + png[i + 8 + n:]
+
+
+def test_a_damaged_png_is_our_one_line_and_nothing_from_libpng(capfd):
+    import zlib
+
+    import cv2
+
+    image = (np.arange(64 * 64) % 251).astype(np.uint8).reshape(64, 64)
+    png = cv2.imencode(".png", image)[1].tobytes()
+    assert (steps.compressed_gray(np.frombuffer(png, np.uint8)) == image).all()
+    body = png[png.index(b"IDAT") + 4:png.index(b"IEND") - 8]
+    damaged = {
+        "cut short": (png[:len(png) // 2], "damaged 'IDAT' chunk"),
+        "a flipped byte": (png[:60] + bytes([png[60] ^ 0xFF]) + png[61:], "damaged 'IDAT' chunk"),
+        "no IEND": (png[:-12], "cut short"),
+        "bad deflate, good CRC": (_png_with_idat(png, body[:5] + bytes([body[5] ^ 0xFF]) + body[6:]),
+                                  "does not inflate"),
+        "a stream ended early": (_png_with_idat(png, zlib.compress(zlib.decompress(body)[:100])), "cut short"),
+        "more data than its size": (_png_with_idat(png, zlib.compress(bytes(10 * 64 * 65))), "larger than its size"),
+    }
+    capfd.readouterr()
+    for name, (data, message) in damaged.items():
+        with pytest.raises(steps.BagImportError, match=message) as caught:
+            steps.compressed_gray(np.frombuffer(data, np.uint8))
+        assert "\n" not in str(caught.value), name
+    out, err = capfd.readouterr()
+    assert (out, err) == ("", ""), "libpng or OpenCV printed their own lines"
+
+
+def test_every_png_layout_decodes_interlaced_included():
+    import io
+    import struct
+    import zlib
+
+    import cv2
+    from PIL import Image
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    def interlaced(image: np.ndarray) -> bytes:  # Adam7, 8-bit gray, filter 0 (neither PIL nor OpenCV writes it)
+        rows = [b"\x00" + row.tobytes() for r, rs, c, cs in steps._ADAM7 for row in image[r::rs, c::cs] if row.size]
+        header = struct.pack(">IIBBBBB", image.shape[1], image.shape[0], 8, 0, 0, 0, 1)
+        return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"".join(rows))) \
+            + chunk(b"IEND", b"")
+
+    image = (np.arange(61 * 67) % 251).astype(np.uint8).reshape(61, 67)
+    encoded = {name: cv2.imencode(".png", pixels)[1].tobytes() for name, pixels in [
+        ("gray8", image), ("rgb8", np.dstack([image] * 3)), ("gray16", image.astype(np.uint16) * 257),
+        ("rgba16", np.dstack([image] * 4).astype(np.uint16) * 257)]}
+    for mode in ("P", "1", "LA"):
+        stream = io.BytesIO()
+        Image.fromarray(image).convert(mode).save(stream, "PNG")
+        encoded[mode] = stream.getvalue()
+    for size in [(61, 67), (1, 1), (3, 5)]:
+        encoded[f"interlaced {size}"] = interlaced(image[:size[0], :size[1]])
+    for name, png in encoded.items():
+        expected = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE)
+        assert (steps.compressed_gray(np.frombuffer(png, np.uint8)) == expected).all(), name
+
+
 def test_a_camera_image_that_claims_too_many_pixels_is_one_line(tmp_path):
     bag = write_bag(tmp_path / "bag", seconds=3, image="raw")
     # Rewrite the bag with one impossible camera frame in the middle.
