@@ -91,6 +91,21 @@ def test_info_on_a_strangers_run_folder_is_one_line_or_leaves_out_what_it_cannot
     assert result.exit_code == 2 and "no step budget" in result.output and len(result.output.splitlines()) == 1
 
 
+def test_replay_q_script_reads_a_checkpoint_against_its_replay(uninterrupted):
+    checkpoint = uninterrupted / (uninterrupted / "last").read_text().strip()
+    script = Path(__file__).parents[1] / "results" / "paper" / "replay_q.py"
+    result = subprocess.run([sys.executable, str(script), str(checkpoint)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    replay = load_checkpoint(checkpoint)["replay"]
+    rewards = replay["rewards"].numpy()[replay["steps"].numpy() >= 1]
+    lines = result.stdout.splitlines()
+    assert lines[0] == f"{checkpoint}: step 1200, replay of {len(rewards)} transitions, " \
+                       f"{int((rewards >= 20).sum())} with the goal reward"
+    assert lines[1].startswith("  Q(s, a) of the actions taken: mean ")
+    assert lines[2].startswith(f"  largest reward in the replay {rewards.max():.2f}: no discounted return above "
+                               f"{max(rewards.max(), 0) / 0.01:.2f} (gamma 0.99)")
+
+
 def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path, weights_digest):
     root = tmp_path / "killed"
     record = ["--record", str(root / "episodes")]
