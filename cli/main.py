@@ -178,7 +178,7 @@ def info_command(path: str, as_json: bool) -> None:
         from qrkit.train.summary import summarise_run
 
         summary = summarise_run(path)
-        click.echo(json.dumps(summary.to_dict(), indent=2) if as_json else _run_summary(summary))
+        click.echo(json.dumps(summary.to_dict(), indent=2, allow_nan=False) if as_json else _run_summary(summary))
         return
     report = inspect_path(path)
     if as_json:
@@ -200,6 +200,8 @@ def info_command(path: str, as_json: bool) -> None:
 
 def _run_summary(summary) -> str:
     checkpoint = summary.checkpoint or "none yet"
+    if summary.checkpoint and not summary.checkpoint_present:
+        checkpoint += " (missing)"
     total = sum(summary.outcomes.values())
     lines = [f"{summary.root}: qrkit training run, {summary.step} of {summary.steps} steps "
              f"({summary.step / summary.steps:.0%}), last checkpoint {checkpoint}",
@@ -207,13 +209,15 @@ def _run_summary(summary) -> str:
                                       if total else "")]
     names = sorted({name for stretch in summary.stretches for name in stretch.outcomes})
     if names:
-        lines.append(f"{'steps':<20}{'episodes':>9}" + "".join(f"{name:>10}" for name in names))
+        lines.append(f"{'steps':<24}{'episodes':>9}" + "".join(f"{name:>11}" for name in names))
         for stretch in summary.stretches:
-            shares = "".join(f"{stretch.outcomes.get(name, 0) / stretch.episodes:>10.1%}" if stretch.episodes
-                             else f"{'-':>10}" for name in names)
-            lines.append(f"{f'{stretch.start}-{stretch.end}':<20}{stretch.episodes:>9}{shares}")
+            shares = "".join(f"{stretch.outcomes.get(name, 0) / stretch.episodes:>11.1%}" if stretch.episodes
+                             else f"{'-':>11}" for name in names)
+            lines.append(f"{f'{stretch.start}-{stretch.end}':<24}{stretch.episodes:>9}{shares}")
     if summary.latest:
         lines.append(f"latest (step {summary.latest['step']}): {_train_status(summary.latest)}")
+    if summary.skipped:
+        lines.append(f"note: {summary.skipped} rows of metrics.jsonl left out (not rows qrkit writes)")
     return "\n".join(lines)
 
 
@@ -316,10 +320,15 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
 
 
 def _train_status(row: dict) -> str:
-    success = "-" if row["success_rate"] is None else f"{row['success_rate']:.0%}"
-    status = f"success {success} (last 100 episodes), loss {row['loss']:.3g}"
-    status += f", Q {row['q_mean']:.3g}" if "q_mean" in row else ""  # runs from before it was logged lack it
-    return status + (f", eps {row['epsilon']:.2f}" if "epsilon" in row else "")
+    """success, loss, Q and ε of a `train` row, whichever it has; a value not yet known is '-'."""
+    def shown(key: str, form: str) -> str:
+        value = row.get(key)
+        return "-" if value is None or value != value else format(value, form)
+
+    parts = [f"success {shown('success_rate', '.0%')} (last 100 episodes)", f"loss {shown('loss', '.3g')}"]
+    parts += [f"{name} {shown(key, form)}" for key, name, form in (("q_mean", "Q", ".3g"), ("epsilon", "eps", ".2f"))
+              if key in row]  # runs from before Q was logged lack it; offline runs have no ε
+    return ", ".join(parts)
 
 
 @cli.command("reward-audit")

@@ -77,18 +77,57 @@ def test_info_summarises_a_run_from_its_folder(uninterrupted):
 
 
 def test_info_on_a_strangers_run_folder_is_one_line_or_leaves_out_what_it_cannot_trust(uninterrupted, tmp_path):
-    root = tmp_path / "run"
-    shutil.copytree(uninterrupted, root)
-    with (root / "metrics.jsonl").open("a") as stream:
-        stream.write(json.dumps({"kind": "episode", "step": "soon", "outcome": "success"}) + "\n")
-    result = CliRunner().invoke(cli, ["info", str(root), "--json"], catch_exceptions=False)
-    assert result.exit_code == 0 and json.loads(result.output)["outcomes"] == \
-        json.loads(CliRunner().invoke(cli, ["info", str(uninterrupted), "--json"]).output)["outcomes"]
+    import os
+
+    def info(root, *extra):
+        return CliRunner().invoke(cli, ["info", str(root), *extra])
+
+    def copy(name, lines=(), *, drop_metrics=False):
+        root = tmp_path / name
+        shutil.copytree(uninterrupted, root, ignore=shutil.ignore_patterns("episodes"))
+        with (root / "metrics.jsonl").open("a") as stream:
+            stream.writelines(line + "\n" for line in lines)
+        return root
+
+    genuine = json.loads(info(uninterrupted, "--json").output)
+    foreign = [json.dumps({"kind": "episode", "step": step, "outcome": "success"})
+               for step in ("soon", 7.0, True, -3, 10**400, 1201)]
+    foreign += [json.dumps({"kind": "episode", "step": 5, "outcome": outcome})
+                for outcome in (3, "a\n\x1b[31mred", "x" * 99)]
+    foreign.append(json.dumps({"kind": "train", "step": 1200, "loss": None, "success_rate": "x", "q_mean": 10**400,
+                               "epsilon": float("nan")}))
+    root = copy("foreign", foreign)
+    result = info(root, "--json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output, parse_constant=lambda name: pytest.fail(f"{name} in strict JSON"))
+    assert (summary["outcomes"], summary["step"], summary["skipped"]) == (genuine["outcomes"], 1200, len(foreign) - 1)
+    assert summary["latest"] == {"step": 1200, "loss": None, "success_rate": None, "q_mean": None, "epsilon": None}
+    text = info(root).output
+    assert "latest (step 1200): success - (last 100 episodes), loss -, Q -, eps -" in text
+    assert f"note: {len(foreign) - 1} rows of metrics.jsonl left out" in text and "\x1b" not in text
+
+    for name, line in [("nested", '{"step": 1, "x": ' + "[" * 100000 + "]" * 100000 + "}"),
+                       ("long", json.dumps({"step": 1, "x": "y" * 100000}))]:
+        result = info(copy(name, [line, line]))
+        assert result.exit_code == 2 and len(result.output.splitlines()) == 1, (name, result.output)
+    assert info(copy("torn", ['{"step": 1, "x": ' + "[" * 30000])).exit_code == 0  # a torn last line, nested
+
+    fifo = copy("fifo")
+    (fifo / "metrics.jsonl").unlink()
+    os.mkfifo(fifo / "metrics.jsonl")
+    result = info(fifo)
+    assert result.exit_code == 2 and "not a regular file" in result.output and len(result.output.splitlines()) == 1
+
+    gone = copy("gone")
+    (gone / "last").write_text("checkpoints/step_000000999.pt\n")
+    assert "last checkpoint checkpoints/step_000000999.pt (missing)" in info(gone).output
+
     settings = json.loads((root / "config.json").read_text())
-    settings["config"]["steps"] = "many"
-    (root / "config.json").write_text(json.dumps(settings))
-    result = CliRunner().invoke(cli, ["info", str(root)])
-    assert result.exit_code == 2 and "no step budget" in result.output and len(result.output.splitlines()) == 1
+    for steps in ("many", 0, 10**11):
+        settings["config"]["steps"] = steps
+        (root / "config.json").write_text(json.dumps(settings))
+        result = info(root)
+        assert result.exit_code == 2 and "no step budget" in result.output and len(result.output.splitlines()) == 1
 
 
 def test_replay_q_script_reads_a_checkpoint_against_its_replay(uninterrupted):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,7 @@ from qrkit.agents.checkpoint import (
 )
 from qrkit.config import changed_fields
 from qrkit.errors import QrkitError
-from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, read_json, read_regular, write_atomically
+from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, open_regular, read_json, write_atomically
 from qrkit.train.config import TrainConfig
 
 RUN_CONFIG = "config.json"
@@ -146,30 +146,46 @@ class RunDir:
 
 
 def is_run_dir(path: Path) -> bool:
-    return (path / RUN_CONFIG).is_file() and (path / METRICS).is_file()
+    """A folder with a run's config.json and metrics.jsonl, whatever they turn out to be (a FIFO or a
+    link there is a damaged run, refused when read, not some other kind of folder)."""
+    return os.path.lexists(path / RUN_CONFIG) and os.path.lexists(path / METRICS)
+
+
+MAX_METRICS_BYTES = 1 << 28
+MAX_METRICS_LINE = 1 << 16
+"""A metrics row qrkit writes is under 1 kB; a longer line is not one (and nested JSON costs ~35× its size)."""
+MAX_METRICS_LINES = 1 << 20
+"""A 435000-step run writes about 20000 rows: a million lines is no run's log (and would take seconds)."""
+
+
+def iter_metrics(root: Path) -> Iterator[dict[str, Any]]:
+    """The rows of `root`/metrics.jsonl, read a line at a time; a torn last line (a run killed
+    mid-write) is ignored, anything else that is not a row is one RunError line."""
+    path = root / METRICS
+    with open_regular(path, limit=MAX_METRICS_BYTES, inside=root, error=RunError) as stream:
+        pending: tuple[int, bytes] | None = None  # a line that did not parse: fine only if it is the last
+        for number, line in enumerate(iter(lambda: stream.readline(MAX_METRICS_LINE + 1), b""), start=1):
+            if pending is not None:
+                raise RunError(f"{path}: line {pending[0]} is not JSON")
+            if number > MAX_METRICS_LINES:
+                raise RunError(f"{path}: more than the {MAX_METRICS_LINES} lines of any run's metrics")
+            if len(line) > MAX_METRICS_LINE:
+                raise RunError(f"{path}: line {number} is longer than any metrics row ({MAX_METRICS_LINE} bytes)")
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+            except (ValueError, RecursionError):  # UnicodeDecodeError is a ValueError
+                pending = (number, line)
+                continue
+            if not isinstance(row, dict) or "step" not in row:
+                raise RunError(f"{path}: line {number} is not a metrics row (no step)")
+            yield row
 
 
 def read_metrics(root: Path) -> list[dict[str, Any]]:
-    """The rows of `root`/metrics.jsonl; a torn last line (a run killed mid-write) is ignored."""
-    path = root / METRICS
-    try:
-        lines = read_regular(path, limit=1 << 28, inside=root).decode().split("\n")
-    except UnicodeDecodeError as exc:
-        raise RunError(f"{path}: cannot read ({exc})") from None
-    rows = []
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except ValueError:
-            if number == len(lines):
-                break
-            raise RunError(f"{path}: line {number} is not JSON") from None
-        if not isinstance(row, dict) or "step" not in row:
-            raise RunError(f"{path}: line {number} is not a metrics row (no step)")
-        rows.append(row)
-    return rows
+    """Every row of `root`/metrics.jsonl (`iter_metrics`)."""
+    return list(iter_metrics(root))
 
 
 class Metrics:
@@ -196,7 +212,7 @@ class Metrics:
 
 def read_settings(path: Path) -> dict[str, Any]:
     """A run's config.json: what it was started with (`settings_of`)."""
-    settings = read_json(path, limit=1 << 20, what="run config", error=RunError)
+    settings = read_json(path, limit=1 << 20, what="run config", inside=path.parent, error=RunError)
     if not isinstance(settings, dict) or not isinstance(settings.get("config"), dict):
         raise RunError(f"{path}: not a run config")
     return settings

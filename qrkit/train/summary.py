@@ -1,18 +1,28 @@
 """A training run at a glance, from its folder alone: how far it got, how its episodes ended over
-the run, and its latest loss, Q estimate and ε (what `qrkit info RUN` prints)."""
+the run, and its latest loss, Q estimate and ε (what `qrkit info RUN` prints).
+
+The folder may be a stranger's: the metrics are read a line at a time and only counts are kept,
+and a row that is not one qrkit writes (a step that is not a count within the budget, an outcome
+that is not a short name) is left out and counted, not trusted.
+"""
 
 from __future__ import annotations
 
 import math
+import os
+import re
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from qrkit.train.run import RUN_CONFIG, RunDir, RunError, read_metrics, read_settings
+from qrkit.train.run import RUN_CONFIG, RunDir, RunError, iter_metrics, read_settings
 
 PARTS = 10
 """The run's budget is cut into this many equal stretches of steps for the outcome table."""
+MAX_STEPS = 10**10  # TrainConfig's bound on a step count
+_OUTCOME = re.compile(r"[a-z_]{1,32}")  # success, collision, timeout, …
+_LATEST = ("success_rate", "loss", "q_mean", "epsilon")
 
 
 @dataclass
@@ -37,39 +47,67 @@ class RunSummary:
     """The run's budget (its config's `steps`)."""
     checkpoint: str | None
     """The checkpoint `last` names, relative to the run folder."""
+    checkpoint_present: bool
     outcomes: dict[str, int]
     """Every logged episode's outcome, counted."""
     stretches: list[Stretch]
     latest: dict[str, Any]
-    """The last `train` row: success_rate, loss, q_mean (runs from before it was logged lack it), ε."""
+    """The last `train` row's step and whichever of success_rate, loss, q_mean (runs from before it
+    was logged lack it) and epsilon it holds as numbers; NaN (no update yet) is None."""
+    skipped: int
+    """Rows left out: not rows qrkit writes."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def _count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _number(value: Any) -> float | None:
+    """A finite real as a float; anything else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        value = float(value)
+    except OverflowError:
+        return None
+    return value if math.isfinite(value) else None
 
 
 def summarise_run(root: str | Path) -> RunSummary:
     """The summary of the run folder `root`; a folder that is not a readable run raises RunError."""
     root = Path(root)
     steps = read_settings(root / RUN_CONFIG)["config"].get("steps")
-    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
-        raise RunError(f"{root / RUN_CONFIG}: no step budget (config.steps)")
-    # A row whose step is not a count is not one qrkit wrote; it is left out rather than trusted.
-    rows = [row for row in read_metrics(root) if isinstance(row["step"], int) and not isinstance(row["step"], bool)]
-    last_step = max((row["step"] for row in rows), default=0)
-    width = math.ceil(steps / PARTS)
-    stretches = [Stretch(start, min(start + width, steps)) for start in range(0, min(last_step, steps), width)]
-    episodes = [row for row in rows if row.get("kind") == "episode" and isinstance(row.get("outcome"), str)]
-    for row in episodes:
-        if stretches:
-            stretch = stretches[min(max(row["step"] - 1, 0) // width, len(stretches) - 1)]
-            stretch.outcomes[row["outcome"]] = stretch.outcomes.get(row["outcome"], 0) + 1
-    train_rows = [row for row in rows if row.get("kind") == "train"]
+    if not _count(steps) or not 1 <= steps <= MAX_STEPS:
+        raise RunError(f"{root / RUN_CONFIG}: no step budget (config.steps a count from 1 to {MAX_STEPS})")
+    width = -(-steps // PARTS)
+    stretches = [Stretch(start, min(start + width, steps)) for start in range(0, steps, width)]
+    outcomes: Counter[str] = Counter()
+    last_step, skipped, latest = 0, 0, {}
+    for row in iter_metrics(root):
+        step, kind = row["step"], row.get("kind")
+        if not _count(step) or not 0 <= step <= steps or kind not in ("episode", "train"):
+            skipped += 1
+            continue
+        if kind == "episode":
+            outcome = row.get("outcome")
+            if not isinstance(outcome, str) or not _OUTCOME.fullmatch(outcome):
+                skipped += 1
+                continue
+            outcomes[outcome] += 1
+            stretch = stretches[max(step - 1, 0) // width].outcomes
+            stretch[outcome] = stretch.get(outcome, 0) + 1
+        else:
+            latest = {"step": step} | {key: _number(row[key]) for key in _LATEST if key in row}
+        last_step = max(last_step, step)
     checkpoint = RunDir(root).last_checkpoint()
     return RunSummary(
         root=str(root), step=last_step, steps=steps,
         checkpoint=None if checkpoint is None else str(checkpoint.relative_to(root)),
-        outcomes=dict(Counter(row["outcome"] for row in episodes)),
-        stretches=stretches,
-        latest={key: train_rows[-1][key] for key in ("step", "success_rate", "loss", "q_mean", "epsilon")
-                if train_rows and key in train_rows[-1]},
+        checkpoint_present=checkpoint is not None and not checkpoint.is_symlink() and checkpoint.is_file()
+        and os.path.realpath(checkpoint).startswith(os.path.realpath(root) + os.sep),
+        outcomes=dict(outcomes), stretches=[s for s in stretches if s.start < last_step], latest=latest,
+        skipped=skipped,
     )
