@@ -438,18 +438,19 @@ def test_damaged_and_oversized_bags_are_one_line(tmp_path):
         steps.compressed_gray(np.frombuffer(png, np.uint8))
 
 
-def _png_with_idat(png: bytes, body: bytes) -> bytes:
-    """`png` with its one IDAT chunk's data replaced by `body`, under a matching CRC."""
+def _chunk(kind: bytes, data: bytes) -> bytes:
     import struct
     import zlib
 
-    i = png.index(b"IDAT")
-    n = int.from_bytes(png[i - 4:i], "big")
-    return png[:i - 4] + struct.pack(">I", len(body)) + b"IDAT" + body + struct.pack(">I", zlib.crc32(b"IDAT" + body)) \
-        + png[i + 8 + n:]
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def _png(header: bytes, idat: bytes, before_idat: bytes = b"") -> bytes:
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + before_idat + _chunk(b"IDAT", idat) + _chunk(b"IEND", b"")
 
 
 def test_a_damaged_png_is_our_one_line_and_nothing_from_libpng(capfd):
+    import struct
     import zlib
 
     import cv2
@@ -458,20 +459,29 @@ def test_a_damaged_png_is_our_one_line_and_nothing_from_libpng(capfd):
     png = cv2.imencode(".png", image)[1].tobytes()
     assert (steps.compressed_gray(np.frombuffer(png, np.uint8)) == image).all()
     body = png[png.index(b"IDAT") + 4:png.index(b"IEND") - 8]
+    rows = zlib.decompress(body)
+    gray8 = struct.pack(">IIBBBBB", 64, 64, 8, 0, 0, 0, 0)
     damaged = {
-        "cut short": (png[:len(png) // 2], "damaged 'IDAT' chunk"),
-        "a flipped byte": (png[:60] + bytes([png[60] ^ 0xFF]) + png[61:], "damaged 'IDAT' chunk"),
-        "no IEND": (png[:-12], "cut short"),
-        "bad deflate, good CRC": (_png_with_idat(png, body[:5] + bytes([body[5] ^ 0xFF]) + body[6:]),
-                                  "does not inflate"),
-        "a stream ended early": (_png_with_idat(png, zlib.compress(zlib.decompress(body)[:100])), "cut short"),
-        "more data than its size": (_png_with_idat(png, zlib.compress(bytes(10 * 64 * 65))), "larger than its size"),
+        "cut short": png[:len(png) // 2],
+        "a flipped byte": png[:60] + bytes([png[60] ^ 0xFF]) + png[61:],
+        "no IEND": png[:-12],
+        "bad deflate, good CRC": _png(gray8, body[:5] + bytes([body[5] ^ 0xFF]) + body[6:]),
+        "a stream ended early": _png(gray8, zlib.compress(rows[:100])),
+        "more data than its size": _png(gray8, zlib.compress(rows * 2)),
+        "extra compressed data": _png(gray8, body + b"junk"),
+        "a row filter of 5": _png(gray8, zlib.compress(b"".join(b"\x05" + bytes(64) for _ in range(64)))),
+        "RGB at one bit": _png(struct.pack(">IIBBBBB", 8, 8, 1, 2, 0, 0, 0), zlib.compress(bytes(32))),
+        "a palette without PLTE": _png(struct.pack(">IIBBBBB", 8, 8, 8, 3, 0, 0, 0), zlib.compress(bytes(72))),
+        "a broken ancillary chunk": _png(gray8, body, before_idat=_chunk(b"gAMA", b"\x00")),
     }
     capfd.readouterr()
-    for name, (data, message) in damaged.items():
-        with pytest.raises(steps.BagImportError, match=message) as caught:
-            steps.compressed_gray(np.frombuffer(data, np.uint8))
-        assert "\n" not in str(caught.value), name
+    for name, data in damaged.items():
+        try:
+            decoded = steps.compressed_gray(np.frombuffer(data, np.uint8))
+        except steps.BagImportError as exc:
+            assert "\n" not in str(exc) and "does not decode" in str(exc), name
+        else:  # libpng decodes some damage with a warning: then it is an image of the header's size
+            assert decoded.shape == (64, 64), name
     out, err = capfd.readouterr()
     assert (out, err) == ("", ""), "libpng or OpenCV printed their own lines"
 
@@ -484,14 +494,12 @@ def test_every_png_layout_decodes_interlaced_included():
     import cv2
     from PIL import Image
 
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    adam7 = ((0, 8, 0, 8), (0, 8, 4, 8), (4, 8, 0, 4), (0, 4, 2, 4), (2, 4, 0, 2), (0, 2, 1, 2), (1, 2, 0, 1))
 
     def interlaced(image: np.ndarray) -> bytes:  # Adam7, 8-bit gray, filter 0 (neither PIL nor OpenCV writes it)
-        rows = [b"\x00" + row.tobytes() for r, rs, c, cs in steps._ADAM7 for row in image[r::rs, c::cs] if row.size]
+        rows = [b"\x00" + row.tobytes() for r, rs, c, cs in adam7 for row in image[r::rs, c::cs] if row.size]
         header = struct.pack(">IIBBBBB", image.shape[1], image.shape[0], 8, 0, 0, 0, 1)
-        return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"".join(rows))) \
-            + chunk(b"IEND", b"")
+        return _png(header, zlib.compress(b"".join(rows)))
 
     image = (np.arange(61 * 67) % 251).astype(np.uint8).reshape(61, 67)
     encoded = {name: cv2.imencode(".png", pixels)[1].tobytes() for name, pixels in [

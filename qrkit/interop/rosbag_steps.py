@@ -10,8 +10,10 @@ are checked before anything is allocated, and what is wrong is one `BagImportErr
 
 from __future__ import annotations
 
+import contextlib
 import math
-import zlib
+import os
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -308,58 +310,30 @@ def compressed_gray(data: np.ndarray) -> np.ndarray:
     if size is None:
         raise BagImportError("a compressed image that is neither JPEG nor PNG (or has no size in its header)")
     _check_size(*size)
-    if data[:len(_PNG_SIGNATURE)].tobytes() == _PNG_SIGNATURE:
-        _check_png(data.tobytes(), *size)
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # a damaged image is our one line to say
-    try:
+    with _native_stderr_silenced():
         image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
-    finally:
-        cv2.utils.logging.setLogLevel(level)
     if image is None:
         raise BagImportError("a compressed image that does not decode")
     return image
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # by colour type: gray, RGB, palette, gray + alpha, RGBA
-# Adam7's passes: (first row, row step, first column, column step).
-_ADAM7 = ((0, 8, 0, 8), (0, 8, 4, 8), (4, 8, 0, 4), (0, 4, 2, 4), (2, 4, 0, 2), (0, 2, 1, 2), (1, 2, 0, 1))
 
 
-def _check_png(png: bytes, height: int, width: int) -> None:
-    """Raise unless `png` is whole: every chunk within the file with its CRC, an IEND, and image
-    data that inflates to exactly the bytes its header's size and pixel format need. Otherwise
-    libpng prints its own line on stderr before OpenCV gives up (or decodes it with a warning)."""
-    position, compressed = len(_PNG_SIGNATURE), []
-    while True:
-        if position + 12 > len(png):
-            raise BagImportError("a PNG image that is cut short (no IEND chunk)")
-        length = int.from_bytes(png[position:position + 4], "big")
-        kind, end = png[position + 4:position + 8], position + 12 + length
-        if end > len(png) or zlib.crc32(png[position + 4:end - 4]) != int.from_bytes(png[end - 4:end], "big"):
-            raise BagImportError(f"a PNG image with a damaged {kind.decode('latin-1')!r} chunk")
-        if kind == b"IDAT":
-            compressed.append(png[position + 8:end - 4])
-        if kind == b"IEND":
-            break
-        position = end
-    depth, colour, interlace = png[24], png[25], png[28]  # IHDR, the first chunk (`_compressed_size`)
-    if colour not in _PNG_CHANNELS or depth not in (1, 2, 4, 8, 16) or interlace not in (0, 1):
-        raise BagImportError(f"a PNG image of an unknown pixel format (bit depth {depth}, colour type {colour})")
-    passes = _ADAM7 if interlace else ((0, 1, 0, 1),)
-    needed = 0
-    for row, row_step, column, column_step in passes:
-        rows, columns = -(-(height - row) // row_step), -(-(width - column) // column_step)
-        if rows > 0 and columns > 0:  # each row: a filter byte, then its pixels' bits rounded up to bytes
-            needed += rows * (1 + -(-columns * _PNG_CHANNELS[colour] * depth // 8))
-    inflate = zlib.decompressobj()
+@contextlib.contextmanager
+def _native_stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 at /dev/null: libpng and libjpeg print their own lines about a damaged image
+    there, below OpenCV's logging, before OpenCV gives up (or decodes it anyway); the one line the
+    user sees is ours. Python's own stderr is flushed first, so nothing of ours is lost."""
+    sys.stderr.flush()
+    saved = os.dup(2)
     try:
-        pixels = inflate.decompress(b"".join(compressed), needed + 1)
-    except zlib.error:
-        raise BagImportError("a PNG image whose image data does not inflate") from None
-    if len(pixels) != needed or not inflate.eof:
-        raise BagImportError("a PNG image whose image data is cut short or larger than its size")
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _compressed_size(head: bytes) -> tuple[int, int] | None:
