@@ -82,7 +82,7 @@ def _train(spec: dict[str, Any], cell: Cell, run: Path, log: _Log) -> float | No
         speeds.append(row["steps_per_s"])
         success = "-" if row["success_rate"] is None else f"{row['success_rate']:.0%}"
         log.write(f"train step {row['step']}/{config.steps}: {row['steps_per_s']:.0f} steps/s, "
-                  f"success {success}, loss {row['loss']:.3g}")
+                  f"success {success}, loss {row['loss']:.3g}, Q {row['q_mean']:.3g}")
 
     log.write(("resuming" if resume else "training") + f" {cell.algorithm} seed {cell.seed} to {config.steps} steps")
     train(run, config, seed=cell.seed, resume=resume, device=device, on_progress=progress)
