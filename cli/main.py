@@ -264,8 +264,9 @@ def _topic_lines(topics) -> list[str]:
               help="Override the algorithm (d3qn is the paper's comparison).")
 @click.option("--per/--no-per", default=None, help="Override prioritized replay.")
 @click.option("--precision", type=click.Choice(list(PRECISIONS)), default=None,
-              help="Override the network's arithmetic: bfloat16 trains about 1.3x faster on CPUs with AMX or "
-                   "AVX512-BF16 (and recent GPUs), with other numbers than float32 (the default).")
+              help="Override the network's arithmetic: bfloat16 runs the training loop about 1.1x faster on "
+                   "CPUs with AMX or AVX512-BF16 (bench/bench_agent.py; more on recent GPUs), with other "
+                   "numbers than float32 (the default).")
 @click.option("--steps", type=click.IntRange(min=1), default=None, help="Override the number of env steps "
               "(with --offline: gradient updates).")
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=None, help="Override the checkpoint interval.")

@@ -70,8 +70,9 @@ class AgentConfig:
     """The scan enters the LSTM as beams/scan_chunk steps of scan_chunk beams."""
     precision: str = "float32"
     """'bfloat16' runs convolutions and matrix products in bfloat16 (torch autocast; weights, optimizer
-    and loss stay float32): about 1.3x faster training on CPUs with AMX or AVX512-BF16 and on recent
-    GPUs, slower where the CPU has neither, and not the same numbers as float32."""
+    and loss stay float32): the training loop about 1.1x faster on CPUs with AMX or AVX512-BF16
+    (bench/bench_agent.py), faster still on recent GPUs, slower where the CPU has neither, and not the
+    same numbers as float32."""
 
     @property
     def switches(self) -> dict[str, bool]:
