@@ -317,9 +317,6 @@ def compressed_gray(data: np.ndarray) -> np.ndarray:
     return image
 
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
 @contextlib.contextmanager
 def _native_stderr_silenced() -> Iterator[None]:
     """File descriptor 2 at /dev/null: libpng and libjpeg print their own lines about a damaged image
@@ -338,7 +335,7 @@ def _native_stderr_silenced() -> Iterator[None]:
 
 def _compressed_size(head: bytes) -> tuple[int, int] | None:
     """(height, width) from a PNG's IHDR or a JPEG's frame header."""
-    if head.startswith(_PNG_SIGNATURE) and len(head) >= 24 and head[12:16] == b"IHDR":
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and len(head) >= 24 and head[12:16] == b"IHDR":
         return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
     if not head.startswith(b"\xff\xd8"):
         return None

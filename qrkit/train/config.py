@@ -13,6 +13,9 @@ from qrkit.config import ConfigData, SimConfig, check_limits, read_config_data
 from qrkit.config import preset as sim_preset
 from qrkit.errors import ConfigError
 
+MAX_STEP_COUNT = 10**10
+"""The largest step count (budget, interval) a training config may give."""
+
 
 @dataclass
 class TrainConfig(ConfigData):
@@ -38,7 +41,7 @@ class TrainConfig(ConfigData):
         if self.keep_checkpoints < 0:
             raise ConfigError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
         counts = ("steps", "checkpoint_every", "log_every", "keep_checkpoints")
-        check_limits(self, dict.fromkeys(counts, (10**10, "a step count")))
+        check_limits(self, dict.fromkeys(counts, (MAX_STEP_COUNT, "a step count")))
         return self
 
 

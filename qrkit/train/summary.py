@@ -9,18 +9,17 @@ that is not a short name) is left out and counted, not trusted.
 from __future__ import annotations
 
 import math
-import os
 import re
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from qrkit.train.config import MAX_STEP_COUNT
 from qrkit.train.run import RUN_CONFIG, RunDir, RunError, iter_metrics, read_settings
 
 PARTS = 10
 """The run's budget is cut into this many equal stretches of steps for the outcome table."""
-MAX_STEPS = 10**10  # TrainConfig's bound on a step count
 _OUTCOME = re.compile(r"[a-z_]{1,32}")  # success, collision, timeout, …
 _LATEST = ("success_rate", "loss", "q_mean", "epsilon")
 
@@ -80,8 +79,8 @@ def summarise_run(root: str | Path) -> RunSummary:
     """The summary of the run folder `root`; a folder that is not a readable run raises RunError."""
     root = Path(root)
     steps = read_settings(root / RUN_CONFIG)["config"].get("steps")
-    if not _count(steps) or not 1 <= steps <= MAX_STEPS:
-        raise RunError(f"{root / RUN_CONFIG}: no step budget (config.steps a count from 1 to {MAX_STEPS})")
+    if not _count(steps) or not 1 <= steps <= MAX_STEP_COUNT:
+        raise RunError(f"{root / RUN_CONFIG}: no step budget (config.steps a count from 1 to {MAX_STEP_COUNT})")
     width = -(-steps // PARTS)
     stretches = [Stretch(start, min(start + width, steps)) for start in range(0, steps, width)]
     outcomes: Counter[str] = Counter()
@@ -107,7 +106,7 @@ def summarise_run(root: str | Path) -> RunSummary:
         root=str(root), step=last_step, steps=steps,
         checkpoint=None if checkpoint is None else str(checkpoint.relative_to(root)),
         checkpoint_present=checkpoint is not None and not checkpoint.is_symlink() and checkpoint.is_file()
-        and os.path.realpath(checkpoint).startswith(os.path.realpath(root) + os.sep),
+        and checkpoint.resolve().is_relative_to(root.resolve()),
         outcomes=dict(outcomes), stretches=[s for s in stretches if s.start < last_step], latest=latest,
         skipped=skipped,
     )
