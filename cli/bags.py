@@ -11,7 +11,7 @@ from .common import config_options
 ROLES = ("scan", "odom", "cmd", "image", "goal")
 
 
-def _goal(ctx, param, value: str | None) -> tuple[float, float] | None:
+def _goal(ctx: click.Context, param: click.Parameter, value: str | None) -> tuple[float, float] | None:
     if value is None:
         return None
     try:
@@ -21,7 +21,7 @@ def _goal(ctx, param, value: str | None) -> tuple[float, float] | None:
     return x, y
 
 
-def _topics(ctx, param, values: tuple[str, ...]) -> dict[str, str]:
+def _topics(ctx: click.Context, param: click.Parameter, values: tuple[str, ...]) -> dict[str, str]:
     topics: dict[str, str] = {}
     for value in values:
         role, _, name = value.partition("=")
@@ -46,8 +46,8 @@ def _topics(ctx, param, values: tuple[str, ...]) -> dict[str, str]:
                    "another name; repeatable.")
 @click.option("--no-image", "no_image", is_flag=True, help="Leave the bag's camera out (the frames are zeros).")
 @click.option("--overwrite", is_flag=True, help="Replace the dataset (and its card) in DIR.")
-def import_command(bag: str, out: str, config: SimConfig, goal, topics: dict[str, str], no_image: bool,
-                   overwrite: bool) -> None:
+def import_command(bag: str, out: str, config: SimConfig, goal: tuple[float, float] | None, topics: dict[str, str],
+                   no_image: bool, overwrite: bool) -> None:
     """Turn BAG, a ROS 2 bag (a folder with metadata.yaml, or one .mcap or .db3 file) or a ROS 1 .bag
     recorded elsewhere, into a dataset that `train --dataset` (and --offline) learns from.
 

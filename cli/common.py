@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import errno
 import functools
+from collections.abc import Callable
+from typing import Any
 
 import click
 
@@ -29,13 +31,13 @@ class QrkitGroup(click.Group):
     atomically and `--resume` continues). Click's own complaints about the command line become one
     line too, naming the --help to read, instead of the usage, a hint and the error on three."""
 
-    def make_context(self, *args, **kwargs):
+    def make_context(self, *args: Any, **kwargs: Any) -> click.Context:
         try:
             return super().make_context(*args, **kwargs)
         except click.UsageError as exc:
             raise one_line(exc) from None
 
-    def invoke(self, ctx: click.Context):
+    def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except click.UsageError as exc:
@@ -62,7 +64,7 @@ def os_error_line(exc: OSError) -> str:
     return line
 
 
-def config_options(command):
+def config_options(command: Callable[..., Any]) -> Callable[..., Any]:
     """--preset / --config, resolved into one validated `config` argument."""
 
     @click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
@@ -71,7 +73,7 @@ def config_options(command):
     @click.option("--config", "config_path", metavar="FILE", default=None, type=click.Path(dir_okay=False),
                   help="YAML or JSON config file; keys left out keep the defaults.")
     @functools.wraps(command)
-    def wrapper(*args, preset_name, config_path, **kwargs):
+    def wrapper(*args: Any, preset_name: str | None, config_path: str | None, **kwargs: Any) -> Any:
         return command(*args, config=resolve_task(preset_name, config_path), **kwargs)
 
     return wrapper

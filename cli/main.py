@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -16,6 +17,12 @@ from .bags import import_command
 from .common import QrkitGroup, config_options
 from .progress import Progress
 from .sweep import sweep
+
+if TYPE_CHECKING:  # the library loads only when a command runs, so that --help stays fast
+    from qrkit.eval.reward_audit import AuditResult
+    from qrkit.log.validate.reports import DatasetReport, EpisodeReport, TopicStats
+    from qrkit.rollout.metrics import EpisodeResult
+    from qrkit.train.summary import RunSummary
 
 
 @click.group(cls=QrkitGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -88,7 +95,7 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
         trained, config = task
         click.echo(f"task: the one {trained} was trained on (choose another with --preset or --config)")
     with Progress("eval", episodes * len(policies), "episodes") as progress:
-        def advance(name, result):
+        def advance(name: str, result: EpisodeResult) -> None:
             assert progress.total is not None  # the bar was given its total above
             if progress.position >= progress.total:  # the rounds run goes on past the evaluation episodes
                 progress.grow(progress.total + 1)
@@ -130,7 +137,8 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
               help="Parallel processes; the files are the same for any number.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted recording in DIR.")
 @click.option("--overwrite", is_flag=True, help="Replace the dataset in DIR.")
-def record_command(out, episodes, seed, policy, config, workers, resume, overwrite) -> None:
+def record_command(out: str, episodes: int, seed: int, policy: str, config: SimConfig, workers: int, resume: bool,
+                   overwrite: bool) -> None:
     """Record episodes as ROS 2 MCAP logs (one self-contained file per episode) in a dataset folder.
 
     Each file holds /camera/image, /camera/camera_info, /scan, /odom, /tf, /tf_static, /world (the
@@ -142,7 +150,7 @@ def record_command(out, episodes, seed, policy, config, workers, resume, overwri
     outcomes: dict[str, int] = {}
     steps = 0
     with Progress("record", episodes, "episodes") as progress:
-        def advance(row):
+        def advance(row: dict[str, Any]) -> None:
             nonlocal steps
             steps += row["steps"]
             outcomes[row["outcome"]] = outcomes.get(row["outcome"], 0) + 1
@@ -198,7 +206,7 @@ def info_command(path: str, as_json: bool) -> None:
         raise SystemExit(1)
 
 
-def _run_summary(summary) -> str:
+def _run_summary(summary: RunSummary) -> str:
     checkpoint = summary.checkpoint or "none yet"
     if summary.checkpoint and not summary.checkpoint_present:
         checkpoint += " (missing)"
@@ -221,7 +229,7 @@ def _run_summary(summary) -> str:
     return "\n".join(lines)
 
 
-def _dataset_summary(report) -> str:
+def _dataset_summary(report: DatasetReport) -> str:
     rate = "n/a" if report.success_rate is None else f"{report.success_rate:.0%}"
     lines = [
         f"{report.root}: qrkit dataset, {report.episodes} episodes, {report.steps} steps, {report.bytes / 1e6:.2f} MB",
@@ -231,7 +239,7 @@ def _dataset_summary(report) -> str:
     return "\n".join(lines + _topic_lines(report.topics))
 
 
-def _episode_summary(report) -> str:
+def _episode_summary(report: EpisodeReport) -> str:
     size = "?" if report.size is None else f"{report.size / 1e3:.1f} kB"
     duration = "" if report.end_ns is None else f", {report.end_ns / 1e9:.1f} s sim time"
     lines = [
@@ -243,7 +251,7 @@ def _episode_summary(report) -> str:
     return "\n".join(lines + _topic_lines(report.topics))
 
 
-def _topic_lines(topics) -> list[str]:
+def _topic_lines(topics: dict[str, TopicStats]) -> list[str]:
     lines = ["topics:"]
     width = max((len(topic) for topic in topics), default=0)
     kind = max((len(stats.type) for stats in topics.values()), default=0)
@@ -286,8 +294,10 @@ def _topic_lines(topics) -> list[str]:
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="torch CPU threads. One per process is fastest where runs share the cores (two runs on "
                    "two cores); more only pay on an otherwise idle machine.")
-def train_command(out, preset_name, config_path, algo, per, precision, steps, checkpoint_every, seed, datasets, offline,
-                  record_dir, resume, overwrite, device, threads) -> None:
+def train_command(out: str, preset_name: str | None, config_path: str | None, algo: str | None, per: bool | None,
+                  precision: str | None, steps: int | None, checkpoint_every: int | None, seed: int,
+                  datasets: tuple[str, ...], offline: bool, record_dir: str | None, resume: bool, overwrite: bool,
+                  device: str, threads: int) -> None:
     """Train a QR-D3QN-family agent, live in the sim or from recorded logs.
 
     Live training is ε-greedy in the sim; --dataset prefills the replay from logs recorded with
@@ -307,7 +317,7 @@ def train_command(out, preset_name, config_path, algo, per, precision, steps, ch
     device = resolve_device(device)
     last: dict = {}
     with Progress("train", config.steps, "steps") as progress:
-        def report(row):
+        def report(row: dict[str, Any]) -> None:
             last.update(row)
             progress.update(row["step"], _train_status(row), rate=row["steps_per_s"])
 
@@ -365,7 +375,7 @@ def reward_audit_command(config: SimConfig, episodes: int, seed: int, gamma: flo
         click.echo(f"\nresult: {out_file}")
 
 
-def _audit_table(result) -> str:
+def _audit_table(result: AuditResult) -> str:
     reward, world = result.config.reward, result.config.world
     floor = result.penalised_floor
     lines = [
@@ -456,7 +466,7 @@ def verify_command(path: str) -> None:
     from qrkit.log.verify import verify_path
 
     with Progress("verify", None, "episodes") as progress:
-        def advance(file, problem):
+        def advance(file: Path, problem: str | None) -> None:
             progress.advance()
             click.echo(f"{file}: identical" if problem is None else problem)
 
@@ -491,10 +501,10 @@ def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None) -
 
     outputs = choose_outputs(save, spawn)
     with Progress("view", None, "episodes") as progress:
-        def start(episodes):
+        def start(episodes: int) -> None:
             progress.grow(episodes)
 
-        def advance(description):
+        def advance(description: str) -> None:
             progress.advance(description)
 
         summary = view(list(paths), outputs, on_start=start, on_episode=advance)

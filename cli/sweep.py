@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from .progress import duration
+
+if TYPE_CHECKING:  # the library loads only when a command runs, so that --help stays fast
+    from qrkit.sweep.report import SweepMetric
+    from qrkit.sweep.runner import Progress as SweepProgress
 
 
 @click.group("sweep")
@@ -45,7 +50,7 @@ def run_command(spec_path: str, out: str, backend: str, workers: int, address: s
     click.echo(f"sweep {spec_path}: {len(spec['algorithms'])} algorithms x {len(spec['seeds'])} seeds "
                f"({len(cells(spec))} cells) into {out}, {backend} backend, {workers} workers", err=True)
 
-    def progress(p) -> None:
+    def progress(p: SweepProgress) -> None:
         eta = "" if p.eta is None else f", about {duration(p.eta)} left"
         summary = p.summary
         speed = "" if summary["steps_per_s"] is None else f", trained at {summary['steps_per_s']:.0f} steps/s"
@@ -119,7 +124,8 @@ def report_text(report: dict) -> str:
                 f"{entry['probability_of_improvement']:.2f}"
                 + _interval(entry["probability_of_improvement_ci95"], "{:.2f}".format))
 
-            def bound(value: float, entry=entry, metric=metric) -> str:  # the unit is said once, after the IQM
+            # the unit is said once, after the IQM
+            def bound(value: float, entry: dict[str, Any] = entry, metric: SweepMetric = metric) -> str:
                 return _difference(value, entry, metric.name).removesuffix(" pts")
 
             diff = "-" if entry["iqm"] is None else (_difference(entry["iqm"], entry, metric.name)
@@ -139,7 +145,7 @@ def _estimate(entry: dict, kind: str, metric: str) -> str:
     return fmt.format(entry[kind]) + _interval(entry[f"{kind}_ci95"], fmt.format)
 
 
-def _value(value, metric: str) -> str:
+def _value(value: float | None, metric: str) -> str:
     if value is None:
         return "-"
     return f"{value:.1%}" if metric == "success_rate" else (f"{value:.0f}" if metric == "rounds" else f"{value:.2f}")
@@ -152,5 +158,5 @@ def _difference(value: float, entry: dict, metric: str) -> str:
     return f"{value * 100:+.1f} pts" if metric == "success_rate" else f"{value:+.3f}"
 
 
-def _interval(interval, show: Callable[[float], str]) -> str:
+def _interval(interval: Sequence[float] | None, show: Callable[[float], str]) -> str:
     return "" if interval is None else f" [{show(interval[0])}, {show(interval[1])}]"

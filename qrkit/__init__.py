@@ -2,7 +2,7 @@
 
 __version__ = "0.1.0"
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from qrkit.sim.registration import register_envs as _register_envs
 
@@ -12,7 +12,7 @@ if TYPE_CHECKING:  # for type checkers only: at run time `__getattr__` imports i
 _register_envs()
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     # qrkit.Dataset without making `import qrkit` load the MCAP reader.
     if name == "Dataset":
         from qrkit.log.dataset import Dataset

@@ -14,7 +14,7 @@ import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn, Self
 
 from qrkit.errors import ConfigError
 from qrkit.files import read_regular
@@ -142,7 +142,7 @@ class ConfigData:
         return json.loads(json.dumps(dataclasses.asdict(self)))  # type: ignore[call-overload]  # subclasses are dataclasses
 
     @classmethod
-    def from_dict(cls, data: Any):
+    def from_dict(cls, data: Any) -> Self:
         """Strictly parse nested data, then validate; raises `ConfigError` naming the offending field."""
         return parse_dataclass(cls, data).validate()
 
@@ -325,7 +325,7 @@ def _parse_text(text: str, suffix: str) -> Any:
         import yaml
 
         class NoAliases(yaml.SafeLoader):
-            def fetch_alias(self):  # a config never needs one; an alias bomb is all aliases
+            def fetch_alias(self) -> NoReturn:  # a config never needs one; an alias bomb is all aliases
                 raise yaml.YAMLError(f"aliases (*name) are not allowed in a qrkit config ({self.get_mark()})")
 
         try:

@@ -7,13 +7,15 @@ an order whose first hues read on both a dark and a white background. Runs beyon
 
 from __future__ import annotations
 
-RUN_COLOURS: tuple[tuple[int, int, int], ...] = (
-    (230, 159, 0), (86, 180, 233), (0, 158, 115), (213, 94, 0), (204, 121, 167), (0, 114, 178), (240, 228, 66),
-)
+Colour = tuple[int, int, int]
 """RGB, 0–255."""
 
+RUN_COLOURS: tuple[Colour, ...] = (
+    (230, 159, 0), (86, 180, 233), (0, 158, 115), (213, 94, 0), (204, 121, 167), (0, 114, 178), (240, 228, 66),
+)
 
-def run_colour(index: int) -> tuple[int, int, int]:
+
+def run_colour(index: int) -> Colour:
     return RUN_COLOURS[index % len(RUN_COLOURS)]
 
 

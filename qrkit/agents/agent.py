@@ -31,7 +31,7 @@ def build_network(agent: AgentConfig, sim: SimConfig) -> QNetwork:
                     dueling=agent.switches["dueling"], hidden=agent.hidden)
 
 
-def autocast(precision: str, device: torch.device):
+def autocast(precision: str, device: torch.device) -> torch.autocast:
     """The context the network runs in: bfloat16 autocast, or a no-op for float32."""
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
 

@@ -19,7 +19,8 @@ from torch import Tensor
 from qrkit.agents.networks import q_values
 
 
-def quantile_midpoints(n: int, *, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
+def quantile_midpoints(n: int, *, dtype: torch.dtype = torch.float32,
+                       device: torch.device | str | None = None) -> Tensor:
     """τ̂_i = (τ_{i-1} + τ_i) / 2 = (2i + 1) / (2n), i = 0 … n-1: the quantile each output regresses."""
     if n < 1:
         raise ValueError(f"n must be at least 1, got {n}")

@@ -15,6 +15,7 @@ as one that never stopped.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import cast
 
 import numpy as np
@@ -38,7 +39,7 @@ class TargetCache:
     def clear(self) -> None:
         self._rows.clear()
 
-    def rows(self, serials: np.ndarray, compute) -> Tensor:
+    def rows(self, serials: np.ndarray, compute: Callable[[Tensor], Tensor]) -> Tensor:
         """(B, A, N): the cached row of each serial, `compute(positions)` → (M, A, N) for the others.
 
         `positions` is a (M,) long tensor of the batch positions that missed (M ≥ 1), in batch order.

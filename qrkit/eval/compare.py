@@ -140,7 +140,8 @@ def compare(baseline: list[EpisodeResult], policy: list[EpisodeResult], *, step_
     return report
 
 
-def _entry(metric: Metric, b: np.ndarray, p: np.ndarray, step_budget, resamples, seed) -> dict:
+def _entry(metric: Metric, b: np.ndarray, p: np.ndarray, step_budget: int | None, resamples: int,
+           seed: int) -> dict:
     n = len(b)
     if n == 0:
         return {"statistic": metric.statistic, "baseline": None, "policy": None, "difference": None,

@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qrkit.errors import QrkitError
 from qrkit.files import write_atomically
 from qrkit.palette import RUN_COLOURS, unit_rgb
 from qrkit.rollout.policies import policy_labels
+
+if TYPE_CHECKING:  # matplotlib loads only when a plot is drawn
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 FORMATS = (".png", ".svg", ".pdf")
 _FLOOR, _WALL, _CUBE, _GOAL, _TEXT = "white", "0.25", "0.55", (0.31, 0.69, 0.30), "0.1"
@@ -27,7 +31,7 @@ def write_path_plot(path: str | Path, report: dict[str, Any], episodes: list[int
     save_figure(path, path_figure(report, episodes))
 
 
-def save_figure(path: str | Path, figure) -> None:
+def save_figure(path: str | Path, figure: Figure) -> None:
     """Write a matplotlib Figure as PNG, SVG or PDF by `path`'s suffix, with no dates or random ids
     in the file: the same figure gives the same bytes."""
     path = Path(path)
@@ -43,7 +47,7 @@ def save_figure(path: str | Path, figure) -> None:
     write_atomically(path, buffer.getvalue())
 
 
-def path_figure(report: dict[str, Any], episodes: list[int]):
+def path_figure(report: dict[str, Any], episodes: list[int]) -> Figure:
     """The matplotlib Figure (not drawn on screen: no pyplot, no backend)."""
     from matplotlib.figure import Figure
 
@@ -72,7 +76,7 @@ def path_figure(report: dict[str, Any], episodes: list[int]):
     return figure
 
 
-def _panel(ax, world: dict[str, Any], episode: int, rows: list[dict[str, Any]], labels: list[str]) -> None:
+def _panel(ax: Axes, world: dict[str, Any], episode: int, rows: list[dict[str, Any]], labels: list[str]) -> None:
     from matplotlib.patches import Circle, Rectangle
 
     half, wall = world["size"] / 2, world["wall_thickness"]
@@ -98,5 +102,5 @@ def _panel(ax, world: dict[str, Any], episode: int, rows: list[dict[str, Any]], 
     limit = half + wall
     ax.set(xlim=(-limit, limit), ylim=(-limit, limit), aspect="equal", xlabel="x (m)", ylabel="y (m)")
     ax.tick_params(labelsize=7)
-    ax.xaxis.label.set_size(8)
-    ax.yaxis.label.set_size(8)
+    ax.xaxis.label.set_fontsize(8)
+    ax.yaxis.label.set_fontsize(8)

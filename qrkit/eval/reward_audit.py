@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +33,9 @@ from qrkit.seeding import episode_seed
 from qrkit.sim.geometry import distance_to_boxes, wrap_angle
 from qrkit.sim.kinematics import arc_poses
 from qrkit.sim.world import World
+
+if TYPE_CHECKING:  # pybullet loads only when an audit runs
+    from qrkit.sim.env import NavEnv
 
 DRIVERS = ("still", "scripted", "oracle-direct", "oracle-clear")
 _CELL = 0.25
@@ -98,7 +103,7 @@ def write_audit(path: str | Path, result: AuditResult) -> None:
 
 
 def audit_reward(config: SimConfig, episodes: int, seed: int, gamma: float = 0.99,
-                 on_episode=None) -> AuditResult:
+                 on_episode: Callable[[str, int], None] | None = None) -> AuditResult:
     """Drive every driver of `DRIVERS` on the worlds of `episode_seed(seed, k)`, k < episodes."""
     from qrkit.sim import NavEnv  # pybullet, only when an audit runs
 
@@ -261,24 +266,28 @@ def _still_action(config: SimConfig) -> int:
     raise ConfigError("robot.actions: the audit's 'still' driver needs a (0, 0) action to stand still with")
 
 
-def _drive(env, act, observation, gamma: float) -> tuple[str, float, float, int, int]:
+def _drive(env: NavEnv, act: Callable[[dict[str, np.ndarray]], int],
+          observation: dict[str, np.ndarray], gamma: float) -> tuple[str, float, float, int, int]:
     """(outcome, discounted return, undiscounted return, steps, obstacle charges) of one episode."""
     discounted = undiscounted = 0.0
     charges = 0
     record = env.last_record
+    assert record is not None  # set by reset()
     while not (record.terminated or record.truncated):
         observation, reward, *_ = env.step(act(observation))
         record = env.last_record
+        assert record is not None
         discounted += gamma ** (record.step - 1) * reward
         undiscounted += reward
         charges += record.reward_terms["obstacle"] != 0.0
+    assert record.outcome is not None  # the episode has ended
     return record.outcome, discounted, undiscounted, record.step, charges
 
 
 def _summarise(name: str, runs: list[tuple[str, float, float, int, int, bool]]) -> DriverSummary:
     successes = [run for run in runs if run[0] == "success"]
 
-    def mean(values) -> float:
+    def mean(values: Iterable[float]) -> float:
         values = list(values)
         return float(np.mean(values)) if values else math.nan
 

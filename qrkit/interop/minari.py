@@ -17,7 +17,7 @@ import os
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -26,6 +26,11 @@ from qrkit.errors import QrkitError
 from qrkit.log.dataset import Dataset
 from qrkit.log.reader import TRANSITION_TOPICS, stack_indices
 from qrkit.sim.registration import ENV_ID
+
+if TYPE_CHECKING:  # minari loads only when a dataset is exported
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    from qrkit.log.reader import EpisodeLog
 
 
 class ExportError(QrkitError):
@@ -90,9 +95,12 @@ def _export(dataset: Dataset, name: str, overwrite: bool) -> Any:
         raise ExportError(f"Minari refused {name!r}: {exc}") from None
 
 
-def _episode(log, frame_stack: int):
+def _episode(log: EpisodeLog, frame_stack: int) -> EpisodeBuffer:
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
+    # read with TRANSITION_TOPICS, which hold every column used here
+    assert (log.frames is not None and log.goals is not None and log.actions is not None and log.rewards is not None
+            and log.terminated is not None and log.truncated is not None)
     images = log.frames[stack_indices(len(log.frames), frame_stack)]  # (T + 1, S, H, W)
     return EpisodeBuffer(
         id=log.episode, seed=log.episode_seed,

@@ -30,7 +30,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -45,6 +45,9 @@ from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.log.writer import IMPORTED
 from qrkit.provenance import provenance
 from qrkit.sim.world import World
+
+if TYPE_CHECKING:  # rosbags is optional (qrkit[ros]) and loads only when a bag is imported
+    from rosbags.highlevel import AnyReader
 
 __all__ = ["BagImport", "BagImportError", "ROLE_TYPES", "import_bag"]
 
@@ -202,7 +205,7 @@ def _rosbags_errors(where: str) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _open_bag(bag: Path):
+def _open_bag(bag: Path) -> Iterator[AnyReader]:
     try:
         from rosbags.highlevel import AnyReader
         from rosbags.rosbag1 import Reader as Ros1Reader
@@ -229,7 +232,7 @@ def _open_bag(bag: Path):
             reader.close()
 
 
-def _choose_topics(bag: Path, reader, overrides: dict[str, str], *, goal_given: bool,
+def _choose_topics(bag: Path, reader: AnyReader, overrides: dict[str, str], *, goal_given: bool,
                    image: bool) -> dict[str, _Stream]:
     with _rosbags_errors(f"{bag}: not a readable ROS bag"):
         topics = {name: (info.msgtype, list(info.connections)) for name, info in reader.topics.items()}
@@ -259,7 +262,9 @@ def _choose_topics(bag: Path, reader, overrides: dict[str, str], *, goal_given: 
                                      f"{role}=NAME ({_listing(topics)})")
             continue
         name = candidates[0]
-        chosen[role] = _Stream(topic=name, msgtype=topics[name][0], connections=topics[name][1])
+        msgtype, connections = topics[name]
+        assert msgtype is not None  # it is one of the role's types
+        chosen[role] = _Stream(topic=name, msgtype=msgtype, connections=connections)
     return chosen
 
 
@@ -269,7 +274,7 @@ def _listing(topics: dict) -> str:
                              if shown else "no topics")
 
 
-def _messages(bag: Path, reader, streams: dict[str, _Stream]) -> Iterator[tuple[str, int, bytes]]:
+def _messages(bag: Path, reader: AnyReader, streams: dict[str, _Stream]) -> Iterator[tuple[str, int, bytes]]:
     """(role, bag time, raw message) of every chosen topic, in bag-time order, sizes bounded."""
     roles = {stream.topic: role for role, stream in streams.items()}
     connections = [c for stream in streams.values() for c in stream.connections]
@@ -291,7 +296,7 @@ def _messages(bag: Path, reader, streams: dict[str, _Stream]) -> Iterator[tuple[
         yield roles[connection.topic], time_ns, raw
 
 
-def _decode(bag: Path, reader, stream: _Stream, time_ns: int, raw: bytes):
+def _decode(bag: Path, reader: AnyReader, stream: _Stream, time_ns: int, raw: bytes) -> Any:
     with _rosbags_errors(f"{bag}: {stream.topic} message at {time_ns} ns does not decode"):
         return reader.deserialize(raw, stream.msgtype)
 
@@ -306,7 +311,7 @@ def _fields(bag: Path, stream: _Stream, time_ns: int) -> Iterator[None]:
                              f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]})") from None
 
 
-def _first_pass(bag: Path, reader, chosen: dict[str, _Stream]) -> dict[str, _Stream]:
+def _first_pass(bag: Path, reader: AnyReader, chosen: dict[str, _Stream]) -> dict[str, _Stream]:
     """Every message's bag time; the values of odometry, commands and goals (scans and images wait for
     the second pass, which decodes only those a step uses)."""
     for role, time_ns, raw in _messages(bag, reader, chosen):
@@ -360,7 +365,8 @@ def _timeline(bag: Path, streams: dict[str, _Stream], period_ns: int) -> np.ndar
     return start + period_ns * np.arange(count, dtype=np.int64)
 
 
-def _second_pass(bag: Path, reader, streams: dict[str, _Stream], at: np.ndarray, config: SimConfig):
+def _second_pass(bag: Path, reader: AnyReader, streams: dict[str, _Stream], at: np.ndarray,
+                 config: SimConfig) -> tuple[dict[int, steps.ScanReading], dict[int, np.ndarray], int]:
     """The scans and images the states use, decoded ({index: ScanReading}, {index: frame}), and the most
     task beams any of those scans left uncovered."""
     wanted = {role: set(steps.latest(np.asarray(streams[role].times), at).tolist())
@@ -408,7 +414,9 @@ def _second_pass(bag: Path, reader, streams: dict[str, _Stream], at: np.ndarray,
 # -- States, rewards and episodes -----------------------------------------------------------------
 
 
-def _states(streams: dict[str, _Stream], at: np.ndarray, scans: dict, frames: dict, goal, config: SimConfig):
+def _states(streams: dict[str, _Stream], at: np.ndarray, scans: dict[int, steps.ScanReading],
+            frames: dict[int, np.ndarray], goal: tuple[float, float] | None,
+            config: SimConfig) -> dict[str, np.ndarray]:
     """Per state (the bag at each time of `at`) and per step into it, everything an episode is made of."""
     odom = streams["odom"]
     poses = steps.interpolate_poses(np.asarray(odom.times), np.asarray(odom.values), at)

@@ -12,6 +12,7 @@ import os
 import stat
 import struct
 from pathlib import Path
+from typing import BinaryIO
 
 from qrkit.interop.rosbag_steps import BagImportError
 
@@ -98,7 +99,7 @@ def _check_mcap_chunks(path: Path) -> None:
         raise BagImportError(f"{path}: not a readable ROS bag (its MCAP index: {type(exc).__name__}: {exc})") from None
 
 
-def _ros1_header(stream, path: Path, position: int) -> dict[str, bytes]:
+def _ros1_header(stream: BinaryIO, path: Path, position: int) -> dict[str, bytes]:
     """The fields of the ROS 1 record header at the stream's position (name=value, each length-prefixed)."""
     head = stream.read(4)
     if len(head) != 4:

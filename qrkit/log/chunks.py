@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 
 import lz4.frame
 import zstandard
 from mcap.exceptions import McapError
+from mcap.records import ChunkIndex
 
 from qrkit.errors import QrkitError
 
@@ -117,8 +118,8 @@ def chunk_data(data: bytes | memoryview, offset: int, length: int) -> bytes:
     return records
 
 
-def channel_payloads(data: bytes, chunk_indexes, channel_ids: set[int], start_ns: int | None = None,
-                     end_ns: int | None = None) -> dict[int, list[bytes]]:
+def channel_payloads(data: bytes, chunk_indexes: Iterable[ChunkIndex], channel_ids: set[int],
+                     start_ns: int | None = None, end_ns: int | None = None) -> dict[int, list[bytes]]:
     """Message payloads of `channel_ids` with log time in [start_ns, end_ns), in file order.
 
     `data` is the whole file. Raises ValueError for a damaged chunk (bad opcode, cut record, size

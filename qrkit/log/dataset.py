@@ -16,16 +16,19 @@ import hashlib
 import json
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError, check_format
 from qrkit.files import LOCK_FILE, TEMP_SUFFIX, read_regular
 from qrkit.log.reader import MAX_EPISODE_BYTES, TRANSITION_TOPICS, EpisodeLog, LogError, Transitions, parse_episode
 from qrkit.sim import OUTCOMES
+
+if TYPE_CHECKING:  # torch loads only for Dataset.torch()
+    from qrkit.log.torch_view import TransitionDataset
 
 DATASET_FORMAT = "qrkit-dataset"
 DATASET_FORMAT_VERSION = 1
@@ -151,7 +154,7 @@ class Dataset:
                 if (outcome is None or row["outcome"] == outcome) and (seed is None or row["seed"] == seed)]
         return Dataset(self.root, self.info, rows)
 
-    def episodes(self, topics=None) -> Iterator[EpisodeLog]:
+    def episodes(self, topics: Iterable[str] | None = None) -> Iterator[EpisodeLog]:
         """Each episode in order, read (with only `topics`, when given) as it is reached."""
         for row in self.rows:
             yield self.read(row, topics)
@@ -163,14 +166,14 @@ class Dataset:
         for log in self.episodes(TRANSITION_TOPICS):
             yield log.transitions(stack)
 
-    def torch(self, frame_stack: int | None = None, cached_episodes: int = 8):
+    def torch(self, frame_stack: int | None = None, cached_episodes: int = 8) -> TransitionDataset:
         """Every transition as a map-style `torch.utils.data.Dataset` of dicts of tensors (see
         `qrkit.log.torch_view.TransitionDataset`); episodes are read as indexes reach them."""
         from qrkit.log.torch_view import TransitionDataset
 
         return TransitionDataset(self, frame_stack, cached_episodes)
 
-    def read(self, row: dict[str, Any], topics=None) -> EpisodeLog:
+    def read(self, row: dict[str, Any], topics: Iterable[str] | None = None) -> EpisodeLog:
         """The row's episode, which must be the very file the row describes (size, sha256, episode, seed)."""
         path = self.root / row["file"]
         data = read_regular(path, limit=MAX_EPISODE_BYTES, inside=self.root, error=LogError)

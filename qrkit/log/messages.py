@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -205,7 +206,8 @@ def encode_world(world: World, config: SimConfig) -> bytes:
     return encode(marker_array_fields(len(shapes)), values)
 
 
-def encode_transform(time_ns: int, parent: str, child: str, translation, rotation) -> bytes:
+def encode_transform(time_ns: int, parent: str, child: str, translation: Sequence[float],
+                     rotation: Sequence[float]) -> bytes:
     """A TFMessage holding one transform."""
     return encode(FIELDS["tf2_msgs/msg/TFMessage"], [1, *_stamp(time_ns), parent, child, (*translation, *rotation)])
 

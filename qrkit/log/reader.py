@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
+from mcap.reader import McapReader, make_reader
 
 from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError
@@ -176,15 +176,15 @@ def parse_episode(path: Path, data: bytes, topics: Iterable[str] | None = None, 
     return log
 
 
-def _payloads(reader, data: bytes, wanted: set[str], start_ns: int | None, end_ns: int | None) -> dict[str,
-                                                                                                       list[bytes]]:
+def _payloads(reader: McapReader, data: bytes, wanted: set[str], start_ns: int | None,
+              end_ns: int | None) -> dict[str, list[bytes]]:
     """Each wanted topic's message payloads, in file order."""
     payloads: dict[str, list[bytes]] = {topic: [] for topic in wanted}
     summary = reader.get_summary()
     if summary is not None and summary.chunk_indexes:  # every file qrkit writes: the fast path
         topics = {channel.id: channel.topic for channel in summary.channels.values() if channel.topic in wanted}
-        for channel, items in channel_payloads(data, summary.chunk_indexes, set(topics), start_ns, end_ns).items():
-            payloads[topics[channel]] += items
+        for channel_id, items in channel_payloads(data, summary.chunk_indexes, set(topics), start_ns, end_ns).items():
+            payloads[topics[channel_id]] += items
         return payloads
     for _, channel, message in reader.iter_messages(
         topics=sorted(wanted), starting_at=start_ns, ending_before=end_ns, log_time_order=False
@@ -193,7 +193,7 @@ def _payloads(reader, data: bytes, wanted: set[str], start_ns: int | None, end_n
     return payloads
 
 
-def _read_context(reader, path: Path) -> EpisodeLog:
+def _read_context(reader: McapReader, path: Path) -> EpisodeLog:
     """The log with its metadata, config and world, and no columns yet."""
     metadata = next((m.metadata for m in reader.iter_metadata() if m.name == METADATA_NAME), None)
     if metadata is None:
@@ -212,10 +212,10 @@ def _read_context(reader, path: Path) -> EpisodeLog:
     except (QrkitError, ValueError, TypeError, RecursionError) as exc:
         raise LogError(f"{path}: metadata 'config' is not a valid qrkit config ({exc})") from None
     try:
-        world = World.from_dict(json.loads(world.data))
+        parsed = World.from_dict(json.loads(world.data))
     except (ValueError, RecursionError) as exc:
         raise LogError(f"{path}: the {WORLD_ATTACHMENT!r} attachment is not a qrkit world ({exc})") from None
-    return EpisodeLog(path=path, metadata=metadata, world=world, config=config)
+    return EpisodeLog(path=path, metadata=metadata, world=parsed, config=config)
 
 
 def _shape_problems(log: EpisodeLog, *, windowed: bool) -> list[str]:

@@ -3,7 +3,7 @@
 `NavEnv` (and with it pybullet) loads on first use, so that reading logs or worlds needs no physics.
 """
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from qrkit.sim.records import OUTCOMES, StepRecord
 from qrkit.sim.world import World, generate_world
@@ -14,7 +14,7 @@ if TYPE_CHECKING:  # for type checkers only: at run time `__getattr__` imports i
 __all__ = ["NavEnv", "OUTCOMES", "StepRecord", "World", "generate_world"]
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name == "NavEnv":
         from qrkit.sim.env import NavEnv
 

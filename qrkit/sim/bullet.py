@@ -11,9 +11,10 @@ import contextlib
 import ctypes
 import os
 import sys
+from types import ModuleType
 
 
-def _import_quietly():
+def _import_quietly() -> ModuleType:
     try:
         sys.stdout.flush()
         sys.stderr.flush()

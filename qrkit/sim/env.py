@@ -83,7 +83,8 @@ class NavEnv(gym.Env):
 
     # -- Gymnasium API -------------------------------------------------------------------------
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """New world from `self.np_random`; `options={"world": World}` replays a given world."""
         super().reset(seed=seed)
         world = (options or {}).get("world") or generate_world(self.config.world, self.np_random)
@@ -101,7 +102,7 @@ class NavEnv(gym.Env):
         record = self._observe(action=-1, terms=dict.fromkeys(TERMS, 0.0), outcome=None)
         return self._observation(record), self._info(record)
 
-    def step(self, action):
+    def step(self, action: int | np.integer) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if self.world is None or self.last_record is None:
             raise RuntimeError("call reset() before step()")
         if self.last_record.terminated or self.last_record.truncated:
@@ -152,7 +153,7 @@ class NavEnv(gym.Env):
         return render_frame(self.config, self.world, record, self._trail,
                             hits[record.scan < self.config.lidar.range_max])
 
-    def close(self):
+    def close(self) -> None:
         self._scene.close()
 
     # -- internals ---------------------------------------------------------------------------

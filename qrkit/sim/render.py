@@ -12,6 +12,7 @@ import math
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from qrkit.config import SimConfig
 from qrkit.sim.records import StepRecord
@@ -37,13 +38,14 @@ def _map(config: SimConfig, world: World, record: StepRecord, trail: list[np.nda
     extent = world.size + 2 * world.wall_thickness
     scale = (PANEL - 8) / extent
 
-    def px(xy) -> np.ndarray:  # metres → pixel centres, y up, at 1/16 px (OpenCV's shift=4)
+    def px(xy: ArrayLike) -> np.ndarray:  # metres → pixel centres, y up, at 1/16 px (OpenCV's shift=4)
         xy = np.asarray(xy, dtype=np.float64)
         u = 4 + (xy[..., 0] + extent / 2) * scale
         v = 4 + (extent / 2 - xy[..., 1]) * scale
         return np.round(np.stack([u, v], axis=-1) * 16).astype(np.int32)
 
-    def box(image, centre, half, colour, half_y=None) -> None:
+    def box(image: np.ndarray, centre: tuple[float, float], half: float, colour: tuple[int, int, int],
+            half_y: float | None = None) -> None:
         x, y = centre
         half_y = half if half_y is None else half_y
         cv2.rectangle(image, tuple(px((x - half, y + half_y))), tuple(px((x + half, y - half_y))), colour, -1,

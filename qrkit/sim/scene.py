@@ -8,6 +8,7 @@ is kinematic: it is placed at each pose, never stepped through dynamics.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -168,7 +169,7 @@ class Scene:
             p.changeVisualShape(self._drawn_bodies[index], -1, rgbaColor=rgba, physicsClientId=self._client)
         self._shown = ~outside  # type: ignore[assignment]  # numpy's stubs: .all(axis=1) may be a scalar
 
-    def _create_box(self, half_extents, rgba, mass: float = 0.0) -> int:
+    def _create_box(self, half_extents: Sequence[float], rgba: Sequence[float], mass: float = 0.0) -> int:
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half_extents, physicsClientId=self._client)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half_extents, rgbaColor=rgba, physicsClientId=self._client)
         return p.createMultiBody(mass, col, vis, [0, 0, half_extents[2]], physicsClientId=self._client)

@@ -7,17 +7,20 @@ colours and formats (PNG, SVG or PDF by suffix); same report, same bytes.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qrkit.errors import QrkitError
 from qrkit.eval.plot import save_figure
 from qrkit.palette import RUN_COLOURS, unit_rgb
 
+if TYPE_CHECKING:  # matplotlib loads only when a plot is drawn
+    from matplotlib.figure import Figure
+
 _PANELS = (("success_rate", "success rate (IQM over seeds, 95% CI)", (0.0, 1.0)),
            ("mean_path_length", "route length over successes (m)", None))
 
 
-def curve_figure(report: dict[str, Any]):
+def curve_figure(report: dict[str, Any]) -> Figure:
     from matplotlib.figure import Figure
     from matplotlib.ticker import PercentFormatter
 

@@ -140,7 +140,8 @@ def _estimates(values: np.ndarray, resamples: int, seed: int) -> dict[str, Any]:
     return entry
 
 
-def _compare(metric: SweepMetric, name: str, baseline: str, common: list[int], reports, per_algorithm,
+def _compare(metric: SweepMetric, name: str, baseline: str, common: list[int],
+             reports: dict[tuple[str, int], dict[str, Any]], per_algorithm: dict[str, dict[str, dict[str, Any]]],
              resamples: int, seed: int) -> dict[str, Any]:
     """Probability of improvement over the seeds, and the paired per-seed differences."""
     sign = 1.0 if metric.higher_is_better else -1.0  # "improvement" is a shorter route, more rounds

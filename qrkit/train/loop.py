@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -273,5 +273,5 @@ class _EpisodeLog:
         self._index.close()
 
 
-def _rate(outcomes, name: str) -> float | None:
+def _rate(outcomes: Collection[str], name: str) -> float | None:
     return sum(o == name for o in outcomes) / len(outcomes) if outcomes else None

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +35,7 @@ class RunDir:
     def __init__(self, root: str | Path):
         self.root = Path(root)
 
-    def locked(self):
+    def locked(self) -> AbstractContextManager[None]:
         """The run folder, created if need be and locked: two trainings in one folder would interleave."""
         if os.path.lexists(self.root) and not self.root.is_dir():
             raise RunError(f"{self.root}: exists and is not a folder")

@@ -35,7 +35,7 @@ import rerun as rr
 
 from qrkit.config import SimConfig
 from qrkit.log import messages as msg
-from qrkit.palette import run_colour
+from qrkit.palette import Colour, run_colour
 from qrkit.sim import OUTCOMES
 from qrkit.sim.world import World
 from qrkit.view import style
@@ -114,7 +114,7 @@ class _Drawing:
             self.worlds[content] = tab
         return self.worlds[content]
 
-    def run(self, tab: WorldTab, label: str, colour, *, logged: bool, quantiles: bool = False) -> Run:
+    def run(self, tab: WorldTab, label: str, colour: Colour, *, logged: bool, quantiles: bool = False) -> Run:
         taken = {panels.run.key for panels in tab.runs}
         key, n = style.entity_name(label), 1
         while key in taken:  # a dataset whose episodes repeat a world, or labels alike once made entity-safe
@@ -138,7 +138,7 @@ class _Drawing:
         tab.outcomes.append(outcome)
         self.episodes += 1
 
-    def draw_episodes(self, source: Episodes, colour, on_episode: Callable[[str], None]) -> None:
+    def draw_episodes(self, source: Episodes, colour: Colour, on_episode: Callable[[str], None]) -> None:
         for index, file in enumerate(source.files):
             log = source.read(index, DRAWN_TOPICS)
             assert log.poses is not None and log.outcomes is not None and log.path_lengths is not None
@@ -154,7 +154,7 @@ class _Drawing:
             self.tally(tab, source.label, log.outcomes[-1], float(log.path_lengths[-1]))
             on_episode(f"{source.label}: {file.name}")
 
-    def draw_report(self, source: Report, colours: dict[str, tuple], on_episode: Callable[[str], None]) -> None:
+    def draw_report(self, source: Report, colours: dict[str, Colour], on_episode: Callable[[str], None]) -> None:
         for episode in source.episodes:
             if not self.first_time(episode.world, episode.poses):  # also logged: the log's richer drawing stays
                 self.duplicates += 1

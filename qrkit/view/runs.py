@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 import rerun as rr
 
+from qrkit.palette import Colour
+
 
 @dataclass(frozen=True)
 class Run:
@@ -22,7 +24,7 @@ class Run:
     """Entity-path part naming the run on that world."""
     label: str
     """What the viewer shows."""
-    colour: tuple[int, int, int]
+    colour: Colour
 
     def series_name(self, name: str) -> str:
         """Series names carry the run: later inputs may put other runs into the same plot."""
@@ -39,7 +41,8 @@ def set_row_time(rec: rr.RecordingStream, step: int, time_ns: int) -> None:
     rec.set_time("sim_time", duration=np.timedelta64(int(time_ns), "ns"))
 
 
-def draw_series(rec: rr.RecordingStream, path: str, name: str, colour, steps, times_ns, values) -> None:
+def draw_series(rec: rr.RecordingStream, path: str, name: str, colour: Colour, steps: np.ndarray,
+                times_ns: np.ndarray, values: np.ndarray) -> None:
     """One scalar series, all rows in one call."""
     rec.log(path, rr.SeriesLines(colors=[colour], names=[name]), static=True)
     rec.send_columns(path, indexes=time_columns(steps, times_ns), columns=rr.Scalars.columns(scalars=values))

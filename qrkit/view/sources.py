@@ -3,6 +3,7 @@ training run. Each is opened far enough to know it is one, before anything is dr
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ class Episodes:
     dataset: Dataset | None = None
     label: str = ""
 
-    def read(self, index: int, topics) -> EpisodeLog:
+    def read(self, index: int, topics: Iterable[str]) -> EpisodeLog:
         """Episode `index` of `files`; a dataset's is checked against its row."""
         if self.dataset is None:
             return read_episode(self.files[index], topics=topics)

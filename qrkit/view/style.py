@@ -5,6 +5,8 @@ from __future__ import annotations
 import colorsys
 import re
 
+from qrkit.palette import Colour
+
 # Run colours come from `qrkit.palette`, shared with the path plots.
 # Reward terms keep one colour each in every run's plot, so that a term reads the same everywhere.
 TERM_COLOURS = {
@@ -19,7 +21,7 @@ OUTCOME_LEVELS = {"success": "INFO", "timeout": "WARN", "collision": "ERROR"}
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
-def hue(index: int, count: int) -> tuple[int, int, int]:
+def hue(index: int, count: int) -> Colour:
     """The `index`-th of `count` colours evenly spaced around the hue circle (for actions)."""
     r, g, b = colorsys.hsv_to_rgb(index / max(count, 1), 0.65, 0.95)
     return round(r * 255), round(g * 255), round(b * 255)

@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
+from qrkit.palette import Colour
+
 TIMELINE = "train_step"
 # metric entity name → (row kind, row key, title); `train` rows come every log_every steps.
 CURVES = {
@@ -32,7 +34,8 @@ def curve(rows: list[dict[str, Any]], kind: str, key: str) -> tuple[np.ndarray, 
     return steps, np.array([p[1] for p in points], np.float64)
 
 
-def draw_training(rec: rr.RecordingStream, key: str, label: str, colour, rows: list[dict[str, Any]]) -> set[str]:
+def draw_training(rec: rr.RecordingStream, key: str, label: str, colour: Colour,
+                  rows: list[dict[str, Any]]) -> set[str]:
     """Log the run's curves under /training/<metric>/`key`; the metrics it had values for (a run
     from before a metric was logged lacks it)."""
     drawn = set()

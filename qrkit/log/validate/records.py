@@ -15,6 +15,7 @@ import io
 import struct
 import zlib
 from collections.abc import Callable
+from typing import Any
 
 from mcap import records as rec
 from mcap.data_stream import ReadDataStream, RecordBuilder
@@ -184,7 +185,8 @@ class RecordScan:
                          if len(data) - pos <= len(MAGIC) else
                          f"{len(data) - pos - len(MAGIC)} unexpected bytes at the end of the file")
 
-    def _read(self, cls, pos: int, body: memoryview, place: str = "offset"):
+    def _read(self, cls: type[Any], pos: int, body: memoryview, place: str = "offset") -> Any:
+        # Any: mcap's record classes read with untyped static methods
         """Parse a record body with the mcap record class; it must fill the body (or pad it)."""
         try:
             record = cls.read(ReadDataStream(io.BytesIO(body)))
