@@ -37,12 +37,28 @@ def cli() -> None:
 
 
 @cli.command("config")
-@config_options
+@click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
+              help=f"The task (default: {DEFAULT_PRESET}); a training preset means the task it trains on. With "
+                   "--training: the training preset, a task meaning Table III's agent on it.")
+@click.option("--config", "config_path", metavar="FILE", default=None, type=click.Path(dir_okay=False),
+              help="A YAML or JSON config file to resolve (a task config; with --training, a training config).")
+@click.option("--training", is_flag=True,
+              help="Print the training config (task under sim:, agent, steps, ...) that `train --config` takes, "
+                   "instead of the task config that eval, record, view and import take.")
 @click.option("--format", "fmt", type=click.Choice(["yaml", "json"]), default="yaml", show_default=True,
               help="Output format.")
-def config_command(config: SimConfig, fmt: str) -> None:
-    """Print the resolved task config (edit it and pass it back with --config FILE)."""
-    click.echo(dump_config(config, fmt), nl=False)
+def config_command(preset_name: str | None, config_path: str | None, training: bool, fmt: str) -> None:
+    """Print a resolved config, every field filled in: edit it and pass it back with --config FILE.
+
+    The task config (world, robot, sensors, reward) is what eval, record and import take; the training
+    config (`--training`) holds a task under `sim:` with the agent and the budget, and is what train takes.
+    """
+    from qrkit.train.config import resolve_task, resolve_train_config
+
+    if training:
+        click.echo(dump_config(resolve_train_config(preset_name, config_path), fmt), nl=False)
+    else:
+        click.echo(dump_config(resolve_task(preset_name, config_path), fmt), nl=False)
 
 
 @cli.command("eval")

@@ -303,6 +303,9 @@ def load_config(path: str | Path) -> SimConfig:
     try:
         return SimConfig.from_dict(data)
     except ConfigError as exc:
+        if isinstance(data, dict) and "sim" in data:  # qrkit.train.config.TrainConfig's layout
+            raise ConfigError(f"{path}: a training config, not a task config (its task is under sim:); "
+                              "`qrkit train --config` takes it") from None
         raise ConfigError(f"{path}: {exc}") from None
 
 

@@ -9,6 +9,7 @@ from click.testing import CliRunner
 
 import qrkit
 from qrkit.config import load_config, preset
+from qrkit.train.config import load_train_config, train_preset
 from qrkit_cli.main import cli
 
 
@@ -50,6 +51,21 @@ def test_config_round_trips_through_a_file(run, tmp_path):
         assert load_config(path) == preset("small")
     assert json.loads(run("config", "--format", "json").output)["world"]["size"] == 30.0
 
+
+
+def test_training_config_round_trips_and_each_kind_names_the_other(run, tmp_path):
+    result = run("config", "--preset", "fast", "--training")
+    assert result.exit_code == 0, result.output
+    training = tmp_path / "fast-train.yaml"
+    training.write_text(result.output)
+    assert load_train_config(training) == train_preset("fast")
+    assert run("config", "--training", "--config", str(training)).output == result.output
+    task = tmp_path / "task.yaml"
+    task.write_text(run("config", "--preset", "fast").output)
+    _assert_one_line_error(run("train", "--out", str(tmp_path / "run"), "--config", str(task)),
+                           "task.yaml", "a task config", "config --training")
+    _assert_one_line_error(run("config", "--config", str(training)), "fast-train.yaml", "a training config")
+    assert not (tmp_path / "run").exists()
 
 def _assert_one_line_error(result, *fragments: str):
     assert result.exit_code == 2, result.output

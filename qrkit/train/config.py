@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -164,4 +164,7 @@ def load_train_config(path: str | Path) -> TrainConfig:
     try:
         return TrainConfig.from_dict(data)
     except ConfigError as exc:
+        if isinstance(data, dict) and data and data.keys() <= {f.name for f in fields(SimConfig)}:
+            raise ConfigError(f"{path}: a task config, not a training config: a training config holds the task "
+                              "under sim: (`qrkit config --training` prints one)") from None
         raise ConfigError(f"{path}: {exc}") from None
