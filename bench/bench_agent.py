@@ -75,9 +75,11 @@ def verdict(ok: bool) -> str:
     return "met" if ok else "MISSED"
 
 
-def machine_load(load: float) -> str:
-    """What the numbers ran under (see the module docstring on OMP_WAIT_POLICY)."""
-    return (f"load average {load:.1f} on {os.cpu_count()} cores, "
+def machine_load(start: float, end: float | None = None) -> str:
+    """What the numbers ran under (see the module docstring on OMP_WAIT_POLICY). Both loads are one-minute
+    averages: the start's still counts work stopped just before, so an idle run shows in the end's."""
+    at_end = "" if end is None else f", {end:.1f} at the end"
+    return (f"load average {start:.1f} at the start{at_end} on {os.cpu_count()} cores, "
             f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}")
 
 
@@ -370,7 +372,7 @@ def bench_train(steps: int, repeats: int, threads: int | None) -> None:
           f"steps after {WARM_STEPS} ({LEARNING_STARTS} before learning); best of {repeats} rounds, each run in "
           f"a fresh interpreter; torch {torch.__version__}, {threads or torch.get_num_threads()} threads; "
           f"sb3-contrib {sb3_contrib.__version__}, stable-baselines3 {stable_baselines3.__version__}; "
-          f"{machine_load(load)}")
+          f"{machine_load(load, os.getloadavg()[0])}")
     print("  qrkit: qrkit.train.loop.train, algo qr-dqn (no dueling, no double), observation 'camera' (frames and "
           "goal; the goal is constant), hidden 512, unless the row says otherwise")
     print(f"  sb3-contrib QRDQN (CnnPolicy): {1 / best['sb3']:7.1f} steps/s; with a full pool of {FULL_POOL}: "
@@ -507,7 +509,7 @@ def bench_update(updates: int, repeats: int, transitions: int) -> None:
     print(f"update: paper agent ({agent_cfg.algo}, {agent_cfg.observation}, {agent_cfg.quantiles} quantiles, "
           f"dueling, double, PER, batch {agent_cfg.batch_size}) from a replay of {len(replays['qrkit'])} synthetic "
           f"transitions; {updates} updates (sample + update + priorities) per round, best of {repeats} rounds; "
-          f"{torch.get_num_threads()} torch threads; {machine_load(load)}")
+          f"{torch.get_num_threads()} torch threads; {machine_load(load, os.getloadavg()[0])}")
     print(f"  naive loss == qrkit loss on one batch: |difference| = {difference:.2e}")
     print("  naive: Adam(foreach=False), clip foreach=False, Python loop over the batch for target and loss; "
           "qrkit without its target cache")

@@ -73,6 +73,7 @@ def main() -> None:
             on = min(on, seconds)
         print(f"  {'PER' if per else 'uniform':<8} rows served by the cache {hits:4.0%}; {1 / on:5.1f} updates/s "
               f"against {1 / off:5.1f} without it: ratio {off / on:.2f}")
+    print(f"  load average at the end {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":
