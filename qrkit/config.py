@@ -196,14 +196,14 @@ class SimConfig(ConfigData):
         ]
         for name, ok, message in checks:
             if not ok:
-                raise ConfigError(f"{name}: {message}, got {_get(self, name)!r}")
+                raise ConfigError(f"{name}: {message}, got {shown(_get(self, name))}")
         check_limits(self, SIM_LIMITS)
         if len(r.actions) > MAX_ACTIONS:
             raise ConfigError(f"robot.actions: at most {MAX_ACTIONS} actions (a discrete head, not a grid), "
                               f"got {len(r.actions)}")
         for i, pair in enumerate(r.actions):
             if len(pair) != 2 or not all(math.isfinite(x) for x in pair):
-                raise ConfigError(f"robot.actions[{i}]: must be a finite (v, w) pair, got {pair!r}")
+                raise ConfigError(f"robot.actions[{i}]: must be a finite (v, w) pair, got {shown(pair)}")
         return self
 
 
@@ -223,6 +223,28 @@ SIM_LIMITS: dict[str, tuple[float, str]] = {
     "episode.max_steps": (1_000_000, "an episode file holds every step"),
 }
 MAX_ACTIONS = 256
+
+
+def shown(value: Any) -> str:
+    """A config value as an error message shows it: as the file writes it, and short (a value may be a
+    stranger's megabyte string, or a key with a newline)."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return f"a list of {len(value)} values" if len(value) > 4 else "[" + ", ".join(map(shown, value)) + "]"
+    if isinstance(value, dict):
+        return f"a mapping of {len(value)} keys"
+    if isinstance(value, str):
+        text = repr(value)
+        return text if len(text) <= 42 else f"{text[:40]}… ({len(value)} characters)"
+    if isinstance(value, int):
+        digits = len(str(abs(value))) if abs(value) < 10**4000 else None
+        return str(value) if digits is not None and digits <= 20 else "an integer of more than 20 digits"
+    if isinstance(value, float):
+        return repr(value)
+    return f"a {type(value).__name__} value"
 
 
 def check_limits(config: Any, limits: dict[str, tuple[float, str]], prefix: str = "") -> None:
@@ -281,16 +303,23 @@ def read_config_data(path: str | Path) -> Any:
     The file may be a stranger's: its size is bounded, YAML aliases are refused (an alias bomb
     expands a small file into gigabytes) and nesting too deep for the parser is one line.
     """
+    if not str(path):
+        raise ConfigError("the config path is empty")
     path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".json", ".yaml", ".yml"):
+        raise ConfigError(f"{path}: unknown extension {suffix!r}; use .yaml, .yml or .json")
     raw = read_regular(path, limit=MAX_CONFIG_BYTES, error=ConfigError)
     try:
-        text = raw.decode()
+        text = raw.decode("utf-8-sig")  # a byte-order mark, as some Windows editors write, is not content
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file (expected UTF-8 YAML or JSON)") from None
     try:
-        data = _parse_text(text, path.suffix.lower())
+        data = _parse_text(text, suffix)
     except ValueError as exc:
-        raise ConfigError(f"{path}: not valid {path.suffix.lstrip('.').upper()}: {exc}") from None
+        # Python's own advice for a number of over 4300 digits names a function the user cannot call
+        reason = " ".join(str(exc).split()).split("; use sys.set_int_max_str_digits")[0]
+        raise ConfigError(f"{path}: not valid {suffix.lstrip('.').upper()}: {reason}") from None
     except RecursionError:
         raise ConfigError(f"{path}: nested too deeply to be a config") from None
     return {} if data is None else data
@@ -298,8 +327,8 @@ def read_config_data(path: str | Path) -> Any:
 
 def load_config(path: str | Path) -> SimConfig:
     """Read a YAML or JSON task config; keys left out keep the defaults."""
-    path = Path(path)
     data = read_config_data(path)
+    path = Path(path)
     try:
         return SimConfig.from_dict(data)
     except ConfigError as exc:
@@ -322,20 +351,20 @@ def dump_config(config: Any, fmt: str = "yaml") -> str:
 
 
 def _parse_text(text: str, suffix: str) -> Any:
+    """JSON for .json, else YAML (the caller allows only .json, .yaml and .yml)."""
     if suffix == ".json":
         return json.loads(text)
-    if suffix in (".yaml", ".yml"):
-        import yaml
+    import yaml
 
-        class NoAliases(yaml.SafeLoader):
-            def fetch_alias(self) -> NoReturn:  # a config never needs one; an alias bomb is all aliases
-                raise yaml.YAMLError(f"aliases (*name) are not allowed in a qrkit config ({self.get_mark()})")
+    class NoAliases(yaml.SafeLoader):
+        def fetch_alias(self) -> NoReturn:  # a config never needs one; an alias bomb is all aliases
+            raise yaml.YAMLError(f"aliases (*name) are not allowed in a qrkit config ({self.get_mark()})")
 
-        try:
-            return yaml.load(text, Loader=NoAliases)  # noqa: S506 (a SafeLoader)
-        except yaml.YAMLError as exc:
-            raise ValueError(str(exc).replace("\n", " ")) from None
-    raise ValueError(f"unknown extension {suffix!r} (use .yaml, .yml or .json)")
+    try:
+        return yaml.load(text, Loader=NoAliases)  # noqa: S506 (a SafeLoader)
+    except yaml.YAMLError as exc:
+        # the file is named already: its stand-in name only lengthens the line
+        raise ValueError(str(exc).replace('in "<unicode string>", ', "")) from None
 
 
 def _get(obj: Any, dotted: str) -> Any:
@@ -348,12 +377,14 @@ def parse_dataclass(cls: type, data: Any, prefix: str = "") -> Any:
     """Strictly build dataclass `cls` from nested data; `prefix` names the field path in errors."""
     where = prefix.rstrip(".") or "config"
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{where}: expected a mapping, got {shown(data)}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(str(key) for key in set(data) - names)
+    unknown = sorted((key for key in set(data) - names), key=str)
     if unknown:
-        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
+        key = unknown[0]
+        plain = isinstance(key, str) and key.isprintable() and len(key) <= 40
+        raise ConfigError(f"{prefix}{key if plain else shown(key)}: unknown key (known: {', '.join(sorted(names))})")
     values = {name: _parse_value(hints[name], value, f"{prefix}{name}") for name, value in data.items()}
     return cls(**values)
 
@@ -363,19 +394,19 @@ def _parse_value(hint: Any, value: Any, name: str) -> Any:
         return parse_dataclass(hint, value, name + ".")
     if hint is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{name}: expected a string, got {value!r}")
+            raise ConfigError(f"{name}: expected a string, got {shown(value)}")
         return value
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{name}: expected true or false, got {value!r}")
+            raise ConfigError(f"{name}: expected true or false, got {shown(value)}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name}: expected an integer, got {value!r}")
+            raise ConfigError(f"{name}: expected an integer, got {shown(value)}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{name}: expected a finite number, got {value!r}")
+            raise ConfigError(f"{name}: expected a finite number, got {shown(value)}")
         try:
             number = float(value)
         except OverflowError:
@@ -386,11 +417,11 @@ def _parse_value(hint: Any, value: Any, name: str) -> Any:
     if typing.get_origin(hint) is tuple:  # tuple[X, ...] or a fixed tuple[X, Y] (e.g. a [v, w] pair)
         args = typing.get_args(hint)
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{name}: expected a list, got {value!r}")
+            raise ConfigError(f"{name}: expected a list, got {shown(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_parse_value(args[0], item, f"{name}[{i}]") for i, item in enumerate(value))
         if len(value) != len(args):
-            raise ConfigError(f"{name}: expected a list of {len(args)} values, got {value!r}")
+            raise ConfigError(f"{name}: expected a list of {len(args)} values, got {shown(value)}")
         return tuple(_parse_value(arg, item, name) for arg, item in zip(args, value))
     raise TypeError(f"unsupported config type {hint!r} for {name}")  # a bug, not user input
 

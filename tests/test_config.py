@@ -293,3 +293,53 @@ def test_configs_stored_before_obstacle_mode_read_back_as_they_ran():
     assert stored_sim_config(old).reward.obstacle_mode == "per_step"
     assert SimConfig.from_dict(old).reward.obstacle_mode == "on_entry"  # a file a person writes: defaults
     assert stored_sim_config(preset("small").to_dict()) == preset("small")
+
+
+@pytest.mark.parametrize("text,fragments", [
+    ('"world\\nsteps: fake": 1\n', ["'world\\nsteps: fake': unknown key"]),  # the key as written, one line
+    ("world: {size: " + "x" * 100000 + "}\n", ["world.size: expected a finite number", "(100000 characters)"]),
+    ("world: {size: [" + ", ".join(["0"] * 1000) + "]}\n", ["world.size", "a list of 1000 values"]),
+    ("world: null\n", ["world: expected a mapping, got null"]),
+    ("world: {size: 2001-01-01}\n", ["world.size", "a date value"]),
+    ("world: {num_obstacles: " + "9" * 5000 + "}\n", ["integer string conversion: value has 5000 digits"]),
+])
+def test_errors_show_values_short_and_as_written(tmp_path, text, fragments):
+    path = tmp_path / "hostile.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = one_line_error(info)
+    assert len(message) < 400 and "sys.set_int_max_str_digits" not in message, message
+    for fragment in fragments:
+        assert fragment in message, message
+
+
+def test_config_paths_and_encodings(tmp_path):
+    with pytest.raises(ConfigError, match="the config path is empty"):
+        load_config("")
+    for name in ("task", "task.txt"):
+        (tmp_path / name).write_text("{}")
+        with pytest.raises(ConfigError) as info:
+            load_config(tmp_path / name)
+        assert "unknown extension" in one_line_error(info) and "not valid" not in str(info.value)
+    bom = tmp_path / "bom.json"  # as some Windows editors save UTF-8
+    bom.write_bytes(b"\xef\xbb\xbf" + json.dumps({"world": {"size": 12.0}}).encode())
+    assert load_config(bom).world.size == 12.0
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("world: [1, 2\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(broken)
+    assert "<unicode string>" not in one_line_error(info)
+
+
+def test_a_training_configs_task_errors_name_the_sim_field(tmp_path):
+    from qrkit.train.config import load_train_config
+
+    path = tmp_path / "train.yaml"
+    for body, field in (("{world: {num_obstacles: 20000}}", "sim.world.num_obstacles"),
+                        ("{reward: {obstacle_mode: x}}", "sim.reward.obstacle_mode"),
+                        ("{world: {size: x}}", "sim.world.size")):
+        path.write_text(f"sim: {body}\n")
+        with pytest.raises(ConfigError) as info:
+            load_train_config(path)
+        assert one_line_error(info).startswith(f"{path}: {field}:"), str(info.value)

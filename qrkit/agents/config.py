@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from qrkit.config import check_limits
+from qrkit.config import check_limits, shown
 from qrkit.errors import ConfigError
 
 # Each algorithm is a combination of three switches (PER is a fourth, independent one).
@@ -90,11 +90,13 @@ class AgentConfig:
 
     def validate(self) -> AgentConfig:
         if self.algo not in ALGORITHMS:
-            raise ConfigError(f"agent.algo: unknown algorithm {self.algo!r} (choose from: {', '.join(ALGORITHMS)})")
+            raise ConfigError(f"agent.algo: unknown algorithm {shown(self.algo)} "
+                              f"(choose from: {', '.join(ALGORITHMS)})")
         if self.precision not in PRECISIONS:
-            raise ConfigError(f"agent.precision: must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+            raise ConfigError(f"agent.precision: must be one of {', '.join(PRECISIONS)}, got {shown(self.precision)}")
         if self.observation not in OBSERVATIONS:
-            raise ConfigError(f"agent.observation: must be one of {', '.join(OBSERVATIONS)}, got {self.observation!r}")
+            raise ConfigError(f"agent.observation: must be one of {', '.join(OBSERVATIONS)}, "
+                              f"got {shown(self.observation)}")
         checks = [
             ("agent.quantiles", self.quantiles >= 1),
             ("agent.gamma", 0 <= self.gamma <= 1),
@@ -115,7 +117,7 @@ class AgentConfig:
         ]
         for name, ok in checks:
             if not ok:
-                raise ConfigError(f"{name}: impossible value {getattr(self, name.split('.')[1])!r}")
+                raise ConfigError(f"{name}: impossible value {shown(getattr(self, name.split('.')[1]))}")
         check_limits(self, AGENT_LIMITS, prefix="agent.")
         return self
 

@@ -33,7 +33,10 @@ class TrainConfig(ConfigData):
     """Newest checkpoints kept in the run folder; 0 keeps every one (e.g. for a learning curve)."""
 
     def validate(self) -> TrainConfig:
-        self.sim.validate()
+        try:
+            self.sim.validate()
+        except ConfigError as exc:  # the task's own checks name its fields from the task's top
+            raise ConfigError(f"sim.{exc}") from None
         self.agent.validate()
         for name in ("steps", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
@@ -159,8 +162,8 @@ def resolve_device(device: str, asked_by: str = "--device") -> str:
 
 def load_train_config(path: str | Path) -> TrainConfig:
     """A YAML or JSON file; keys left out keep the defaults (the `paper` preset)."""
-    path = Path(path)
     data = read_config_data(path)
+    path = Path(path)
     try:
         return TrainConfig.from_dict(data)
     except ConfigError as exc:
