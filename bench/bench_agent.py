@@ -11,8 +11,9 @@
   (each tool as it is used: qrkit's loop tunes glibc malloc, `qrkit.malloc`, sb3 does not). Goal:
   qrkit with uniform replay (as sb3's QRDQN) in float32 >= 1.5x sb3, and >= 1.8x at a full pool
   (both at 40000, where the target cache serves few rows). Further rows: PER, bfloat16 autocast
-  (agent.precision), the paper's camera+lidar net, and glibc's malloc left as it comes; then each
-  part's median cost.
+  (agent.precision), the paper's camera+lidar net, glibc's malloc left as it comes, and the
+  reproducible mode (`qrkit.kernels`: MKL, oneDNN and ATen capped at AVX2, its cost against the
+  default kernels' "uniform replay" row); then each part's median cost.
 - update: updates/s (sample + update + priorities) of the paper agent (qr-d3qn, camera + lidar,
   30 quantiles, dueling, double, batch 32, PER) from a filled replay, against a naive update of
   the same network and loss (see `NaiveUpdate`), both with a target pass over every s′ (no target
@@ -24,6 +25,7 @@
   (bench/bench_replay_memory.py); goal <= 0.5 GB.
 
     python bench/bench_agent.py [--only train,update,prefill,memory] [--repeats 2] [--threads N] [--quick]
+                                [--variants "uniform replay; uniform, reproducible mode"]
 
 torch keeps its default thread count unless --threads is given, and OpenMP its default (spinning)
 wait policy: that is what training runs with, and PASSIVE makes qrkit's training ~3x slower on an
@@ -218,7 +220,7 @@ def fill_sb3_buffer(buffer, transitions: int, seed: int) -> None:
                    np.array([rng.standard_normal()], np.float32), np.array([t == EPISODE_STEPS - 1]), [{}])
 
 
-def qrkit_train_config(per: bool, precision: str = "float32", observation: str = "camera"):
+def qrkit_train_config(per: bool, precision: str = "float32", observation: str = "camera", reproducible: bool = False):
     from qrkit.train.config import train_preset
 
     config = train_preset("paper")
@@ -231,15 +233,16 @@ def qrkit_train_config(per: bool, precision: str = "float32", observation: str =
     config.log_every = LOG_EVERY
     config.checkpoint_every = 10**9  # only the final one, after the timed window
     config.keep_checkpoints = 1
+    config.reproducible = reproducible
     return config
 
 
 def time_qrkit_loop(per: bool, steps: int, seed: int, precision: str = "float32", observation: str = "camera",
-                    pool: int | None = None):
+                    pool: int | None = None, reproducible: bool = False):
     """Seconds per env step of the real training loop between its rows at WARM_STEPS and the end;
     the trained agent and its replay. With `pool`, the replay holds that many transitions and is
     filled with random ones before the run starts (patched into this process's loop)."""
-    config = qrkit_train_config(per, precision, observation)
+    config = qrkit_train_config(per, precision, observation, reproducible)
     config.steps = WARM_STEPS + steps
     if pool:
         import qrkit.train.loop as loop
@@ -280,6 +283,7 @@ class Variant:
     malloc_defaults: bool = False  # glibc malloc as it comes (qrkit.malloc not applied)
     target_cache: bool = True  # False: a target pass over every s′ (qrkit.agents.target_cache off)
     full_pool: bool = False  # the replay (and sb3's buffer) at Table III's 40000, filled before timing
+    reproducible: bool = False  # torch's kernels capped at AVX2 (qrkit.kernels), set before torch loads
 
 
 # The first row is the comparison with sb3 (the same problem: frames alone); the rest show what each
@@ -293,6 +297,7 @@ TRAIN_VARIANTS = {
     "uniform, no target cache": Variant(target_cache=False),
     "uniform, glibc malloc defaults": Variant(malloc_defaults=True),
     "uniform, full pool of 40000": Variant(full_pool=True),  # against sb3 at a full pool too
+    "uniform, reproducible mode": Variant(reproducible=True),  # its cost: against "uniform replay"
 }
 
 
@@ -313,7 +318,7 @@ def time_variant(name: str, steps: int, seed: int, threads: int | None) -> tuple
 
         agent_module.TargetCache = lambda limit: TargetCache(limit=0)  # every lookup misses
     seconds, agent, _ = time_qrkit_loop(variant.per, steps, seed, variant.precision, variant.observation,
-                                        FULL_POOL if variant.full_pool else None)
+                                        FULL_POOL if variant.full_pool else None, variant.reproducible)
     return seconds, agent.target_cache.hits / max(agent.target_cache.lookups, 1)
 
 
@@ -343,15 +348,22 @@ def step_parts(steps: int, threads: int | None) -> str:
             + f"\n  parameters: qrkit {sizes[0]}, sb3 {sizes[1]}")
 
 
-def in_fresh_process(function, *args):
-    """`function(*args)` in a new interpreter: no allocator, thread-pool or cache state carries over."""
+def in_fresh_process(function, *args, env: dict[str, str] | None = None):
+    """`function(*args)` in a new interpreter: no allocator, thread-pool or cache state carries over. `env`:
+    variables the interpreter starts with (as torch loads in it)."""
     import multiprocessing
 
-    with multiprocessing.get_context("spawn").Pool(1) as pool:
-        return pool.apply(function, args)
+    saved = dict(os.environ)
+    os.environ.update(env or {})
+    try:
+        with multiprocessing.get_context("spawn").Pool(1) as pool:
+            return pool.apply(function, args)
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
 
 
-def bench_train(steps: int, repeats: int, threads: int | None) -> None:
+def bench_train(steps: int, repeats: int, threads: int | None, variants: list[str]) -> None:
     if steps % LOG_EVERY:
         raise SystemExit(f"--train-steps must be a multiple of {LOG_EVERY}")
     try:
@@ -359,13 +371,16 @@ def bench_train(steps: int, repeats: int, threads: int | None) -> None:
         import stable_baselines3
     except ImportError:
         raise SystemExit("bench_agent train needs sb3-contrib: pip install sb3-contrib -c constraints.txt") from None
-    names = ["sb3", SB3_FULL, *TRAIN_VARIANTS]
+    from qrkit.kernels import REPRODUCIBLE_ENV
+
+    names = ["sb3", SB3_FULL, *variants]
     best = dict.fromkeys(names, math.inf)
     hits = {}
     load = os.getloadavg()[0]
     for round_ in range(repeats):
         for name in names:
-            seconds, hits[name] = in_fresh_process(time_variant, name, steps, round_, threads)
+            env = REPRODUCIBLE_ENV if name in TRAIN_VARIANTS and TRAIN_VARIANTS[name].reproducible else None
+            seconds, hits[name] = in_fresh_process(time_variant, name, steps, round_, threads, env=env)
             best[name] = min(best[name], seconds)
     parts = in_fresh_process(step_parts, steps, threads)
     print(f"train: dummy (4, 80, 80) uint8 env, Discrete(11), {EPISODE_STEPS}-step episodes; {steps} timed "
@@ -377,11 +392,13 @@ def bench_train(steps: int, repeats: int, threads: int | None) -> None:
           "goal; the goal is constant), hidden 512, unless the row says otherwise")
     print(f"  sb3-contrib QRDQN (CnnPolicy): {1 / best['sb3']:7.1f} steps/s; with a full pool of {FULL_POOL}: "
           f"{1 / best[SB3_FULL]:.1f} steps/s")
-    for name in TRAIN_VARIANTS:
+    for name in variants:
         full = TRAIN_VARIANTS[name].full_pool
         ratio = best[SB3_FULL if full else "sb3"] / best[name]
         goal = (f"  (goal >= 1.5: {verdict(ratio >= 1.5)})" if name == "uniform replay" else
                 f"  (against sb3 at a full pool; goal >= 1.8: {verdict(ratio >= 1.8)})" if full else "")
+        if TRAIN_VARIANTS[name].reproducible and "uniform replay" in best:
+            goal = f"  (its speed / the default kernels': {best['uniform replay'] / best[name]:.2f})"
         print(f"  qrkit loop, {name:<30} {1 / best[name]:7.1f} steps/s   ratio qrkit / sb3: {ratio:.2f}   "
               f"target cache hits {hits[name]:4.0%}{goal}")
     print(parts)
@@ -599,6 +616,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10, help="recorded episodes for the prefill bench")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes, one round: a smoke run")
+    parser.add_argument("--variants", default=";".join(TRAIN_VARIANTS),
+                        help="semicolon-separated training-loop rows (default: all): " + "; ".join(TRAIN_VARIANTS))
     args = parser.parse_args()
     sys.stdout.reconfigure(line_buffering=True)  # each result as soon as it is measured
     if args.threads:
@@ -610,8 +629,11 @@ def main() -> None:
     if args.quick:
         args.train_steps, args.updates, args.replay_transitions, args.episodes = 50, 5, 500, 2
     repeats = args.repeats or (1 if args.quick else 2)
+    variants = [name.strip() for name in args.variants.split(";") if name.strip()]
+    if set(variants) - set(TRAIN_VARIANTS):
+        parser.error(f"unknown variant(s) {', '.join(sorted(set(variants) - set(TRAIN_VARIANTS)))}")
     if "train" in chosen:
-        bench_train(args.train_steps, repeats, args.threads)
+        bench_train(args.train_steps, repeats, args.threads, variants)
     if "update" in chosen:
         bench_update(args.updates, repeats, args.replay_transitions)
     if "prefill" in chosen:

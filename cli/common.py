@@ -77,3 +77,45 @@ def config_options(command: Callable[..., Any]) -> Callable[..., Any]:
         return command(*args, config=resolve_task(preset_name, config_path), **kwargs)
 
     return wrapper
+
+
+REPRODUCIBLE_FLAG = "--reproducible"
+
+
+def reproducible_option(command: Callable[..., Any]) -> Callable[..., Any]:
+    """--reproducible: run with torch's kernels capped (`qrkit.kernels`); refused where the mode is not in force.
+
+    `main` restarts qrkit with the caps' variables set when the flag is given, since torch reads them as it
+    loads; a command invoked otherwise (from Python, click's test runner) must have them set already.
+    """
+
+    @click.option(REPRODUCIBLE_FLAG, "reproducible", is_flag=True,
+                  help="Cap torch's kernels at AVX2 (MKL, oneDNN, ATen), so that the same seed gives the same "
+                       "numbers on any x86-64 CPU with AVX2 (other numbers than the default kernels'; "
+                       "`qrkit doctor` checks this machine). qrkit restarts itself with the variables set.")
+    @functools.wraps(command)
+    def wrapper(*args: Any, reproducible: bool, **kwargs: Any) -> Any:
+        if reproducible:
+            from qrkit.kernels import check_reproducible
+
+            check_reproducible()
+        return command(*args, reproducible=reproducible, **kwargs)
+
+    return wrapper
+
+
+def restart_reproducible(argv: list[str]) -> None:
+    """Replace this process by qrkit with the reproducible mode's variables set, when `argv` asks for the
+    mode and they are not: they only take effect if set before torch loads. Returns where nothing is to do."""
+    import os
+    import sys
+
+    from qrkit.kernels import REPRODUCIBLE_ENV, reproducible_environ
+
+    if REPRODUCIBLE_FLAG not in argv or "--" in argv[:argv.index(REPRODUCIBLE_FLAG)]:
+        return
+    if all(os.environ.get(name) == value for name, value in REPRODUCIBLE_ENV.items()):
+        return  # set already (or by the restart): the command checks the rest
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execve(sys.executable, [sys.executable, "-m", "qrkit_cli", *argv], reproducible_environ(os.environ))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -14,7 +15,7 @@ from qrkit.rollout.policies import trained_task
 from qrkit.train.config import DEFAULT_PRESET, DEVICES, PRESET_HELP, PRESET_NAMES
 
 from .bags import import_command
-from .common import QrkitGroup, config_options
+from .common import QrkitGroup, config_options, reproducible_option, restart_reproducible
 from .progress import Progress
 from .sweep import sweep
 
@@ -83,9 +84,16 @@ def config_command(preset_name: str | None, config_path: str | None, training: b
 @click.option("--overwrite", is_flag=True, help="Replace datasets already in the --record DIR.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Parallel processes; results are identical for any number.")
+@click.option("--epsilon", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+              help="Trained agents act ε-greedily: 0 is greedy; 0.05 is the protocol of Mnih et al. (2015), which "
+                   "breaks the loops a greedy agent can lock into (the 'loop' column). Its draws are seeded by "
+                   "each episode's seed; the logged quantiles stay the network's.")
+@reproducible_option
 def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, seed: int, step_budget: int | None,
-                 out: str | None, plot: str | None, record_dir: str | None, overwrite: bool, workers: int) -> None:
-    """Run each POLICY (random, scripted, or a checkpoint / run folder, greedy) on the same seeded worlds.
+                 out: str | None, plot: str | None, record_dir: str | None, overwrite: bool, workers: int,
+                 epsilon: float, reproducible: bool) -> None:
+    """Run each POLICY (random, scripted, or a checkpoint / run folder, greedy or --epsilon-greedy) on the same
+    seeded worlds.
 
     Without --preset or --config the task is the one the first checkpoint was trained on (the
     paper's when every POLICY is built in). Prints success, collision and timeout rates, steps, route
@@ -118,8 +126,8 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
             progress.advance(f"{name}: {result.outcome} in {result.steps} steps")
 
         evaluations = evaluate(config, list(policies), episodes, seed, step_budget=step_budget, workers=workers,
-                               record_dir=record_dir, overwrite=overwrite, on_episode=advance)
-    report = build_report(config, evaluations, seed=seed, step_budget=step_budget)
+                               record_dir=record_dir, overwrite=overwrite, epsilon=epsilon, on_episode=advance)
+    report = build_report(config, evaluations, seed=seed, step_budget=step_budget, epsilon=epsilon)
     click.echo(_summary_table(report))
     for comparison in report["comparison"]:
         click.echo(f"\n{comparison['policy']} vs {comparison['baseline']} (paired by world; 95% bootstrap CI):")
@@ -153,13 +161,15 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
               help="Parallel processes; the files are the same for any number.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted recording in DIR.")
 @click.option("--overwrite", is_flag=True, help="Replace the dataset in DIR.")
+@reproducible_option
 def record_command(out: str, episodes: int, seed: int, policy: str, config: SimConfig, workers: int, resume: bool,
-                   overwrite: bool) -> None:
+                   overwrite: bool, reproducible: bool) -> None:
     """Record episodes as ROS 2 MCAP logs (one self-contained file per episode) in a dataset folder.
 
     Each file holds /camera/image, /camera/camera_info, /scan, /odom, /tf, /tf_static, /world (the
     scene as markers), /cmd_vel and /qrkit/step, all stamped with sim time: the same options give
-    byte-identical files on any machine.
+    byte-identical files on any machine (a trained agent's, in the --reproducible mode: on any x86-64
+    CPU with AVX2).
     """
     from qrkit.rollout.record import record_dataset
 
@@ -310,10 +320,11 @@ def _topic_lines(topics: dict[str, TopicStats]) -> list[str]:
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="torch CPU threads. One per process is fastest where runs share the cores (two runs on "
                    "two cores); more only pay on an otherwise idle machine.")
+@reproducible_option
 def train_command(out: str, preset_name: str | None, config_path: str | None, algo: str | None, per: bool | None,
                   precision: str | None, steps: int | None, checkpoint_every: int | None, seed: int,
                   datasets: tuple[str, ...], offline: bool, record_dir: str | None, resume: bool, overwrite: bool,
-                  device: str, threads: int) -> None:
+                  device: str, threads: int, reproducible: bool) -> None:
     """Train a QR-D3QN-family agent, live in the sim or from recorded logs.
 
     Live training is ε-greedy in the sim; --dataset prefills the replay from logs recorded with
@@ -327,7 +338,7 @@ def train_command(out: str, preset_name: str | None, config_path: str | None, al
 
     config = resolve_train_config(preset_name, config_path, {
         "agent.algo": algo, "agent.per": per, "agent.precision": precision, "steps": steps,
-        "checkpoint_every": checkpoint_every,
+        "checkpoint_every": checkpoint_every, "reproducible": reproducible or None,
     })
     torch.set_num_threads(threads)
     device = resolve_device(device)
@@ -353,8 +364,15 @@ def _train_status(row: dict) -> str:
         return "-" if value is None or value != value else format(value, form)
 
     parts = [f"success {shown('success_rate', '.0%')} (last 100 episodes)", f"loss {shown('loss', '.3g')}"]
-    parts += [f"{name} {shown(key, form)}" for key, name, form in (("q_mean", "Q", ".3g"), ("epsilon", "eps", ".2f"))
-              if key in row]  # runs from before Q was logged lack it; offline runs have no ε
+    if "q_mean" in row:  # runs from before Q was logged lack it
+        bound = row.get("q_bound")
+        parts.append(f"Q {shown('q_mean', '.3g')}" + ("" if bound is None else
+                     f" ({shown('q_above_bound', '.0%')} of rows above the bound {bound:.3g})"))
+    if isinstance(row.get("feature_norm"), dict):  # the interval's last batch
+        parts.append(f"dead units {shown('dead_units', '.0%')}, |features| "
+                     + " ".join(f"{name} {value:.3g}" for name, value in row["feature_norm"].items()))
+    if "epsilon" in row:  # offline runs have no ε
+        parts.append(f"eps {shown('epsilon', '.2f')}")
     return ", ".join(parts)
 
 
@@ -554,6 +572,7 @@ _SUMMARY_COLUMNS = (  # (header, width, cell of a policy's aggregate)
     ("success", 8, lambda s, w: f"{s['success_rate']:>{w}.0%}"),
     ("collision", 9, lambda s, w: f"{s['collision_rate']:>{w}.0%}"),
     ("timeout", 8, lambda s, w: f"{s['timeout_rate']:>{w}.0%}"),
+    ("loop", 5, lambda s, w: f"{s['loop_rate']:>{w}.0%}"),
     ("steps", 7, lambda s, w: f"{s['mean_steps']:>{w}.1f}"),
     ("route m", 8, lambda s, w: _number(s["mean_path_length"], w)),
     ("avoid m", 8, lambda s, w: _number(s["mean_avoidance_path"], w)),
@@ -577,6 +596,8 @@ def _summary_table(report: dict) -> str:
     for name in names:
         aggregate = report["aggregate"][name]
         lines.append(f"{name:<{width}} " + " ".join(cell(aggregate, w) for _, w, cell in columns))
+    lines.append("(loop: timeouts that ended standing still or turning in place on one action; trained agents "
+                 + (f"{report['epsilon']}-greedy)" if report["epsilon"] else "greedy)"))
     if budget:
         lines.append(f"(rounds and goals: within {report['step_budget']} steps driven back to back)")
     return "\n".join(lines)
@@ -586,9 +607,103 @@ def _number(value: float | None, width: int) -> str:
     return f"{'-':>{width}}" if value is None or value != value else f"{value:>{width}.2f}"
 
 
+@cli.command("probe")
+@click.argument("checkpoint", type=click.Path(exists=True), metavar="CHECKPOINT")
+@click.option("--dataset", type=click.Path(exists=True, file_okay=False), default=None, metavar="DIR",
+              help="Draw the states from this recorded dataset instead of the checkpoint's own replay (needed for "
+                   "weights-only files).")
+@click.option("--states", type=click.IntRange(min=2), default=512, show_default=True,
+              help="States drawn uniformly from the replay or the dataset.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seeds the draw and the swaps.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+def probe_command(checkpoint: str, dataset: str | None, states: int, seed: int, as_json: bool) -> None:
+    """How a trained network sees its inputs: on states of its replay (or --dataset), its Q(s, a) against the
+    largest return the reward allows, each extractor's feature norm, the head's dead hidden units, and per
+    observation key how often the greedy action changes when that key is swapped between states.
+
+    CHECKPOINT is a checkpoint file or a run folder (its last checkpoint). A healthy agent keeps Q below the
+    bound, and its greedy action follows the goal as well as the sensors.
+    """
+    import json
+
+    from qrkit.train.probe import probe_checkpoint
+
+    report = probe_checkpoint(checkpoint, dataset=dataset, states=states, seed=seed)
+    if as_json:
+        click.echo(json.dumps(report.to_dict(), indent=2))
+        return
+    bound = ("no bound (the reward has a positive penalty)" if report.q_bound is None else
+             f"{report.q_above_bound:.0%} of them above the largest return the reward allows from there "
+             f"(at most {report.q_bound:.3g})")
+    click.echo(f"{report.checkpoint} (step {report.step}), {report.states} states from {report.source}:")
+    click.echo(f"  Q(s, a) mean {report.q_mean:.3g}; {bound}")
+    click.echo("  feature norm per row: " + ", ".join(f"{k} {v:.3g}" for k, v in report.feature_norm.items())
+               + f"; dead hidden units {report.dead_units:.0%}")
+    click.echo("  greedy action changed by swapping between states: "
+               + ", ".join(f"{k} {v:.0%}" for k, v in report.swap.items()))
+
+
+@cli.command("doctor")
+@click.option("--no-check", is_flag=True, help="Only print what this machine is; skip the reference run.")
+@click.option("--json", "as_json", is_flag=True, help="Print everything as JSON.")
+def doctor_command(no_check: bool, as_json: bool) -> None:
+    """What to run when a number does not reproduce: versions, the CPU, the kernels and threads torch uses,
+    and a short fixed training in the --reproducible mode against its recorded digest.
+
+    Exit code 0 when the reference run gives the recorded bytes, 1 when it does not or cannot run here.
+    Logs (recordings, datasets) are bit-identical on every machine; training numbers only in the
+    reproducible mode, on x86-64 CPUs with AVX2, with the same torch and thread count.
+    """
+    import json
+    from importlib import metadata
+
+    import torch
+
+    from qrkit.kernels import cpu, kernel_settings, unsupported
+    from qrkit.train.reference import REFERENCE_DIGEST, check_reference
+
+    def version(package: str) -> str:
+        try:
+            return metadata.version(package)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    report: dict[str, Any] = {
+        "versions": {name: version(name) for name in ("qrkit", "torch", "numpy", "pybullet", "mcap", "rerun-sdk")},
+        "cpu": cpu(),
+        "kernels": {**kernel_settings(), "mkl": torch.backends.mkl.is_available(),
+                    "onednn": torch.backends.mkldnn.is_available()},
+        "reproducible_mode": unsupported() or "supported",
+    }
+    check = None
+    if not no_check:
+        with Progress("doctor", None, "reference run") as progress:
+            progress.update(0, "training the reference run in the reproducible mode")
+            check = check_reference()
+        report["reference"] = {"expected": REFERENCE_DIGEST, "computed": check.digest, "matches": check.matches,
+                               "problem": check.problem, "seconds": round(check.seconds, 1)}
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+    else:
+        for title, values in (("versions", report["versions"]), ("kernels", report["kernels"])):
+            click.echo(f"{title}: " + ", ".join(f"{key} {value}" for key, value in values.items()))
+        machine = report["cpu"]
+        click.echo(f"cpu: {machine['model']} ({machine['machine']}, {machine['cores']} cores), "
+                   f"flags {' '.join(machine['flags']) or 'none of note'}")
+        click.echo(f"reproducible mode: {report['reproducible_mode']}")
+        if check is not None:
+            verdict = ("matches the recorded digest: this machine trains the recorded numbers" if check.matches
+                       else f"DIFFERS from the recorded {REFERENCE_DIGEST[:16]}…: {check.digest}" if check.digest
+                       else f"not run: {check.problem}")
+            click.echo(f"reference run ({check.seconds:.0f} s): {verdict}")
+    if check is not None and not check.matches:
+        raise SystemExit(1)
+
+
 cli.add_command(sweep)
 cli.add_command(import_command)
 
 
 def main() -> None:
+    restart_reproducible(sys.argv[1:])
     cli()

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from .common import reproducible_option
 from .progress import duration
 
 if TYPE_CHECKING:  # the library loads only when a command runs, so that --help stays fast
@@ -39,14 +40,16 @@ def sweep() -> None:
                    "Ray instance.")
 @click.option("--address", default=None, metavar="ADDRESS",
               help="An existing Ray cluster (e.g. auto, or HEAD_IP:6379); its nodes must all see DIR.")
-def run_command(spec_path: str, out: str, backend: str, workers: int, address: str | None) -> None:
+@reproducible_option
+def run_command(spec_path: str, out: str, backend: str, workers: int, address: str | None,
+                reproducible: bool) -> None:
     """Run the cells of SPEC that are not finished in DIR; the results do not depend on the backend or
     the number of workers. Progress: a line per finished cell on stderr and in DIR/sweep.log; each
     cell's training progress in its cell.log."""
     from qrkit.sweep.runner import run_sweep
     from qrkit.sweep.spec import cells, load_spec
 
-    spec = load_spec(spec_path)
+    spec = load_spec(spec_path, reproducible=reproducible)
     click.echo(f"sweep {spec_path}: {len(spec['algorithms'])} algorithms x {len(spec['seeds'])} seeds "
                f"({len(cells(spec))} cells) into {out}, {backend} backend, {workers} workers", err=True)
 

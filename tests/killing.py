@@ -10,8 +10,9 @@ from collections.abc import Callable
 
 
 def kill_when(command: list[str], ready: Callable[[], bool], *, what: str, poll: float = 0.01,
-              after: float = 0.0, timeout: float = 120) -> None:
-    """Run `command`, SIGKILL it `after` seconds once `ready()` holds; fail if it ends or stalls first."""
+              timeout: float = 120) -> None:
+    """Run `command` and SIGKILL it the moment `ready()` holds (evidence of work in flight, never a
+    timer); fail if it ends or stalls first."""
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + timeout
     try:
@@ -19,7 +20,6 @@ def kill_when(command: list[str], ready: Callable[[], bool], *, what: str, poll:
             assert process.poll() is None, f"the {what} ended before it could be killed"
             assert time.monotonic() < deadline, f"the {what} made no progress"
             time.sleep(poll)
-        time.sleep(after)
         os.kill(process.pid, signal.SIGKILL)
     finally:
         process.wait()

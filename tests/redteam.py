@@ -62,15 +62,14 @@ def kills(count: int, folder: Path) -> None:
     for k in range(count):
         root = folder / f"killed-{k}"
         rows = rng.randrange(0, 10)
-        after = rng.uniform(0, 0.3)
         with contextlib.suppress(AssertionError):  # it finished before the kill: nothing to learn from this one
             kill_when([str(QRKIT), *RECORD, "--out", str(root)],
                       lambda root=root, rows=rows: (root / EPISODES).exists()
                       and (root / EPISODES).read_text().count("\n") >= rows,
-                      what="recording", poll=0.005, after=after)
+                      what="recording", poll=0.005)
         if not inspect_dataset(root).ok:
             invalid += 1
-            print(f"  kill {k} (after {rows} rows + {after:.2f} s): INVALID: {inspect_dataset(root).problems[:2]}")
+            print(f"  kill {k} (after {rows} rows): INVALID: {inspect_dataset(root).problems[:2]}")
         (root / "data").mkdir(parents=True, exist_ok=True)
         (root / "data" / "README.txt").write_text("the user's")
         subprocess.run([str(QRKIT), *RECORD, "--out", str(root), "--resume"], check=True, capture_output=True)

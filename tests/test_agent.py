@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from qrkit import kernels
 from qrkit.agents.agent import Agent, build_replay
 from qrkit.agents.config import ALGORITHMS
 from qrkit.errors import ConfigError
@@ -115,6 +116,10 @@ def test_camera_only_agent_tells_scenes_apart_by_the_camera_alone():
         assert agent.act(seen, epsilon=0.0, rng=rng) == best[scene]
 
 
+BF16_CPU = bool({"avx512_bf16", "amx_bf16"} & set(kernels.cpu()["flags"]))  # type: ignore[arg-type]
+
+
+@pytest.mark.skipif(not BF16_CPU, reason="bfloat16 on a CPU needs AVX512-BF16 or AMX")
 @pytest.mark.parametrize("observation", ["lidar", "camera+lidar"])
 def test_bfloat16_learns_the_bandit_and_is_deterministic(observation, weights_digest):
     hashes = []
@@ -127,6 +132,15 @@ def test_bfloat16_learns_the_bandit_and_is_deterministic(observation, weights_di
         assert agent.act(seen, epsilon=0.0, rng=np.random.default_rng(0)) == BEST
     assert hashes[0] == hashes[1]
     assert {t.dtype for t in agent.online.state_dict().values()} == {torch.float32}  # weights stay float32
+
+
+def test_bfloat16_is_refused_in_one_line_where_the_cpu_lacks_it(monkeypatch):
+    # oneDNN has no bfloat16 LSTM on such a CPU: without the check its primitive error is a traceback.
+    monkeypatch.setattr(kernels, "cpu", lambda: {"model": "an AVX2 CPU", "flags": ["avx", "avx2", "fma"]})
+    config = train_preset("fast")
+    config.agent.precision = "bfloat16"
+    with pytest.raises(kernels.KernelError, match="bfloat16 needs a CPU with AVX512-BF16 or AMX; this one"):
+        Agent(config.validate().agent, config.sim)
 
 
 def test_an_unknown_precision_is_refused():

@@ -1,174 +1,120 @@
-"""Seeded short trainings give the very numbers recorded here, for every observation set and algorithm.
+"""Seeded short trainings give the numbers recorded in tests/data/agent-numbers.json, for every observation
+set and algorithm, the reference run of `qrkit doctor` and the committed agent (tests/digests.py computes them).
 
-The digests were computed with the code from before the network's sensors became parts and τ an
-argument (issue 15). A change that keeps them keeps every number: the parameters' creation order
-(so a seed gives the same initial weights), the state dict's names and order (so checkpoints load),
-the forward passes, the loss and the update. They are exact: recorded with torch 2.13.0 on a CPU
-(AVX512), on one thread; another torch or CPU kind may round differently, and then the digests are
-recorded afresh from a commit whose numbers are trusted, never from the change under test.
+Each case is checked twice:
+
+- **Bit for bit, in the reproducible mode** (`qrkit.kernels`: torch's kernels capped at AVX2, one thread), in
+  a subprocess started with the caps, since torch reads them as it loads. This holds on any x86-64 CPU with
+  AVX2 and FMA under torch 2.13.0: the record was made on an AVX2-only AMD EPYC from 395fdaf's code, and
+  its four cases that a second CPU type computed in the same mode (an AVX-512 AMD EPYC,
+  ../shared/second-cpu/digests.json, copied into the record) are the same bytes. A change that keeps the
+  digests keeps every number: the parameters' creation order, the state dict's names and order, the
+  forward passes, the loss and the update.
+- **Within a tolerance, with this process's own kernels** (whatever MKL, oneDNN and ATen choose on this
+  CPU): the losses, the priorities and the quantiles each within 1e-3 + 1e-3·|recorded|. On the recording
+  machine three other kernel settings (the default; MKL COMPATIBLE with oneDNN SSE4.1 and ATen's default
+  capability; oneDNN SSE4.1 alone) stayed within a third of it, while a change of the numerics moves
+  them far past it (test_a_change_of_the_numerics_is_caught_by_the_tolerance).
+
+Recorded afresh only from a commit whose numbers are trusted, never from the change under test:
+`MKL_CBWR=AVX2,STRICT ONEDNN_MAX_CPU_ISA=AVX2 ATEN_CPU_CAPABILITY=avx2 python tests/digests.py`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import struct
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from qrkit.agents.agent import Agent, build_replay
-from qrkit.agents.checkpoint import last_checkpoint, load_checkpoint
-from qrkit.config import preset
-from qrkit.rollout.checkpoint_policy import CheckpointPolicy
-from qrkit.train.config import train_preset
-from qrkit.train.loop import train
+import digests
+from qrkit import kernels
+from qrkit.train.reference import REFERENCE_DIGEST, REFERENCE_TORCH
 
-ROOT = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parent
+RECORD = json.loads((HERE / "data" / "agent-numbers.json").read_text())
+RTOL = ATOL = 1e-3
 
-# preset/observation/algorithm/replay/precision -> sha256 of three updates on a synthetic replay
-UPDATES = {
-    "fast/camera+lidar/dqn/per/float32": "f234b44516d3df15b5f12aa04ce05fc513e330ffed958c976d660d96b09dd4f1",
-    "fast/camera+lidar/double-dqn/per/float32": "13e2b640982d24ba6753308645db91794f5c30f2435f2c5bb71deff5f65e0e2a",
-    "fast/camera+lidar/dueling-dqn/per/float32": "8947c08f97cd8ed866f7c29aa191b8c2a98bbad9161fa3fd90694d46a5eaa07f",
-    "fast/camera+lidar/d3qn/per/float32": "356c1ccd74df5860cb8bce08e90e66245a463346a98936394ea5cdeda59b8987",
-    "fast/camera+lidar/qr-dqn/per/float32": "17daa6ffee40960cee5b1404dbed78835a4afa020f034c8fa98f2ff7fa38f569",
-    "fast/camera+lidar/qr-d3qn/per/float32": "b54289a13e861810bc015fd44a7193cf370ba5806a5bb306fc5dd8c388449818",
-    "fast/camera/dqn/per/float32": "0d530980c1fbe61a05a69269ae9926db9ee78cc77395026e7b318011e7186aa6",
-    "fast/camera/double-dqn/per/float32": "0d530980c1fbe61a05a69269ae9926db9ee78cc77395026e7b318011e7186aa6",
-    "fast/camera/dueling-dqn/per/float32": "dc3920e43a7316e7dfc8afb2fa91f388cb0590fe7c71d6861b1c74818812a318",
-    "fast/camera/d3qn/per/float32": "0f4d80b7113e618972d2e12df4571f321f88fcaadb2ca5c561cb1a8e2ab29378",
-    "fast/camera/qr-dqn/per/float32": "997d8fd078809abf35b2fa993a56446e536bb960add2e927dbf26a4782358ca5",
-    "fast/camera/qr-d3qn/per/float32": "f825c44b518d49bee4ff9e37df43074eb3be2883a3ae3e1d2855ca5396b3497a",
-    "fast/lidar/dqn/per/float32": "9de943600f3a9a3839e5616d2a095460f1b95b3631896b276ec54f988181517e",
-    "fast/lidar/double-dqn/per/float32": "1421f829d14d561140aa3c03edbe02c6700e52878de5f94d109142c9b5e7eae0",
-    "fast/lidar/dueling-dqn/per/float32": "a408d3d8fefaaf693fd08a720aabee5608224683d27fd8bcf3d93bce6d45f763",
-    "fast/lidar/d3qn/per/float32": "4493c816b36ab5904339b097c6936686ac69016b3abf557feaa1e90ed4360d2e",
-    "fast/lidar/qr-dqn/per/float32": "b7f7f6e3b6a3fdad90144807d131956ea9c0549ceb0b6aa4cfec8aeea5906ce6",
-    "fast/lidar/qr-d3qn/per/float32": "823661b7451644bfa3616ccac0a477b43e08745f6713dcd9a0a9cb287f883e72",
-    "fast/lidar/dqn/uniform/float32": "bf9ada33d825c3a19cbde5e0dd7fbe3ad610e3f5e051603470d9a4250aaa846b",
-    "fast/lidar/double-dqn/uniform/float32": "153f8df00264326f5e57af4ae34c34446049f17ef6a46b0b84d18e7feb50ea6a",
-    "fast/lidar/dueling-dqn/uniform/float32": "5272e57e9c1d0fc5149d4a827909ad3cce485765dd8f7ba542e88a9b602b5ea2",
-    "fast/lidar/d3qn/uniform/float32": "53b7c811b10f99846c2e0ffeee4081ee9a332bcb74f391047845a35eed0c3dae",
-    "fast/lidar/qr-dqn/uniform/float32": "f94c1760f3381cbaa8efcde943f34400fb91ba3ef27d3a7e7d7a3b1df92277ee",
-    "fast/lidar/qr-d3qn/uniform/float32": "112a15ccbfb00f8aaccbfa320fb9694faa72398f1d2e5c8a0f022bbd307ff699",
-    "fast/lidar/qr-d3qn/per/bfloat16": "065b89933e9361029194c0568f682f879cfa2d559f03fcc178956ad530567f31",
-    "fast/camera+lidar/qr-d3qn/per/bfloat16": "6516ed9b020467f813660bde3afadf8d3633e1eb85165329749d5046bea47d54",
-    "paper/camera+lidar/qr-d3qn/per/float32": "f5ce1bcdd0dda7bf1c037827354ae434101dcbb544abe625c46f3ebab2be05b5",
-    "paper-lidar/lidar/qr-d3qn/per/float32": "c97fc9df325d79c74186f04a01c02b6e2b1af60d4439673863fe22665ae67204",
-}
-FAST_RUN = "499d53e0d1f70d16978c6878b9a228bc92e646d4f2373ca5f12cd6fa725a68d0"
-"""sha256 of a 200-step `fast` training run: its last checkpoint's tensors and its logged losses."""
-COMMITTED_AGENT = "d165b05236011bc63ae70e6f68e34712b137a9002a2e2cdf45b2bf09f8d4bb7b"
-"""sha256 of the committed paper-lidar agent's quantiles for a batch of fixed observations."""
+pytestmark = pytest.mark.skipif(torch.__version__.split("+")[0] != RECORD["recorded_with"]["torch"].split("+")[0],
+                                reason=f"numbers recorded with torch {RECORD['recorded_with']['torch']}")
 
 
-RECORDED_ON = ("2.13.0+cpu", "AVX512")
-# Elsewhere the kernels may round differently: there the digests say nothing about the change under test.
-pytestmark = pytest.mark.skipif(
-    (torch.__version__, torch.backends.cpu.get_cpu_capability()) != RECORDED_ON,
-    reason=f"digests recorded with torch {RECORDED_ON[0]} on {RECORDED_ON[1]}",
-)
+def run_in_mode(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
+    """tests/digests.py (or `args`) in a fresh interpreter with the kernel variables `env`."""
+    base = {k: v for k, v in os.environ.items() if k not in kernels.REPRODUCIBLE_ENV}
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=900, cwd=HERE,
+                          env={**base, **env, "PYTHONPATH": str(HERE)})
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Threads may split a sum differently; the digests are for one."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+def close(actual: dict[str, list[float]], recorded: dict[str, list[float]]) -> list[str]:
+    """The numbers of `actual` out of tolerance of `recorded`, by name, with their worst deviation."""
+    far = []
+    for name, values in recorded.items():
+        a, r = np.asarray(actual[name], np.float64), np.asarray(values, np.float64)
+        if a.shape != r.shape:
+            far.append(f"{name}: {a.shape} values, recorded {r.shape}")
+        elif not np.allclose(a, r, rtol=RTOL, atol=ATOL, equal_nan=True):  # no loss logged before learning: NaN
+            far.append(f"{name}: off by up to {np.abs(a - r).max():.3g}")
+    return far
 
 
-def feed_tensors(digest, state_dict) -> None:
-    """Every tensor in state dict order: its name, dtype, shape and bytes."""
-    for name, tensor in state_dict.items():
-        digest.update(f"{name} {tensor.dtype} {tuple(tensor.shape)}".encode())
-        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+@pytest.mark.skipif(kernels.unsupported() is not None, reason=str(kernels.unsupported()))
+def test_the_reproducible_mode_gives_the_recorded_bytes_on_this_cpu():
+    result = run_in_mode(kernels.REPRODUCIBLE_ENV, "digests.py")
+    assert result.returncode == 0, result.stderr[-2000:]
+    computed = json.loads(result.stdout)
+    differ = [case for case in digests.CASES if computed[case]["digest"] != RECORD["cases"][case]["digest"]]
+    assert not differ, f"{len(differ)} of {len(digests.CASES)} cases differ in the reproducible mode: {differ[:5]}"
 
 
-def synthetic_replay(replay, rng: np.random.Generator, transitions: int = 200) -> dict[str, np.ndarray]:
-    """Random episodes of 3 to 12 steps, some ending terminal; → the last observation, stacked as NavEnv stacks."""
-    def observation():
-        frame = rng.integers(0, 256, (80, 80), dtype=np.uint8)  # drawn even where unused: one stream for all
-        return frame, rng.uniform(0.1, 10.0, 180).astype(np.float32), \
-            np.array([rng.uniform(0, 10), rng.uniform(-np.pi, np.pi)], np.float32)
-
-    added, frames = 0, []
-    while added < transitions:
-        frame, scan, goal = observation()
-        replay.start_episode({"image": frame[None], "scan": scan, "goal": goal})
-        frames = [frame] * 4
-        length = int(rng.integers(3, 13))
-        for step in range(length):
-            frame, scan, goal = observation()
-            terminated = step == length - 1 and bool(rng.random() < 0.5)
-            replay.add(int(rng.integers(11)), float(rng.normal()), {"image": frame[None], "scan": scan, "goal": goal},
-                       terminated)
-            frames = [*frames[1:], frame]
-            added += 1
-    return {"image": np.stack(frames), "scan": scan, "goal": goal}
+def test_the_second_cpu_type_gave_the_same_bytes_in_the_reproducible_mode():
+    second = RECORD["second_cpu"]["digests"]
+    assert len(second) == 4
+    assert {case: RECORD["cases"][case]["digest"] for case in second} == second
 
 
-def updates_digest(preset: str, observation: str, algo: str, per: bool, precision: str) -> str:
-    config = train_preset(preset)
-    config.agent.observation, config.agent.algo, config.agent.per = observation, algo, per
-    config.agent.precision = precision
-    config.agent.learning_rate = 0.01  # big steps: the online net's greedy actions part from the target's
-    config.validate()
-    agent = Agent(config.agent, config.sim, seed=11)
-    replay = build_replay(config.agent, config.sim, seed=11)
-    seen = synthetic_replay(replay, np.random.default_rng(12))
-    digest = hashlib.sha256()
-    feed_tensors(digest, agent.online.state_dict())  # the initial weights
-    for update in range(3):
-        batch = replay.sample(32, beta=0.5)
-        loss, priorities, _ = agent.update(batch, gamma=0.99)
-        replay.update_priorities(batch.indices, priorities)
-        digest.update(struct.pack("<d", loss) + priorities.astype(np.float64).tobytes())
-        if update == 1:
-            agent.sync_target()
-    feed_tensors(digest, agent.online.state_dict())
-    feed_tensors(digest, agent.target.state_dict())
-    digest.update(agent.quantiles(seen).tobytes())
-    return digest.hexdigest()
+def test_doctors_reference_is_the_recorded_run():
+    assert RECORD["cases"][digests.FAST_RUN]["digest"] == REFERENCE_DIGEST
+    assert RECORD["recorded_with"]["torch"].startswith(REFERENCE_TORCH)
 
 
-@pytest.mark.parametrize("case", list(UPDATES))
-def test_updates_give_the_recorded_numbers(case):
-    preset, observation, algo, replay, precision = case.split("/")
-    assert updates_digest(preset, observation, algo, replay == "per", precision) == UPDATES[case]
+@pytest.mark.parametrize("case", digests.CASES)
+def test_this_machines_kernels_give_the_recorded_numbers_within_the_tolerance(case, tmp_path):
+    far = close(digests.record(case, tmp_path)["numbers"], RECORD["cases"][case]["numbers"])
+    assert not far, far
 
 
-def test_a_short_fast_run_gives_the_recorded_checkpoint(tmp_path):
-    config = train_preset("fast")
-    config.steps, config.checkpoint_every, config.log_every = 200, 200, 50
-    config.agent.learning_starts, config.agent.target_update = 64, 50
-    config.validate()
-    train(tmp_path / "run", config, seed=3)
-    payload = load_checkpoint(last_checkpoint(tmp_path / "run"))
-    digest = hashlib.sha256()
-    for part in ("online", "target"):
-        feed_tensors(digest, payload["agent"][part])
-    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    losses = [row["loss"] for row in rows if row["kind"] == "train"]
-    returns = [row["return"] for row in rows if row["kind"] == "episode"]
-    assert len(losses) == 4 and returns
-    digest.update(struct.pack(f"<{len(losses)}d", *losses) + struct.pack(f"<{len(returns)}d", *returns))
-    assert digest.hexdigest() == FAST_RUN
+@pytest.mark.parametrize("change", ["kappa", "layer order"])
+def test_a_change_of_the_numerics_is_caught_by_the_tolerance(change, monkeypatch, tmp_path):
+    case = "fast/camera+lidar/qr-d3qn/per/float32"
+    if change == "kappa":  # the loss: the Huber threshold of eq. 8 moved by 2 %
+        from qrkit.agents import agent
+
+        loss = agent.quantile_huber_loss
+        monkeypatch.setattr(agent, "quantile_huber_loss",
+                            lambda z, target, tau, kappa: loss(z, target, tau, 1.02 * kappa))
+    else:  # the head's layers: tanh for ReLU between its two dense layers
+        from torch import nn
+
+        from qrkit.agents import networks
+
+        monkeypatch.setattr(networks, "_two_layers", lambda i, h, o: nn.Sequential(nn.Linear(i, h), nn.Tanh(),
+                                                                                   nn.Linear(h, o)))
+    assert close(digests.record(case, tmp_path)["numbers"], RECORD["cases"][case]["numbers"])
 
 
-def test_the_committed_agent_loads_and_gives_the_recorded_quantiles():
-    policy = CheckpointPolicy(ROOT / "results/paper-lidar/weights-seed0.pt", preset("paper"))
-    rng = np.random.default_rng(13)
-    digest = hashlib.sha256()
-    for _ in range(8):
-        seen = {"image": rng.integers(0, 256, (4, 80, 80), dtype=np.uint8),
-                "scan": rng.uniform(0.1, 10.0, 180).astype(np.float32),
-                "goal": np.array([rng.uniform(0, 30), rng.uniform(-np.pi, np.pi)], np.float32)}
-        action, z = policy.decide(seen)
-        assert z.shape == (11, 30) and action == int(z.mean(-1).argmax())
-        digest.update(z.tobytes())
-    assert digest.hexdigest() == COMMITTED_AGENT
+@pytest.mark.skipif(kernels.unsupported() is not None, reason="x86-64 kernel variables")
+def test_the_tolerance_holds_under_kernels_capped_otherwise():
+    """`make test` under a kernel setting other than this machine's default: the tolerance tests pass."""
+    capped = {"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41", "MKL_CBWR": "COMPATIBLE"}
+    cases = ["fast/camera+lidar/qr-d3qn/per/float32", "paper/camera+lidar/qr-d3qn/per/float32",
+             "fast/lidar/qr-d3qn/uniform/float32", digests.FAST_RUN, digests.COMMITTED_AGENT]
+    test = f"{__file__}::{test_this_machines_kernels_give_the_recorded_numbers_within_the_tolerance.__name__}"
+    result = run_in_mode(capped, "-m", "pytest", "-q", "-p", "no:cacheprovider", *(f"{test}[{c}]" for c in cases))
+    assert result.returncode == 0, result.stdout[-3000:]
+    assert "5 passed" in result.stdout

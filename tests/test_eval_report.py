@@ -18,6 +18,7 @@ from qrkit.log.reader import read_episode
 from qrkit.log.validate import inspect_dataset
 from qrkit.log.verify import VERIFIED_TOPICS, verify_episode
 from qrkit.palette import RUN_COLOURS
+from qrkit.rollout.metrics import LOOP_STEPS, is_loop
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
 from qrkit.sim.world import World, seeded_world
@@ -48,7 +49,10 @@ def run(*args: str):
 
 def test_the_report_holds_what_docs_eval_report_md_lists(report, agent, tmp_path):
     assert set(report) == {"format", "format_version", "provenance", "config", "seed", "episodes", "step_budget",
-                           "bootstrap", "policies", "worlds", "per_episode", "aggregate", "comparison"}
+                           "epsilon", "bootstrap", "policies", "worlds", "per_episode", "aggregate", "comparison"}
+    assert report["epsilon"] == 0.0
+    assert set(report["provenance"]["machine"]) == {"cpu", "kernels"}
+    assert {"model", "flags"} <= set(report["provenance"]["machine"]["cpu"])
     assert [p["name"] for p in report["policies"]] == ["random", "scripted", str(agent)]
     checkpoint = report["policies"][2]
     assert checkpoint["kind"] == "checkpoint" and len(checkpoint["sha256"]) == 64 and checkpoint["step"] == 50
@@ -101,6 +105,31 @@ def test_two_workers_give_the_same_report_as_one(agent):
     for a, b in zip(one, two):
         assert [r.to_dict() for r in a.results] == [r.to_dict() for r in b.results]
         assert a.rounds == b.rounds
+
+
+def test_an_epsilon_greedy_evaluation_is_reproducible_and_leaves_built_in_policies_alone(agent):
+    specs = ["scripted", str(agent)]
+    greedy = evaluate(preset("small"), specs, 4, 5, workers=1)
+    one = evaluate(preset("small"), specs, 4, 5, workers=1, epsilon=0.5)
+    two = evaluate(preset("small"), specs, 4, 5, workers=2, epsilon=0.5)
+    assert [[r.to_dict() for r in e.results] for e in one] == [[r.to_dict() for r in e.results] for e in two]
+    assert [r.to_dict() for r in one[0].results] == [r.to_dict() for r in greedy[0].results]  # scripted as it is
+    assert [r.path.tolist() for r in one[1].results] != [r.path.tolist() for r in greedy[1].results]
+    assert one[1].description["epsilon"] == 0.5 and greedy[1].description["epsilon"] == 0.0
+
+
+def test_a_timeout_standing_still_or_turning_in_place_is_a_loop():
+    still = np.zeros((LOOP_STEPS + 5, 3))
+    turning = still.copy()
+    turning[:, 2] = np.linspace(0, 3, len(turning))
+    driving = turning.copy()
+    driving[:, 0] = np.linspace(0, 1, len(driving))
+    same = [4] * (LOOP_STEPS + 4)
+    assert is_loop("timeout", same, still) and is_loop("timeout", same, turning)
+    assert not is_loop("timeout", same, driving)  # moving on: not a loop
+    assert not is_loop("timeout", [*same[:-1], 3], still)  # another action at the end
+    assert not is_loop("collision", same, still)
+    assert not is_loop("timeout", same[:LOOP_STEPS - 1], still[:LOOP_STEPS])  # too short to tell
 
 
 def test_eval_cli_prints_the_comparison_and_writes_report_and_plot(tmp_path):

@@ -11,6 +11,7 @@ import pytest
 
 from killing import kill_when
 from qrkit.config import preset
+from qrkit.files import TEMP_SUFFIX
 from qrkit.log.dataset import EPISODES, read_rows
 from qrkit.log.validate import inspect_dataset
 from qrkit.rollout.record import record_dataset
@@ -26,10 +27,21 @@ def _rows_on_disk(root: Path) -> int:
         return 0
 
 
-def _kill_after(root: Path, rows: int, *extra: str, after: float = 0.0) -> None:
+def _episodes_in_flight(root: Path) -> int:
+    """Episode files being written: under their temporary name, not yet renamed into place."""
+    try:
+        return sum(1 for path in (root / "data").iterdir() if path.name.endswith(TEMP_SUFFIX))
+    except FileNotFoundError:
+        return 0
+
+
+def _kill_when(root: Path, rows: int, in_flight: int, *extra: str) -> None:
+    """SIGKILL the recording once `rows` episodes are listed and `in_flight` more are being written: the
+    moment is chosen by what is on disk, so a fast or a loaded machine kills at the same point."""
     command = [str(QRKIT), "record", "--out", str(root), "--preset", "small", "--policy", "random",
                "--episodes", str(EPISODES_TOTAL), "--seed", "7", *extra]
-    kill_when(command, lambda: _rows_on_disk(root) >= rows, what="recording", poll=0.005, after=after)
+    kill_when(command, lambda: _rows_on_disk(root) >= rows and _episodes_in_flight(root) >= in_flight,
+              what="recording", poll=0.002)
 
 
 def _check_complete_files(root: Path) -> list[dict]:
@@ -49,14 +61,15 @@ def uninterrupted(tmp_path_factory) -> list[dict]:
     return record_dataset(root, preset("small"), episodes=EPISODES_TOTAL, seed=7, policy="random")
 
 
-@pytest.mark.parametrize("workers, after", [("1", 0.0), ("2", 0.0), ("2", 0.02), ("2", 0.05)])
-def test_sigkill_then_resume_equals_an_uninterrupted_recording(tmp_path, uninterrupted, workers, after):
-    """Killed at different moments: with 2 workers a later episode often finishes first, and is listed
-    at once, so the dataset can have a gap but never an unlisted finished episode for long."""
+@pytest.mark.parametrize("workers, rows, in_flight", [("1", 3, 0), ("1", 3, 1), ("2", 3, 0), ("2", 3, 2), ("2", 6, 1)])
+def test_sigkill_then_resume_equals_an_uninterrupted_recording(tmp_path, uninterrupted, workers, rows, in_flight):
+    """Killed at different moments, between episodes and while episodes are being written: with 2 workers
+    a later episode often finishes first, and is listed at once, so the dataset can have a gap but never
+    an unlisted finished episode for long."""
     root = tmp_path / "killed"
-    _kill_after(root, 3, "--workers", workers, after=after)
+    _kill_when(root, rows, in_flight, "--workers", workers)
     survivors = _check_complete_files(root)  # every indexed episode is whole
-    assert 3 <= len(survivors) < EPISODES_TOTAL
+    assert rows <= len(survivors) < EPISODES_TOTAL
     by_episode = {row["episode"]: row for row in uninterrupted}
     assert survivors == [by_episode[row["episode"]] for row in survivors]
 

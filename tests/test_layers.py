@@ -15,7 +15,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
     {"errors", "palette", "malloc", "seeding", "parallel", "provenance", "schemas"},
-    {"files"},
+    {"files", "kernels"},
     {"config"},
     {"sim"},
     {"log"},

@@ -69,10 +69,11 @@ def test_info_summarises_a_run_from_its_folder(uninterrupted):
         assert sum(stretch["outcomes"].values()) == len(ended)
         assert all(stretch["outcomes"][name] == ended.count(name) for name in set(ended))
     last = [row for row in rows if row["kind"] == "train"][-1]
-    assert summary["latest"] == {key: last[key] for key in ("step", "success_rate", "loss", "q_mean", "epsilon")}
+    assert summary["latest"] == {key: last[key] for key in ("step", "success_rate", "loss", "q_mean", "q_bound",
+                                                           "q_above_bound", "dead_units", "feature_norm", "epsilon")}
     text = CliRunner().invoke(cli, ["info", str(uninterrupted)], catch_exceptions=False).output
     assert text.startswith(f"{uninterrupted}: qrkit training run, 1200 of 1200 steps (100%), last checkpoint ")
-    assert "latest (step 1200): success " in text and f"Q {last['q_mean']:.3g}, eps" in text
+    assert "latest (step 1200): success " in text and f"Q {last['q_mean']:.3g} (" in text and ", eps " in text
     assert len(text.splitlines()) == 2 + 1 + 10 + 1  # heading, episodes, table header, 10 stretches, latest
 
 
@@ -148,11 +149,11 @@ def test_replay_q_script_reads_a_checkpoint_against_its_replay(uninterrupted):
 def test_sigkill_then_resume_gives_the_same_weights(uninterrupted, tmp_path, weights_digest):
     root = tmp_path / "killed"
     record = ["--record", str(root / "episodes")]
-    # Kill once learning has started and a checkpoint past it exists, mid-way to the next one (a few
-    # steps past it: 100 steps take about half a second here).
+    # Kill once learning has started and the checkpoint before the last exists: the run is then on its
+    # way to the final one (100 steps, about half a second here), whatever the machine's speed.
     kill_when([str(QRKIT), "train", "--out", str(root), *RUN, *record],
               lambda: (root / "last").exists() and "step_000001100" in (root / "last").read_text(),
-              what="training", after=0.05)
+              what="training")
     result = subprocess.run([str(QRKIT), "train", "--out", str(root), *RUN, *record, "--resume"],
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from qrkit.agents.config import AgentConfig
+from qrkit.agents.diagnostics import ReturnBound, network_health
 from qrkit.agents.losses import (
     chosen,
     distributional_target,
@@ -22,6 +23,7 @@ from qrkit.agents.networks import EXTRACTORS, QNetwork
 from qrkit.agents.replay import Batch, ObservationSpec, ReplayBuffer
 from qrkit.agents.target_cache import TargetCache
 from qrkit.config import SimConfig
+from qrkit.kernels import check_precision
 
 
 def build_network(agent: AgentConfig, sim: SimConfig) -> QNetwork:
@@ -69,6 +71,9 @@ class Update(NamedTuple):
     q_mean: float
     """The online network's mean Q(s, a) over the batch, for the actions taken. Watched over a run it
     shows divergence: estimates that climb past any return the rewards allow."""
+    q_above: int
+    """Rows whose Q(s, a) exceeds the largest return the reward allows from s (`diagnostics.ReturnBound`);
+    0 where the reward has no such bound."""
 
 
 class Agent:
@@ -77,15 +82,18 @@ class Agent:
     def __init__(self, config: AgentConfig, sim: SimConfig, device: str | torch.device = "cpu", seed: int = 0):
         self.config = config
         self.device = torch.device(device)
+        check_precision(config.precision, self.device.type)
         torch.manual_seed(seed)
         self.online = build_network(config, sim).to(self.device)
         self.target = copy.deepcopy(self.online).requires_grad_(False)
         # Fused Adam: one kernel for all parameters instead of a Python loop over them.
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, fused=True)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, eps=config.adam_eps,
+                                          fused=True)
         # QR-DQN's fractions, fixed: each output regresses its midpoint τ̂_i, in the head and in the loss.
         self.tau = quantile_midpoints(config.effective_quantiles, device=self.device)  # (N,)
         # Every row a target period can draw, up to one per replay slot's worth.
         self.target_cache = TargetCache(limit=min(config.batch_size * config.target_update, config.replay_size))
+        self.bound = ReturnBound.of(sim)
 
     # -- acting --------------------------------------------------------------------------------
 
@@ -130,7 +138,14 @@ class Agent:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
         self.optimizer.step()
-        return Update(float(loss.detach()), per_sample.detach().cpu().numpy(), float(current.detach().mean()))
+        q = current.detach().mean(1)  # (B,): Q(s, a), the mean of the quantiles
+        above = 0 if self.bound is None else int((q > self.bound.at(observation["goal"][:, 0])).sum())
+        return Update(float(loss.detach()), per_sample.detach().cpu().numpy(), float(current.detach().mean()), above)
+
+    def health(self, batch: Batch) -> dict[str, object]:
+        """The online network's feature norms and dead hidden units on `batch`'s states
+        (`diagnostics.network_health`)."""
+        return network_health(self.online, self._tensors(batch.observation))
 
     def _target_next(self, serials: np.ndarray, observation: dict[str, torch.Tensor]) -> torch.Tensor:
         """Z_target(s′, ·) in float32, a pass only for the s′ not cached since the last sync."""

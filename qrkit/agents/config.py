@@ -35,6 +35,9 @@ class AgentConfig:
     """Discount (Table III)."""
     learning_rate: float = 1e-4
     """Adam step size (Table III)."""
+    adam_eps: float = 1e-8
+    """Adam's ε, the floor of its step's denominator (torch's default; sb3-contrib's QRDQN uses 0.01 / batch_size,
+    which damps the steps of parameters whose gradients are rare and small). The paper does not say."""
     batch_size: int = 32
     """Transitions per update (Table III)."""
     replay_size: int = 40000
@@ -64,6 +67,9 @@ class AgentConfig:
     max_grad_norm: float = 10.0
     """Gradient clipping by global norm."""
     conv_channels: tuple[int, int, int] = (32, 64, 64)
+    camera_projection: int = 0
+    """0 splices the flattened conv output unnormalised (the paper's Fig. 4 as drawn); P > 0 first projects it
+    to P features through Linear → LayerNorm → tanh (`networks.CameraExtractor`)."""
     lstm_hidden: int = 64
     hidden: int = 256
     scan_chunk: int = 10
@@ -101,6 +107,8 @@ class AgentConfig:
             ("agent.quantiles", self.quantiles >= 1),
             ("agent.gamma", 0 <= self.gamma <= 1),
             ("agent.learning_rate", self.learning_rate > 0),
+            ("agent.adam_eps", self.adam_eps > 0),
+            ("agent.camera_projection", self.camera_projection >= 0),
             ("agent.batch_size", self.batch_size >= 1),
             ("agent.replay_size", self.replay_size >= self.batch_size),
             ("agent.target_update", self.target_update >= 1),
@@ -130,6 +138,7 @@ AGENT_LIMITS: dict[str, tuple[float, str]] = {
     "hidden": (16384, "a dense layer is hidden² weights"),
     "lstm_hidden": (16384, "an LSTM layer is 4 × lstm_hidden² weights"),
     "conv_channels": (4096, "a convolution is channels² × kernel weights"),
+    "camera_projection": (16384, "the projection is conv features × camera_projection weights"),
     "scan_chunk": (10000, "no lidar has more beams"),
     "target_update": (10**10, "a step count"),
     "epsilon_decay_steps": (10**10, "a step count"),

@@ -63,11 +63,15 @@ class CameraExtractor(nn.Sequential):
     frame_stack: stacked grayscale frames, the conv input channels (Sec. III.A: 4).
     image_size: side of the square frames (Sec. III.A: 80).
     channels: output channels of the three conv layers.
+    projection: 0 splices the flattened conv output as it is (2304 unbounded ReLU features at 80×80);
+        P > 0 projects it to P features through Linear → LayerNorm → tanh (the DrQ-v2 / SAC-AE "trunk"),
+        so the camera's features are bounded and as wide as the other sensors' instead of outweighing
+        them 2304 to 67 (docs/paper-mapping.md, "The camera + lidar network").
     """
 
     key = "image"
 
-    def __init__(self, *, frame_stack: int, image_size: int, channels: tuple[int, int, int]):
+    def __init__(self, *, frame_stack: int, image_size: int, channels: tuple[int, int, int], projection: int = 0):
         if len(channels) != len(_CONV_GEOMETRY):
             raise ValueError(f"conv_channels needs {len(_CONV_GEOMETRY)} entries, got {channels}")
         layers: list[nn.Module] = []
@@ -76,13 +80,18 @@ class CameraExtractor(nn.Sequential):
             layers += [nn.Conv2d(inputs, outputs, kernel, stride), nn.ReLU()]
             inputs = outputs
         layers.append(nn.Flatten())
+        flat = inputs * conv_output_size(image_size) ** 2
+        if projection:
+            # After the conv layers, so their parameter names are those of a network without it.
+            layers += [nn.Linear(flat, projection), nn.LayerNorm(projection), nn.Tanh()]
         super().__init__(*layers)
         self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # torch's stubs lack this form
-        self.features = inputs * conv_output_size(image_size) ** 2
+        self.features = projection or flat
 
     @classmethod
     def from_config(cls, agent: AgentConfig, sim: SimConfig) -> CameraExtractor:
-        return cls(frame_stack=sim.camera.frame_stack, image_size=sim.camera.width, channels=agent.conv_channels)
+        return cls(frame_stack=sim.camera.frame_stack, image_size=sim.camera.width, channels=agent.conv_channels,
+                   projection=agent.camera_projection)
 
     def forward(self, image: Tensor) -> Tensor:
         """image uint8 (B, C, H, W) → (B, C3 * h * w)."""
@@ -93,8 +102,8 @@ class CameraExtractor(nn.Sequential):
         pixels = image.to(torch.float32).div_(255.0)  # (B, C, H, W) in [0, 1]
         # The conv weights are channels_last: oneDNN's convolutions run about twice as fast so on a
         # CPU (bench/). With gradients the input goes channels_last too (the backward pass is faster);
-        # without, oneDNN takes the NCHW input as it is faster than a transposing copy would be, and
-        # gives the same numbers.
+        # without, oneDNN takes the NCHW input as it is faster than a transposing copy would be: the same
+        # numbers with its AVX-512 kernels, the same within float32 rounding with its AVX2 ones.
         if torch.is_grad_enabled():
             pixels = pixels.contiguous(memory_format=torch.channels_last)
         return super().forward(pixels)  # (B, C3 * h * w)

@@ -243,6 +243,15 @@ class ReplayBuffer:
             weights = np.ones(batch_size, np.float32)
         return self._gather(indices, weights)
 
+    def sample_uniform(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        """B distinct transitions drawn uniformly whatever the priorities (all of them where fewer are
+        held): what the replay holds rather than what it trains on, for probes."""
+        held = np.flatnonzero(self._sampleable(np.arange(self.slots)))
+        if held.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        indices = np.sort(rng.choice(held, min(int(batch_size), held.size), replace=False))
+        return self._gather(indices, np.ones(len(indices), np.float32))
+
     def _gather(self, indices: np.ndarray, weights: np.ndarray) -> Batch:
         steps = self._steps[indices]  # step of o_{t+1}, >= 1
         previous = (indices - 1) % self.slots  # slot of o_t, same episode

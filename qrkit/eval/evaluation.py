@@ -54,9 +54,11 @@ def evaluate(
     workers: int = 1,
     record_dir: str | Path | None = None,
     overwrite: bool = False,
+    epsilon: float = 0.0,
     on_episode: Callable[[str, EpisodeResult], None] | None = None,
 ) -> list[PolicyEvaluation]:
-    """Episodes 0..episodes-1 of each policy, greedy where the policy is a checkpoint.
+    """Episodes 0..episodes-1 of each policy; a trained agent (a checkpoint) acts ε-greedily with `epsilon`
+    (0: greedy), its random actions drawn from a stream seeded by each episode's seed.
 
     With `step_budget`, each policy also drives episodes episodes, episodes+1, … until its rounds
     cover the budget (see `rounds_within`). With `record_dir`, the evaluation episodes of policy i go
@@ -65,7 +67,9 @@ def evaluate(
     """
     if len(set(policies)) != len(policies):
         raise QrkitError("each policy may be given once")
-    probes = [make_policy(spec, config) for spec in policies]  # bad names and checkpoints fail here
+    if not 0 <= epsilon <= 1:
+        raise QrkitError(f"the evaluation's epsilon must be in [0, 1], got {epsilon}")
+    probes = [make_policy(spec, config, epsilon) for spec in policies]  # bad names and checkpoints fail here
     evaluations = [PolicyEvaluation(spec, probe.describe(), episodes) for spec, probe in zip(policies, probes)]
     datasets: list[DatasetAppender] = []
     recordings: list[worker.Recording] = []
@@ -82,7 +86,7 @@ def evaluate(
     try:
         while items:  # the evaluation episodes, then rounds until each policy's cover the step budget
             for (index, _), (result, row) in zip(items, pool_map(
-                    one, items, workers=workers, initializer=worker.start, initargs=(config, tuple(policies)),
+                    one, items, workers=workers, initializer=worker.start, initargs=(config, tuple(policies), epsilon),
                     cleanup=worker.stop)):
                 evaluations[index].results.append(result)
                 if row is not None:

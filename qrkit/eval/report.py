@@ -17,6 +17,7 @@ from qrkit.errors import QrkitError, check_format
 from qrkit.eval.compare import CONFIDENCE, RESAMPLES, compare
 from qrkit.eval.evaluation import PolicyEvaluation
 from qrkit.files import read_json, write_atomically
+from qrkit.kernels import machine
 from qrkit.provenance import provenance
 from qrkit.rollout.metrics import summarize
 from qrkit.seeding import episode_seed
@@ -32,17 +33,19 @@ class ReportError(QrkitError):
 
 
 def build_report(config: SimConfig, evaluations: list[PolicyEvaluation], *, seed: int,
-                 step_budget: int | None, resamples: int = RESAMPLES) -> dict[str, Any]:
+                 step_budget: int | None, epsilon: float = 0.0, resamples: int = RESAMPLES) -> dict[str, Any]:
     baseline = evaluations[0]
     worlds = max(len(e.results) for e in evaluations)
     return {
         "format": REPORT_FORMAT,
         "format_version": REPORT_VERSION,
-        "provenance": {**provenance(), "torch_version": metadata.version("torch")},  # checkpoints run on torch
+        # checkpoints run on torch, with the kernels the machine chose
+        "provenance": {**provenance(), "torch_version": metadata.version("torch"), "machine": machine()},
         "config": config.to_dict(),
         "seed": seed,
         "episodes": baseline.episodes,
         "step_budget": step_budget,
+        "epsilon": epsilon,  # the protocol: trained agents ε-greedy (0: greedy); built-in policies as they are
         "bootstrap": {"resamples": resamples, "seed": seed, "confidence": CONFIDENCE},
         "policies": [{"name": e.spec, **e.description} for e in evaluations],
         "worlds": [{"episode": k, "seed": episode_seed(seed, k),

@@ -21,7 +21,7 @@ import numpy as np
 
 from qrkit.config import CameraConfig, LidarConfig, RobotConfig, SimConfig
 from qrkit.errors import QrkitError
-from qrkit.sim.geometry import wrap_angle
+from qrkit.sim.geometry import cos_sin, wrap_angle, wrap_angles
 from qrkit.sim.records import StepRecord
 from qrkit.sim.reward import TERMS, reward_terms, total_reward
 
@@ -65,7 +65,7 @@ def scan_layout(count: int, angle_min: float, angle_increment: float, lidar: Lid
     task = np.linspace(math.radians(lidar.angle_min_deg), math.radians(lidar.angle_max_deg), lidar.beams)
     spacing = (task[-1] - task[0]) / (lidar.beams - 1)
     raw = angle_min + angle_increment * np.arange(count)
-    angles = np.arctan2(np.sin(raw), np.cos(raw))
+    angles = wrap_angles(raw)  # libm's, as the simulator's: the same dataset on every CPU
     nearest = np.clip(np.rint((angles - task[0]) / spacing), -1, lidar.beams).astype(np.int64)
     inside = (nearest >= 0) & (nearest < lidar.beams)
     clipped = np.clip(nearest, 0, lidar.beams - 1)
@@ -77,13 +77,14 @@ def scan_layout(count: int, angle_min: float, angle_increment: float, lidar: Lid
         ordered = angles[order]
         position = np.searchsorted(ordered, task[empty])
         candidates = np.stack([(position - 1) % count, position % count])  # (2, E): the neighbours, wrapping
-        gaps = np.abs(np.arctan2(np.sin(ordered[candidates] - task[empty]), np.cos(ordered[candidates] - task[empty])))
+        gaps = np.abs(wrap_angles(ordered[candidates] - task[empty]))
         best = gaps.argmin(axis=0)
         gap = gaps[best, np.arange(len(empty))]
         covered = gap <= abs(angle_increment) / 2 + 1e-9
         fill[empty[covered]] = order[candidates[best, np.arange(len(empty))]][covered]
     with np.errstate(divide="ignore"):
-        outline = np.minimum(robot.length / 2 / np.abs(np.cos(angles)), robot.width / 2 / np.abs(np.sin(angles)))
+        cos, sin = cos_sin(angles)
+        outline = np.minimum(robot.length / 2 / np.abs(cos), robot.width / 2 / np.abs(sin))
     return ScanLayout(bins, fill, outline, int(np.count_nonzero(fill[empty] < 0)))
 
 
@@ -173,7 +174,7 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, at: np.ndarray) -> n
     s = (np.asarray(at, np.int64) - base) / 1e9
     yaw = np.unwrap(poses[:, 2])
     out = np.stack([np.interp(s, t, poses[:, 0]), np.interp(s, t, poses[:, 1]), np.interp(s, t, yaw)], axis=1)
-    out[:, 2] = np.arctan2(np.sin(out[:, 2]), np.cos(out[:, 2]))
+    out[:, 2] = wrap_angles(out[:, 2])
     return out
 
 

@@ -1,4 +1,10 @@
-"""A trained agent as a policy: greedy (ε = 0) on the mean of its quantiles, from a checkpoint."""
+"""A trained agent as a policy: greedy on the mean of its quantiles, from a checkpoint, or ε-greedy.
+
+Greedy evaluation can lock an agent into a loop: standing still or turning in place in a static world
+gives the same observation again, and the same action follows until the episode times out. A small ε
+(0.05, as Mnih et al. 2015 evaluated DQN) breaks such loops; its random actions are drawn from a stream
+seeded by the episode's seed, so an evaluation stays reproducible.
+"""
 
 from __future__ import annotations
 
@@ -19,6 +25,7 @@ from qrkit.agents.checkpoint import (
 from qrkit.agents.losses import quantile_midpoints
 from qrkit.config import SimConfig, check_compatible
 from qrkit.files import open_regular
+from qrkit.kernels import check_precision
 
 
 def _sha256(path: Path) -> str:
@@ -34,10 +41,14 @@ def trained_sim_config(path: str | Path) -> SimConfig:
     return trained_configs(load_checkpoint(resolve_checkpoint(path)))[0]
 
 
+EXPLORE_STREAM = 7
+"""The evaluation's ε draws come from the generator seeded with (episode seed, EXPLORE_STREAM)."""
+
+
 class CheckpointPolicy:
     distributional = True  # its Z(s, ·, τ̂), one quantile for the expected-value algorithms
 
-    def __init__(self, path: str | Path, config: SimConfig):
+    def __init__(self, path: str | Path, config: SimConfig, epsilon: float = 0.0):
         path = resolve_checkpoint(path)
         payload = load_checkpoint(path)
         sim, agent = trained_configs(payload)
@@ -45,6 +56,7 @@ class CheckpointPolicy:
         self.name = str(path)
         self.sha256 = _sha256(path)
         self.algo = agent.algo
+        check_precision(agent.precision, "cpu")
         self._precision = agent.precision  # act as the agent acted in training
         self._network = build_network(agent, sim)
         try:
@@ -55,9 +67,11 @@ class CheckpointPolicy:
                                   f"({type(exc).__name__}: {str(exc)[:120]})") from None
         self._network.eval()
         self._tau = quantile_midpoints(self._network.quantiles)
+        self.epsilon = float(epsilon)
+        self._explore = np.random.default_rng([0, EXPLORE_STREAM])
 
     def reset(self, seed: int) -> None:
-        pass  # greedy: deterministic
+        self._explore = np.random.default_rng([seed, EXPLORE_STREAM])
 
     @torch.no_grad()
     def quantiles(self, observation: dict[str, np.ndarray]) -> np.ndarray:
@@ -68,8 +82,11 @@ class CheckpointPolicy:
         return z[0].float().numpy()
 
     def decide(self, observation: dict[str, np.ndarray]) -> tuple[int, np.ndarray]:
-        """The greedy action and the quantiles it was chosen from, for logs that show both."""
+        """The action (greedy, or with probability ε a uniform one) and the network's quantiles, for logs that
+        show both."""
         z = self.quantiles(observation)
+        if self.epsilon and self._explore.random() < self.epsilon:
+            return int(self._explore.integers(z.shape[0])), z
         return int(z.mean(-1).argmax()), z
 
     def act(self, observation: dict[str, np.ndarray]) -> int:
@@ -78,4 +95,4 @@ class CheckpointPolicy:
     def describe(self) -> dict[str, object]:
         """Provenance for reports: which checkpoint, exactly."""
         return {"kind": "checkpoint", "checkpoint": self.name, "sha256": self.sha256, "algo": self.algo,
-                "step": self.step}
+                "step": self.step, "epsilon": self.epsilon}

@@ -11,7 +11,7 @@ import numpy as np
 
 from qrkit.config import SimConfig
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
-from qrkit.rollout.metrics import EpisodeResult, shortest_path_length
+from qrkit.rollout.metrics import EpisodeResult, is_loop, shortest_path_length
 from qrkit.rollout.policies import Policy
 from qrkit.sim import NavEnv
 
@@ -29,7 +29,7 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
     when the policy has them) to `log` if given."""
     record, world = env.last_record, env.world
     assert record is not None and world is not None, "drive() continues an episode start_episode() began"
-    poses, episode_return = [record.pose], 0.0
+    poses, actions, episode_return = [record.pose], [], 0.0
     quantile_log = log if log is not None and log.quantiles and policy.distributional else None
     if log is not None:
         log.write(record)
@@ -40,6 +40,7 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
             quantile_log.write_quantiles(record.step, record.sim_time_ns, z, action)
         else:
             action = policy.act(observation)
+        actions.append(action)
         observation, reward, *_ = env.step(action)
         record = env.last_record
         assert record is not None  # step() sets it
@@ -48,7 +49,7 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
         if log is not None:
             log.write(record)
     assert record.outcome is not None  # the episode has ended
-    straight = world.start_goal_distance
+    straight, path = world.start_goal_distance, np.stack(poses)
     return EpisodeResult(
         episode=episode,
         seed=seed,
@@ -58,7 +59,8 @@ def drive(env: NavEnv, policy: Policy, observation: dict[str, np.ndarray], seed:
         path_length=record.path_length,
         straight_line_distance=straight,
         shortest_path_length=shortest_path_length(straight, env.config.reward.goal_distance),
-        path=np.stack(poses),
+        path=path,
+        loop=is_loop(record.outcome, actions, path),
     )
 
 

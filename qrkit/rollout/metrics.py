@@ -12,6 +12,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+LOOP_STEPS = 20
+"""A timeout is a loop when its last LOOP_STEPS actions were one action and the robot's position moved less
+than LOOP_RADIUS over them: standing still, or turning in place, in a static world, where the observation
+then repeats (exactly, or with the turn's period) and a greedy policy repeats its action to the end."""
+LOOP_RADIUS = 0.01
+
+
+def is_loop(outcome: str, actions: list[int], path: np.ndarray) -> bool:
+    """Whether a timeout ended in a loop (`LOOP_STEPS`); `path` holds the poses (steps + 1, 3)."""
+    if outcome != "timeout" or len(actions) < LOOP_STEPS:
+        return False
+    tail = path[-LOOP_STEPS - 1:, :2]  # the positions before and after each of the last actions
+    return len(set(actions[-LOOP_STEPS:])) == 1 and bool(np.linalg.norm(tail - tail[-1], axis=1).max() < LOOP_RADIUS)
+
 
 def shortest_path_length(straight_line_distance: float, goal_distance: float) -> float:
     return max(straight_line_distance - goal_distance, 0.0)
@@ -42,6 +56,8 @@ class EpisodeResult:
     shortest_path_length: float
     path: np.ndarray
     """Poses (x, y, yaw) after reset and after each step, (steps + 1, 3)."""
+    loop: bool = False
+    """A timeout that ended in a loop (`is_loop`)."""
 
     @property
     def success(self) -> bool:
@@ -61,7 +77,7 @@ class EpisodeResult:
             "steps": self.steps, "return": self.episode_return, "path_length": self.path_length,
             "straight_line_distance": self.straight_line_distance,
             "shortest_path_length": self.shortest_path_length, "avoidance_path": self.avoidance_path,
-            "spl": self.spl, "path": np.round(self.path, 4).tolist(),
+            "spl": self.spl, "loop": self.loop, "path": np.round(self.path, 4).tolist(),
         }
 
 
@@ -81,6 +97,7 @@ def summarize(results: list[EpisodeResult]) -> dict[str, float | int | None]:
         "success_rate": outcomes.count("success") / len(results),
         "collision_rate": outcomes.count("collision") / len(results),
         "timeout_rate": outcomes.count("timeout") / len(results),
+        "loop_rate": sum(r.loop for r in results) / len(results),
         "mean_steps": _mean([r.steps for r in results]),
         "mean_return": _mean([r.episode_return for r in results]),
         "spl": _mean([r.spl for r in results]),

@@ -13,6 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from qrkit.config import SimConfig
+from qrkit.sim.geometry import cos_sin
 from qrkit.sim.kinematics import arc_poses
 
 
@@ -100,7 +101,8 @@ class ScriptedPolicy(_Builtin):
         scan = observation["scan"].astype(np.float64)
         distance, bearing = (float(x) for x in observation["goal"])
         hit = scan < self._range_max
-        points = np.stack([scan[hit] * np.cos(self._beams[hit]), scan[hit] * np.sin(self._beams[hit])], axis=1)
+        cos, sin = cos_sin(self._beams[hit])  # libm's: the same actions on every CPU
+        points = np.stack([scan[hit] * cos, scan[hit] * sin], axis=1)
         if len(points):
             gaps = np.linalg.norm(self._arc_points[:, :, None, :] - points[None, None], axis=-1)  # (A, S, H)
             safe = gaps.min(axis=(1, 2)) > self._clearance
@@ -117,8 +119,9 @@ class ScriptedPolicy(_Builtin):
 BUILTIN_POLICIES = {"random": RandomPolicy, "scripted": ScriptedPolicy}
 
 
-def make_policy(spec: str, config: SimConfig) -> Policy:
-    """A built-in policy by name, or a trained agent from a checkpoint file or run folder."""
+def make_policy(spec: str, config: SimConfig, epsilon: float = 0.0) -> Policy:
+    """A built-in policy by name, or a trained agent from a checkpoint file or run folder, ε-greedy with
+    `epsilon` (built-in policies act as they always do)."""
     if spec in BUILTIN_POLICIES:
         return BUILTIN_POLICIES[spec](config)
     from qrkit.errors import QrkitError
@@ -127,7 +130,7 @@ def make_policy(spec: str, config: SimConfig) -> Policy:
         raise QrkitError(f"unknown policy {spec!r}: not {', '.join(BUILTIN_POLICIES)}, nor a checkpoint or run folder")
     from qrkit.rollout.checkpoint_policy import CheckpointPolicy  # torch, only when a checkpoint is asked for
 
-    return CheckpointPolicy(spec, config)
+    return CheckpointPolicy(spec, config, epsilon)
 
 
 def trained_task(specs: list[str]) -> tuple[str, SimConfig] | None:

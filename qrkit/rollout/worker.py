@@ -32,8 +32,9 @@ class Recording:
 _state: dict[str, Any] = {}
 
 
-def start(config: SimConfig, specs: tuple[str, ...]) -> None:
-    """Make the env of `config`; the policies `specs` are made when first driven."""
+def start(config: SimConfig, specs: tuple[str, ...], epsilon: float = 0.0) -> None:
+    """Make the env of `config`; the policies `specs` (trained agents ε-greedy with `epsilon`) are made when
+    first driven."""
     if not all(spec in BUILTIN_POLICIES for spec in specs):
         import torch
 
@@ -41,7 +42,7 @@ def start(config: SimConfig, specs: tuple[str, ...]) -> None:
         # of processes (batch-1 inference gains nothing from more).
         _state["threads"] = torch.get_num_threads()
         torch.set_num_threads(1)
-    _state.update(config=config, specs=specs, env=NavEnv(config), policies={})
+    _state.update(config=config, specs=specs, epsilon=epsilon, env=NavEnv(config), policies={})
 
 
 def stop() -> None:
@@ -59,7 +60,7 @@ def drive_episode(policy: int, episode: int, seed: int, recording: Recording | N
     `recording`, also written to its dataset folder, and the row for its index returned."""
     config, env, policies = _state["config"], _state["env"], _state["policies"]
     if policy not in policies:
-        policies[policy] = make_policy(_state["specs"][policy], config)
+        policies[policy] = make_policy(_state["specs"][policy], config, _state["epsilon"])
     seed_k = episode_seed(seed, episode)
     observation = start_episode(env, policies[policy], seed_k)
     log = None

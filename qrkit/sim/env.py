@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from qrkit.config import SimConfig, preset, stored_sim_config
-from qrkit.sim.geometry import distance_to_boxes, wrap_angle
+from qrkit.sim.geometry import cos_sin, distance_to_boxes, wrap_angle
 from qrkit.sim.kinematics import arc_poses, substep_times
 from qrkit.sim.lidar import Lidar
 from qrkit.sim.records import StepRecord
@@ -149,7 +149,7 @@ class NavEnv(gym.Env):
 
         record = self.last_record
         angles = record.pose[2] + self._lidar.beam_angles
-        hits = record.pose[:2] + record.scan[:, None] * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        hits = record.pose[:2] + record.scan[:, None] * np.stack(cos_sin(angles), axis=1)
         return render_frame(self.config, self.world, record, self._trail,
                             hits[record.scan < self.config.lidar.range_max])
 

@@ -7,13 +7,34 @@ beam and >= 99 % of beams agree within 1 mm; the rest are beams where Bullet's r
 short of the true surface (mostly the cylinder and near corners), and there the analytic range
 agrees with Bullet's exact `getClosestPoints` within 1 mm.
 Boxes are rows of (xmin, ymin, xmax, ymax).
+
+Trigonometry goes through libm (`math`), element by element, never numpy's ufuncs: numpy picks its
+sin, cos and arctan2 kernels per CPU (its own SIMD code on AVX-512 machines, libm's elsewhere), which
+round differently in the last bit, and a pose off by one bit makes another file. With libm a seed
+gives the same trajectory, scan and log on every x86-64 CPU (`cos_sin`, `wrap_angle`, `wrap_angles`).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _NO_HIT = np.inf
+
+
+def cos_sin(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of each angle (radians), with libm: the same bits on every CPU (see above)."""
+    flat = np.asarray(angles, dtype=np.float64).ravel().tolist()
+    shape = np.shape(angles)
+    return (np.fromiter(map(math.cos, flat), np.float64, len(flat)).reshape(shape),
+            np.fromiter(map(math.sin, flat), np.float64, len(flat)).reshape(shape))
+
+
+def wrap_angles(angles: np.ndarray) -> np.ndarray:
+    """Each angle wrapped into [-pi, pi], with libm."""
+    flat = np.asarray(angles, dtype=np.float64).ravel().tolist()
+    return np.fromiter((wrap_angle(a) for a in flat), np.float64, len(flat)).reshape(np.shape(angles))
 
 
 def distances_to_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -43,8 +64,7 @@ def cast_rays(
 
     Rays that hit nothing give +inf. The origin must lie outside every box and the circle.
     """
-    dx = np.cos(angles)  # (R,)
-    dy = np.sin(angles)
+    dx, dy = cos_sin(angles)  # (R,)
     ox, oy = float(origin[0]), float(origin[1])
     # Slab method. An exactly axis-parallel ray would divide by zero: a huge inverse gives the
     # same answer because the origin never lies exactly on a slab plane of a box it can see.
@@ -70,4 +90,4 @@ def cast_rays(
 
 def wrap_angle(angle: float) -> float:
     """Angle wrapped into [-pi, pi]."""
-    return float(np.arctan2(np.sin(angle), np.cos(angle)))
+    return math.atan2(math.sin(angle), math.cos(angle))

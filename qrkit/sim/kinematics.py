@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from qrkit.sim.geometry import cos_sin
+
 # Below this |ω| (rad/s) the arc formula loses precision to cancellation; the straight-line limit
 # differs from the true arc by O(ω t^2 v), under 1e-9 m for any command here.
 _STRAIGHT_OMEGA = 1e-9
@@ -27,8 +29,9 @@ def arc_poses(pose: np.ndarray, v: float, omega: float, times: np.ndarray) -> np
         y = y0 + v * times * math.sin(yaw0)
     else:
         radius = v / omega
-        x = x0 + radius * (np.sin(yaw) - math.sin(yaw0))
-        y = y0 - radius * (np.cos(yaw) - math.cos(yaw0))
+        cos, sin = cos_sin(yaw)  # libm's, the same on every CPU (qrkit.sim.geometry)
+        x = x0 + radius * (sin - math.sin(yaw0))
+        y = y0 - radius * (cos - math.cos(yaw0))
     return np.stack([x, y, yaw], axis=1)
 
 

@@ -105,7 +105,8 @@ def _curve(spec: dict[str, Any], cell: Cell, run: Path, folder: Path, log: _Log)
         if step in done:
             continue
         checkpoint = run / "checkpoints" / f"step_{step:09d}.pt"
-        [evaluation] = evaluate(sim, [str(checkpoint)], curve["episodes"], spec["eval"]["seed"])
+        [evaluation] = evaluate(sim, [str(checkpoint)], curve["episodes"], spec["eval"]["seed"],
+                                epsilon=spec["eval"]["epsilon"])
         points.append({"step": step, **summarize(evaluation.evaluated)})
         write_atomically(path, _json({"format": CURVE_FORMAT, "format_version": CURVE_VERSION, "cell": cell.name,
                                       "episodes": curve["episodes"], "seed": spec["eval"]["seed"],
@@ -120,10 +121,12 @@ def _evaluate(spec: dict[str, Any], policies: list[str], folder: Path, names: li
 
     evaluation = spec["eval"]
     sim = train_config(spec, next(iter(spec["algorithms"]))).sim
-    results = evaluate(sim, policies, evaluation["episodes"], evaluation["seed"], step_budget=evaluation["step_budget"])
+    results = evaluate(sim, policies, evaluation["episodes"], evaluation["seed"], step_budget=evaluation["step_budget"],
+                       epsilon=evaluation["epsilon"])
     # Reports name the algorithm, not the run's path, so that they do not depend on where DIR is.
     results = [dataclasses.replace(result, spec=name) for result, name in zip(results, names)]
-    report = build_report(sim, results, seed=evaluation["seed"], step_budget=evaluation["step_budget"])
+    report = build_report(sim, results, seed=evaluation["seed"], step_budget=evaluation["step_budget"],
+                          epsilon=evaluation["epsilon"])
     write_report(folder / EVAL, report)
     return report
 

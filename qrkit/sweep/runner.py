@@ -132,7 +132,7 @@ def _ray_map(root: str, spec: dict[str, Any], todo: list[Cell], *, workers: int,
                  configure_logging=True, log_to_driver=False,
                  # Ray nices its workers (15) to keep a driver responsive; a cell is the work itself, and
                  # niced it starves beside any other load (measured: 12x slower on this busy machine).
-                 runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "RAY_worker_niceness": "0"}})
+                 runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "RAY_worker_niceness": "0", **_kernel_caps(spec)}})
     try:
         task = ray.remote(num_cpus=1, num_gpus=1 if spec["device"] == "cuda" else 0, max_retries=0)(_run_one)
         shared = ray.put(spec)
@@ -150,3 +150,11 @@ def _ray_map(root: str, spec: dict[str, Any], todo: list[Cell], *, workers: int,
             ray.cancel(ref, force=True)
         if started_here:
             ray.shutdown()
+
+
+def _kernel_caps(spec: dict[str, Any]) -> dict[str, str]:
+    """The reproducible mode's variables where a cell trains in it: Ray's workers start with the cluster's
+    environment, not this process's, and torch must find them as it loads."""
+    from qrkit.kernels import REPRODUCIBLE_ENV
+
+    return dict(REPRODUCIBLE_ENV) if any(c.get("reproducible") for c in spec["algorithms"].values()) else {}

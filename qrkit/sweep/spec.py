@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.agents.config import ALGORITHMS
-from qrkit.config import changed_fields, read_config_data
+from qrkit.config import changed_fields, read_config_data, shown
 from qrkit.errors import ConfigError
 from qrkit.rollout.policies import BUILTIN_POLICIES
 from qrkit.train.config import TrainConfig, load_train_config, train_preset
@@ -38,7 +38,7 @@ MAX_CELLS = 100_000
 _NAME = re.compile(r"[a-z0-9][a-z0-9._-]{0,63}")
 """Algorithm names become folder names."""
 _KEYS = {"task", "steps", "algorithms", "seeds", "curve", "eval", "device"}
-_EVAL_KEYS = {"episodes", "seed", "step_budget", "baselines"}
+_EVAL_KEYS = {"episodes", "seed", "step_budget", "baselines", "epsilon"}
 _CURVE_KEYS = {"every", "episodes"}
 DEVICES = ("cpu", "cuda")
 
@@ -56,13 +56,17 @@ class Cell:
         return "baselines" if self.algorithm is None else f"{self.algorithm}-seed{self.seed}"
 
 
-def load_spec(path: str | Path) -> dict[str, Any]:
-    """Read and resolve a spec file; every mistake is a `ConfigError` naming the file and field."""
+def load_spec(path: str | Path, *, reproducible: bool = False) -> dict[str, Any]:
+    """Read and resolve a spec file; every mistake is a `ConfigError` naming the file and field. `reproducible`
+    trains every cell in the reproducible mode (`TrainConfig.reproducible`), as a task override would."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such spec file")
     data = read_config_data(path)
     try:
+        task = data.get("task") if isinstance(data, dict) else None
+        if reproducible and isinstance(task, dict) and isinstance(task.get("overrides") or {}, dict):
+            task["overrides"] = {**(task.get("overrides") or {}), "reproducible": True}
         return resolve_spec(data, path.parent)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
@@ -91,6 +95,15 @@ def resolve_spec(data: Any, base: Path) -> dict[str, Any]:
             "curve": curve, "eval": evaluation, "device": device}
 
 
+def _holds(data: Any, dotted: str) -> bool:
+    """Whether nested mappings `data` have the key path `dotted`."""
+    for key in dotted.split("."):
+        if not isinstance(data, dict) or key not in data:
+            return False
+        data = data[key]
+    return True
+
+
 def check_resolved(data: Any) -> dict[str, Any]:
     """A resolved spec read back from a sweep folder, checked field by field (it may come from a stranger)."""
     _mapping(data, "", {"format", "format_version", "algorithms", "seeds", "curve", "eval", "device"},
@@ -102,10 +115,15 @@ def check_resolved(data: Any) -> dict[str, Any]:
         if not isinstance(name, str) or not _NAME.fullmatch(name):
             raise ConfigError(f"algorithms: name {name!r} is not a folder name")
         try:
-            if TrainConfig.from_dict(config).to_dict() != config:
+            resolved = TrainConfig.from_dict(config).to_dict()
+            # A spec resolved before a field existed lacks it: the field reads as its default.
+            if any(_holds(config, path) for path in changed_fields(config, resolved)):
                 raise ConfigError("not a resolved train config")
+            algorithms[name] = resolved
         except ConfigError as exc:
             raise ConfigError(f"algorithms.{name}.{exc}") from None
+    if isinstance(data["eval"], dict):  # a spec resolved before the evaluation's ε existed evaluated greedily
+        data["eval"] = {"epsilon": 0.0, **data["eval"]}
     if _seeds(data["seeds"]) != data["seeds"] or _eval(data["eval"]) != data["eval"]:
         raise ConfigError("seeds or eval: not as a resolved spec holds them")
     curve = data["curve"]
@@ -243,10 +261,13 @@ def _eval(data: Any) -> dict[str, Any]:
     if len(set(baselines)) != len(baselines):
         raise ConfigError("eval.baselines: each policy may be given once")
     budget = data.get("step_budget")
+    epsilon = data.get("epsilon", 0.0)
+    if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not 0 <= epsilon <= 1:
+        raise ConfigError(f"eval.epsilon: expected a probability in [0, 1], got {shown(epsilon)}")
     return {"episodes": _integer(data.get("episodes", 100), "eval.episodes", minimum=1, maximum=100_000),
             "seed": _integer(data.get("seed", 1000), "eval.seed", minimum=0),
             "step_budget": None if budget is None else _integer(budget, "eval.step_budget", minimum=1),
-            "baselines": baselines}
+            "baselines": baselines, "epsilon": float(epsilon)}
 
 
 def _mapping(data: Any, where: str, known: set[str], required: set[str] | frozenset[str] = frozenset()) -> None:

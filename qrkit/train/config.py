@@ -31,6 +31,9 @@ class TrainConfig(ConfigData):
     """Steps between loss/throughput rows in metrics.jsonl (episodes are logged as they end)."""
     keep_checkpoints: int = 2
     """Newest checkpoints kept in the run folder; 0 keeps every one (e.g. for a learning curve)."""
+    reproducible: bool = False
+    """Train with torch's kernels capped at AVX2 (`qrkit.kernels`), so that the same seed gives the same weights
+    on any x86-64 CPU with AVX2; other numbers than the default kernels', and a little slower (bench_agent)."""
 
     def validate(self) -> TrainConfig:
         try:
@@ -43,6 +46,9 @@ class TrainConfig(ConfigData):
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)!r}")
         if self.keep_checkpoints < 0:
             raise ConfigError(f"keep_checkpoints: must be >= 0, got {self.keep_checkpoints!r}")
+        if self.reproducible and self.agent.precision != "float32":
+            raise ConfigError("reproducible: the reproducible mode caps the kernels at AVX2, which has no bfloat16 "
+                              "LSTM; train it with agent.precision float32")
         counts = ("steps", "checkpoint_every", "log_every", "keep_checkpoints")
         check_limits(self, dict.fromkeys(counts, (MAX_STEP_COUNT, "a step count")))
         return self

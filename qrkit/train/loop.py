@@ -16,6 +16,7 @@ import torch
 from qrkit.agents.agent import Agent, build_replay
 from qrkit.agents.replay import ReplayBuffer
 from qrkit.errors import QrkitError
+from qrkit.kernels import check_reproducible, machine
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.malloc import keep_freed_memory
 from qrkit.provenance import provenance
@@ -57,12 +58,14 @@ def train(
     if offline and record_dir is not None:
         raise QrkitError("--record logs live episodes; --offline has none")
     record_dir = None if record_dir is None else str(Path(record_dir))
+    if cfg.reproducible:
+        check_reproducible()
     if resume and overwrite:
         raise QrkitError("--resume continues a run, --overwrite replaces it: give one")
     run = RunDir(run_dir)
     with run.locked():
         run.start(settings_of(cfg, seed=seed, datasets=names, offline=offline, record=record_dir), resume=resume,
-                  overwrite=overwrite)
+                  overwrite=overwrite, machine=machine())
         checkpoint = run.load_last(on_note) if resume else None
         return _train(run, cfg, checkpoint, seed=seed, datasets=names, offline=offline, resume=resume,
                       record_dir=record_dir, device=device, on_progress=on_progress)
@@ -87,6 +90,8 @@ class TrainState:
     loss_count: int = 0
     q_sum: float = 0.0
     """The sum of the updates' mean Q(s, a) since the last row (over `loss_count` updates)."""
+    q_above: int = 0
+    """The sampled rows since the last row whose Q(s, a) exceeded the return bound."""
 
     @classmethod
     def from_checkpoint(cls, checkpoint: dict[str, Any]) -> TrainState:
@@ -95,7 +100,7 @@ class TrainState:
                    recent=deque(checkpoint["recent_outcomes"], maxlen=100),
                    # checkpoints from before the mean start the interval afresh
                    loss_sum=checkpoint.get("loss_sum", 0.0), loss_count=checkpoint.get("loss_count", 0),
-                   q_sum=checkpoint.get("q_sum", 0.0))
+                   q_sum=checkpoint.get("q_sum", 0.0), q_above=checkpoint.get("q_above", 0))
 
 
 @dataclass
@@ -128,6 +133,7 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
     if env is not None:
         observation, episode_return = _enter_episode(env, state, seed, replay, log, fresh=checkpoint is None)
     started, started_step = time.perf_counter(), state.step
+    batch = None  # the interval's last update's, which its log row's network health is measured on
 
     try:
         while state.step < cfg.steps:
@@ -164,6 +170,7 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                 update = agent.update(batch, agent_cfg.gamma)
                 state.loss_sum, state.loss_count = state.loss_sum + update.loss, state.loss_count + 1
                 state.q_sum += update.q_mean
+                state.q_above += update.q_above
                 replay.update_priorities(batch.indices, update.priorities)
                 state.updates += 1
             if step % agent_cfg.target_update == 0:
@@ -177,11 +184,18 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
                        "q_mean": state.q_sum / state.loss_count if state.loss_count else float("nan"),
                        "steps_per_s": (step - started_step) / max(elapsed, 1e-9),
                        "success_rate": _rate(state.recent, "success"),
-                       "collision_rate": _rate(state.recent, "collision")}
+                       "collision_rate": _rate(state.recent, "collision"),
+                       # the instruments: Q against the bound, each extractor's features, the head's units
+                       "q_bound": None if agent.bound is None else agent.bound.task_max,
+                       "q_above_bound": state.q_above / (state.loss_count * agent_cfg.batch_size)
+                       if state.loss_count and agent.bound is not None else None}
+                if batch is not None:  # this interval's last update's
+                    row.update(agent.health(batch))
+                    batch = None
                 if env is not None:
                     row["epsilon"] = epsilon
                 metrics.write(row)
-                state.loss_sum, state.loss_count, state.q_sum = 0.0, 0, 0.0
+                state.loss_sum, state.loss_count, state.q_sum, state.q_above = 0.0, 0, 0.0, 0
                 if on_progress is not None:
                     on_progress(row)
             if step % cfg.checkpoint_every == 0 or step == cfg.steps:
@@ -235,7 +249,8 @@ def _checkpoint(cfg: TrainConfig, seed: int, state: TrainState, agent: Agent, re
         "agent": agent.state_dict(), "replay": replay.state_dict(),
         "explore_rng": pack_generator(explore), "torch_rng": torch.get_rng_state(),
         "recent_outcomes": list(state.recent), "metrics_bytes": metrics.flush(),
-        "loss_sum": state.loss_sum, "loss_count": state.loss_count, "q_sum": state.q_sum,
+        "loss_sum": state.loss_sum, "loss_count": state.loss_count, "q_sum": state.q_sum, "q_above": state.q_above,
+        "machine": json.dumps(machine(), sort_keys=True),  # where this checkpoint was computed
     }
 
 

@@ -49,21 +49,27 @@ class RunDir:
     def metrics_path(self) -> Path:
         return self.root / METRICS
 
-    def start(self, settings: dict[str, Any], *, resume: bool, overwrite: bool = False) -> None:
+    def start(self, settings: dict[str, Any], *, resume: bool, overwrite: bool = False,
+              machine: dict[str, Any] | None = None) -> None:
         """Create the folder for a new run, or check that a resumed one was started the same way.
 
         A resumed run may only grow its `steps` (a finished run extended: PER's beta then anneals over
         the new budget from where it stood). `overwrite` replaces a run folder, and only one: it removes
-        what a run writes and refuses a folder holding anything else.
+        what a run writes and refuses a folder holding anything else. `machine` (`qrkit.kernels.machine`)
+        is recorded beside the settings of a new run, as provenance: a run may resume on another machine.
         """
         path = self.root / RUN_CONFIG
         if resume:
             if not path.is_file():
                 raise RunError(f"{self.root}: no run to resume (no {RUN_CONFIG})")
             recorded = read_settings(path)
+            started_on = recorded.pop("machine", None)
+            # A config written before a field existed reads as that field's default.
+            recorded["config"] = _filled(recorded["config"], path)
             changed = changed_fields(recorded, settings)
             if changed == ["config.steps"] and settings["config"]["steps"] > recorded["config"]["steps"]:
-                write_atomically(path, _settings_bytes(settings))  # extended: the run now aims further
+                extended = settings if started_on is None else {**settings, "machine": started_on}
+                write_atomically(path, _settings_bytes(extended))  # extended: the run now aims further
             elif changed:
                 shown = ", ".join(f"{field} ({_get(recorded, field)!r} then, {_get(settings, field)!r} now)"
                                   for field in changed[:3])
@@ -77,7 +83,7 @@ class RunDir:
                                "--overwrite to replace it")
             self._remove_run()
         (self.root / CHECKPOINTS).mkdir(parents=True, exist_ok=True)
-        write_atomically(path, _settings_bytes(settings))
+        write_atomically(path, _settings_bytes(settings if machine is None else {**settings, "machine": machine}))
 
     def _remove_run(self) -> None:
         """Delete a run folder's own files, after checking that nothing else is there."""
@@ -217,6 +223,13 @@ def read_settings(path: Path) -> dict[str, Any]:
     if not isinstance(settings, dict) or not isinstance(settings.get("config"), dict):
         raise RunError(f"{path}: not a run config")
     return settings
+
+
+def _filled(config: dict[str, Any], path: Path) -> dict[str, Any]:
+    try:
+        return TrainConfig.from_dict(config).to_dict()
+    except QrkitError as exc:
+        raise RunError(f"{path}: {exc}") from None
 
 
 def _settings_bytes(settings: dict[str, Any]) -> bytes:

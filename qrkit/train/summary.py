@@ -1,5 +1,6 @@
 """A training run at a glance, from its folder alone: how far it got, how its episodes ended over
-the run, and its latest loss, Q estimate and ε (what `qrkit info RUN` prints).
+the run, and its latest loss, Q estimate against its bound, network health and ε (what `qrkit info RUN`
+prints).
 
 The folder may be a stranger's: the metrics are read a line at a time and only counts are kept,
 and a row that is not one qrkit writes (a step that is not a count within the budget, an outcome
@@ -21,7 +22,8 @@ from qrkit.train.run import RUN_CONFIG, RunDir, RunError, iter_metrics, read_set
 PARTS = 10
 """The run's budget is cut into this many equal stretches of steps for the outcome table."""
 _OUTCOME = re.compile(r"[a-z_]{1,32}")  # success, collision, timeout, …
-_LATEST = ("success_rate", "loss", "q_mean", "epsilon")
+_LATEST = ("success_rate", "loss", "q_mean", "q_bound", "q_above_bound", "dead_units", "epsilon")
+_SENSOR = re.compile(r"[a-z0-9_+]{1,32}")
 
 
 @dataclass
@@ -51,8 +53,9 @@ class RunSummary:
     """Every logged episode's outcome, counted."""
     stretches: list[Stretch]
     latest: dict[str, Any]
-    """The last `train` row's step and whichever of success_rate, loss, q_mean (runs from before it
-    was logged lack it) and epsilon it holds as numbers; NaN (no update yet) is None."""
+    """The last `train` row's step and whichever of success_rate, loss, q_mean, the instruments (q_bound,
+    q_above_bound, dead_units, feature_norm: runs from before them lack them) and epsilon it holds as
+    numbers; NaN (no update yet) is None."""
     skipped: int
     """Rows left out: not rows qrkit writes."""
 
@@ -100,6 +103,10 @@ def summarise_run(root: str | Path) -> RunSummary:
             stretch[outcome] = stretch.get(outcome, 0) + 1
         else:
             latest = {"step": step} | {key: _number(row[key]) for key in _LATEST if key in row}
+            norms = row.get("feature_norm")
+            if isinstance(norms, dict) and len(norms) <= 8 and all(
+                    isinstance(k, str) and _SENSOR.fullmatch(k) and _number(v) is not None for k, v in norms.items()):
+                latest["feature_norm"] = {k: _number(v) for k, v in norms.items()}
         last_step = max(last_step, step)
     checkpoint = RunDir(root).last_checkpoint()
     return RunSummary(

@@ -1,0 +1,93 @@
+"""`qrkit probe`: a checkpoint's instruments (`qrkit.agents.diagnostics`) on states from its own replay or a
+dataset: Q against the return bound, feature norms, dead units, and how often each input steers the greedy
+action when swapped between states."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from qrkit.agents.agent import build_network, build_replay
+from qrkit.agents.checkpoint import CheckpointError, load_checkpoint, resolve_checkpoint, trained_configs
+from qrkit.agents.diagnostics import ReturnBound, network_health, swap_sensitivity
+from qrkit.agents.losses import chosen, quantile_midpoints
+from qrkit.errors import QrkitError
+from qrkit.train.prefill import prefill
+
+MAX_STATES = 100_000
+
+
+@dataclass
+class ProbeReport:
+    checkpoint: str
+    step: int
+    source: str
+    """Where the states came from: "replay" (the checkpoint's own) or a dataset folder."""
+    states: int
+    q_mean: float
+    """Mean Q(s, a) over the states, for the actions taken there."""
+    q_bound: float | None
+    """The largest return the reward allows from any state (`ReturnBound.task_max`); None without one."""
+    q_above_bound: float | None
+    """The share of states whose Q(s, a) exceeds the bound from that state."""
+    feature_norm: dict[str, float]
+    dead_units: float
+    swap: dict[str, float]
+    """Per observation key: the share of states whose greedy action changes when that key is swapped."""
+
+    def to_dict(self) -> dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+def probe_checkpoint(path: str | Path, *, dataset: str | Path | None = None, states: int = 512,
+                     seed: int = 0) -> ProbeReport:
+    """Probe the checkpoint (or a run folder's last one) on `states` states drawn uniformly (seeded) from its
+    replay, or from `dataset`'s episodes."""
+    if not 2 <= states <= MAX_STATES:
+        raise QrkitError(f"--states: from 2 to {MAX_STATES}, got {states}")
+    checkpoint = resolve_checkpoint(path)
+    payload = load_checkpoint(checkpoint)
+    sim, agent = trained_configs(payload)
+    network = build_network(agent, sim)
+    try:
+        network.load_state_dict(payload["agent"]["online"])
+        step = int(payload["step"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{checkpoint}: not the weights of the network it describes "
+                              f"({type(exc).__name__}: {str(exc)[:120]})") from None
+    network.eval()
+    if dataset is not None:
+        replay = build_replay(agent, sim, seed=seed)
+        prefill(replay, [dataset], sim)
+        source = str(dataset)
+    elif "replay" in payload:
+        replay = build_replay(agent, sim, seed=seed)
+        try:
+            replay.load_state_dict(payload["replay"])
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"{checkpoint}: a replay that does not fit its config ({str(exc)[:120]})") from None
+        source = "replay"
+    else:
+        raise QrkitError(f"{checkpoint}: holds weights only, no replay to draw states from; give --dataset")
+    rng = np.random.default_rng(seed)
+    batch = replay.sample_uniform(states, rng)
+    observation = {key: torch.from_numpy(np.ascontiguousarray(batch.observation[key])) for key in network.keys}
+    tau = quantile_midpoints(network.quantiles)
+    with torch.no_grad():
+        z = network(observation, tau).float()  # (B, A, N)
+        q = chosen(z, torch.from_numpy(batch.action)).mean(1)  # (B,) Q(s, a)
+    bound = ReturnBound.of(sim)
+    above = None if bound is None else float((q > bound.at(observation["goal"][:, 0])).float().mean())
+    health = network_health(network, observation)
+    feature_norm = health["feature_norm"]
+    dead_units = health["dead_units"]
+    assert isinstance(feature_norm, dict) and isinstance(dead_units, float)
+    return ProbeReport(
+        checkpoint=str(checkpoint), step=step, source=source, states=len(batch), q_mean=float(q.mean()),
+        q_bound=None if bound is None else bound.task_max, q_above_bound=above, feature_norm=feature_norm,
+        dead_units=dead_units, swap=swap_sensitivity(network, tau, observation, rng),
+    )
