@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
@@ -55,7 +56,10 @@ def replacing(path: Path) -> Iterator[BinaryIO]:
     one-line `QrkitError`."""
     temp = path.with_name(path.name + TEMP_SUFFIX)
     try:
-        with temp.open("wb") as stream:
+        if temp.is_symlink():  # a stranger's link under our temporary name: the link goes, not its target
+            temp.unlink()
+        flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW | os.O_CLOEXEC
+        with os.fdopen(os.open(temp, flags, 0o644), "wb") as stream:
             yield stream
             stream.flush()
             os.fsync(stream.fileno())
@@ -67,6 +71,21 @@ def replacing(path: Path) -> Iterator[BinaryIO]:
         temp.unlink(missing_ok=True)
         raise
     fsync_directory(path.parent)
+
+
+def open_appending(path: Path, *, error: type[QrkitError] = QrkitError) -> BinaryIO:
+    """`path` opened to append to (created if missing); a symlink or anything but a regular file is `error`, in
+    one line: appending through a stranger's link would write into whatever file it points at."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise error(f"{path}: a symlink; qrkit does not write through links") from None
+        raise
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise error(f"{path}: not a regular file; qrkit writes only its own files")
+    return os.fdopen(fd, "ab")
 
 
 def write_atomically(path: Path, data: bytes) -> None:

@@ -11,9 +11,9 @@ free-text field Minari keeps.
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import os
+import shutil
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -65,11 +65,9 @@ def _absolute_datasets_path() -> Iterator[None]:
 def _export(dataset: Dataset, name: str, overwrite: bool) -> Any:
     import minari
 
-    if name in minari.list_local_datasets():
-        if not overwrite:
-            raise ExportError(f"Minari dataset {name!r} exists; choose another --out or pass --overwrite")
-        with contextlib.redirect_stdout(io.StringIO()):  # it prints "Dataset … deleted!"
-            minari.delete_dataset(name)
+    existing = name in minari.list_local_datasets()
+    if existing and not overwrite:
+        raise ExportError(f"Minari dataset {name!r} exists; choose another --out or pass --overwrite")
     if not dataset.rows:
         raise ExportError(f"{dataset.root}: no episodes to export")
     config = dataset.config
@@ -83,16 +81,32 @@ def _export(dataset: Dataset, name: str, overwrite: bool) -> Any:
     buffers = [_episode(log, config.camera.frame_stack) for log in dataset.episodes(TRANSITION_TOPICS)]
     provenance = {"qrkit_dataset": str(Path(dataset.root).resolve().name), "recording": dataset.info.get("recording"),
                   "qrkit_version": dataset.info.get("qrkit_version"), "provenance": dataset.info.get("provenance")}
+    # Every episode is read above, before anything is touched: a damaged one fails there. The dataset being
+    # replaced is moved aside, not deleted, until its replacement is complete.
+    from minari.storage.datasets_root_dir import get_dataset_path
+
+    target = get_dataset_path(name)
+    aside = target.with_name(f".{target.name}.qrkit-replaced")
+    if existing:
+        os.replace(target, aside)
     try:
         with warnings.catch_warnings():  # it asks for an author e-mail: a stranger's dataset has none to give
             warnings.simplefilter("ignore", UserWarning)
-            return minari.create_dataset_from_buffers(
+            created = minari.create_dataset_from_buffers(
                 dataset_id=name, buffer=buffers, env=spec, eval_env=spec, observation_space=observation_space,
                 action_space=action_space, algorithm_name=str(dataset.info.get("recording", {}).get("policy")),
                 author="qrkit export", description="Exported by qrkit from a qrkit dataset: "
                 + json.dumps(provenance, sort_keys=True), jpeg_encoding=False)
-    except ValueError as exc:
-        raise ExportError(f"Minari refused {name!r}: {exc}") from None
+    except BaseException as exc:
+        if existing:  # what the failed export left goes, the previous dataset comes back
+            shutil.rmtree(target, ignore_errors=True)
+            os.replace(aside, target)
+        if isinstance(exc, ValueError):
+            raise ExportError(f"Minari refused {name!r}: {exc}") from None
+        raise
+    if existing:
+        shutil.rmtree(aside)
+    return created
 
 
 def _episode(log: EpisodeLog, frame_stack: int) -> EpisodeBuffer:

@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.errors import QrkitError, check_format
+from qrkit.files import open_appending, write_atomically
 from qrkit.files import read_json as read_json_file
-from qrkit.files import write_atomically
 from qrkit.sweep.spec import Cell, curve_steps, train_config
 
 CELLS = "cells"
@@ -171,5 +171,5 @@ class _Log:
         self._path = path
 
     def write(self, line: str) -> None:
-        with self._path.open("a") as stream:
-            stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n")
+        with open_appending(self._path) as stream:  # never through a stranger's link
+            stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n".encode())

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.errors import ConfigError, QrkitError, check_format
-from qrkit.files import LOCK_FILE, exclusive, write_atomically
+from qrkit.files import LOCK_FILE, exclusive, open_appending, write_atomically
 from qrkit.parallel import unordered_map
 from qrkit.sweep.cell import is_finished, read_json, run_cell
 from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, cells, check_resolved, spec_changes
@@ -107,8 +107,8 @@ def _store_spec(root: Path, spec: dict[str, Any]) -> None:
 
 
 def _log(root: Path, line: str) -> None:
-    with (root / LOG_FILE).open("a") as stream:
-        stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n")
+    with open_appending(root / LOG_FILE) as stream:  # never through a stranger's link
+        stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n".encode())
 
 
 def _ray_map(root: str, spec: dict[str, Any], todo: list[Cell], *, workers: int,

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import stat
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
 from pathlib import Path
@@ -196,13 +198,31 @@ def read_metrics(root: Path) -> list[dict[str, Any]]:
 
 
 class Metrics:
-    """Appends JSON rows to metrics.jsonl, first cut back to `keep_bytes` (a resumed run's checkpoint's rows)."""
+    """Appends JSON rows to metrics.jsonl, first cut back to `keep_bytes` (a resumed run's checkpoint's rows).
+
+    A symlink or anything but a regular file there is refused (cutting it would cut the file it points at),
+    and so is a `keep_bytes` beyond the file's size (a checkpoint's count, which a stranger may have set to
+    make a terabyte of sparse file)."""
 
     def __init__(self, path: Path, keep_bytes: int):
-        if path.exists():
-            with path.open("r+b") as stream:
-                stream.truncate(keep_bytes)
-        self._stream = path.open("ab")
+        if not isinstance(keep_bytes, int) or isinstance(keep_bytes, bool):
+            raise RunError(f"{path}: the checkpoint's count of metrics bytes is not a count "
+                           f"({type(keep_bytes).__name__})")
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise RunError(f"{path}: a symlink; qrkit does not write through links") from None
+            raise
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or not 0 <= keep_bytes <= info.st_size:
+            os.close(fd)
+            raise RunError(f"{path}: not a regular file" if not stat.S_ISREG(info.st_mode) else
+                           f"{path}: the checkpoint counts {keep_bytes} bytes of metrics, the file holds "
+                           f"{info.st_size}")
+        os.ftruncate(fd, keep_bytes)
+        self._stream = os.fdopen(fd, "r+b")
+        self._stream.seek(0, os.SEEK_END)
 
     def write(self, row: dict[str, Any]) -> None:
         self._stream.write((json.dumps(row, sort_keys=True) + "\n").encode())
