@@ -35,9 +35,9 @@ demo: $(STAMP)
 	$(BIN)/qrkit train --out runs/demo-train --preset fast --steps 15000 --dataset runs/demo-dataset
 	$(BIN)/qrkit eval scripted runs/demo-train random --preset small --episodes 20 --seed 0 --step-budget 2000 \
 		--workers 2 --out runs/demo-eval.json --plot runs/demo-paths.png --record runs/demo-eval --overwrite
-	$(BIN)/qrkit view runs/demo-eval.json runs/demo-eval/demo-train runs/demo-train --save runs/demo.rrd --no-spawn
+	$(BIN)/qrkit view runs/demo-eval.json runs/demo-eval/demo-train runs/demo-train --save runs/demo.rrd --no-spawn --overwrite
 	$(BIN)/qrkit eval results/paper-lidar/weights-seed0.pt scripted --preset paper --episodes 10 --seed 1000 \
-		--workers 2 --out runs/demo-paper-eval.json
+		--workers 2 --out runs/demo-paper-eval.json --overwrite
 	rm -rf runs/demo-sweep
 	$(BIN)/qrkit sweep run examples/sweeps/smoke.yaml --out runs/demo-sweep --workers 2
 	$(BIN)/qrkit sweep report runs/demo-sweep --plot runs/demo-sweep-curves.png

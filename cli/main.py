@@ -81,7 +81,8 @@ def config_command(preset_name: str | None, config_path: str | None, training: b
 @click.option("--record", "record_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Write each policy's evaluation episodes as a dataset DIR/<policy> (qrkit record's format; "
                    "agents add /qrkit/quantiles, their per-step return distributions).")
-@click.option("--overwrite", is_flag=True, help="Replace datasets already in the --record DIR.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing --out or --plot file (regular files only; "
+              "never a link) and datasets already in the --record DIR.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Parallel processes; results are identical for any number.")
 @click.option("--epsilon", type=click.FloatRange(0, 1), default=0.0, show_default=True,
@@ -111,7 +112,7 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     # Checked before the evaluation runs: a bad path must not cost its hours.
     for option, path in (("--out", out), ("--plot", plot)):
         if path is not None:
-            output_file(path, overwrite=True, option=option)
+            output_file(path, overwrite=overwrite, option=option)
     if plot is not None and Path(plot).suffix.lower() not in PLOT_FORMATS:
         raise QrkitError(f"--plot {plot}: give a .png, .svg or .pdf file")
     task = trained_task(list(policies)) if _task_not_chosen() else None
@@ -520,7 +521,9 @@ def verify_command(path: str) -> None:
               help="Open a Rerun viewer and stream to it. Default: when there is a display (DISPLAY or "
                    "WAYLAND_DISPLAY) and no --save. Without a viewer and without --save the recording is "
                    "written to qrkit-view.rrd in the current folder (replacing it).")
-def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None) -> None:
+@click.option("--overwrite", is_flag=True, help="Replace an existing --save file (a regular file; never a link). "
+              "It is replaced only once the new recording is complete.")
+def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None, overwrite: bool) -> None:
     """Draw each PATH in Rerun: a dataset folder, an episode .mcap, an eval report .json (qrkit eval
     --out) or a training run folder; several PATHs go into one recording.
 
@@ -533,7 +536,7 @@ def view_command(paths: tuple[str, ...], save: str | None, spawn: bool | None) -
     """
     from qrkit.view import choose_outputs, view
 
-    outputs = choose_outputs(save, spawn)
+    outputs = choose_outputs(save, spawn, overwrite=overwrite)
     with Progress("view", None, "episodes") as progress:
         def start(episodes: int) -> None:
             progress.grow(episodes)

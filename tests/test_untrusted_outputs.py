@@ -102,3 +102,18 @@ def test_a_minari_overwrite_that_fails_leaves_the_previous_dataset(tmp_path, mon
     assert failed.exit_code == 2 and failed.output.count("\n") == 1, failed.output
     assert minari.load_dataset("qrkit/sample-v0").total_episodes == 4  # still the first export
     assert not list((tmp_path / "minari" / "qrkit").glob(".*qrkit-replaced"))
+
+
+def test_eval_replaces_its_report_only_with_overwrite_and_never_through_a_link(tmp_path):
+    out = tmp_path / "report.json"
+    out.write_text("an earlier report")
+    args = ["eval", "scripted", "--preset", "small", "--episodes", "1", "--out", str(out)]
+    refused = CliRunner().invoke(cli, args)
+    assert refused.exit_code == 2 and "exists; choose another --out or pass --overwrite" in refused.output
+    assert out.read_text() == "an earlier report"
+    link = tmp_path / "link.json"
+    link.symlink_to(out)
+    linked = CliRunner().invoke(cli, [*args[:-1], str(link), "--overwrite"])
+    assert linked.exit_code == 2 and "is not a regular file" in linked.output
+    assert CliRunner().invoke(cli, [*args, "--overwrite"]).exit_code == 0
+    assert json.loads(out.read_text())["format"] == "qrkit-eval-report"

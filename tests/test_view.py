@@ -440,14 +440,35 @@ def test_a_real_training_run_is_read_as_train_writes_it(tmp_path):
 @pytest.mark.parametrize("save, spawn, environ, expected", [
     (None, None, {"DISPLAY": ":0"}, Outputs(None, True)),
     (None, None, {"WAYLAND_DISPLAY": "wayland-0"}, Outputs(None, True)),
-    (None, None, {}, Outputs(DEFAULT_SAVE, False)),  # no display: saved, never drawn for nobody
-    (None, False, {"DISPLAY": ":0"}, Outputs(DEFAULT_SAVE, False)),
+    (None, None, {}, Outputs(DEFAULT_SAVE, False, True)),  # no display: saved (replacing), never drawn for nobody
+    (None, False, {"DISPLAY": ":0"}, Outputs(DEFAULT_SAVE, False, True)),
     ("x.rrd", None, {"DISPLAY": ":0"}, Outputs(Path("x.rrd"), False)),
     ("x.rrd", True, {}, Outputs(Path("x.rrd"), True)),
     (None, True, {}, Outputs(None, True)),
 ])
 def test_choose_outputs(save, spawn, environ, expected):
     assert choose_outputs(save, spawn, environ) == expected
+
+
+def test_save_replaces_a_file_only_with_overwrite_never_a_link_and_only_when_complete(tmp_path):
+    path = tmp_path / "view.rrd"
+    path.write_bytes(b"an earlier recording")
+    with pytest.raises(QrkitError, match="exists; choose another --save or pass --overwrite"):
+        view([SAMPLE], Outputs(save=path, spawn=False))
+    theirs = tmp_path / "theirs.txt"
+    theirs.write_text("keep")
+    link = tmp_path / "link.rrd"
+    link.symlink_to(theirs)
+    with pytest.raises(QrkitError, match="exists and is not a regular file"):
+        view([SAMPLE], Outputs(save=link, spawn=False, overwrite=True))
+    assert theirs.read_text() == "keep"
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(EPISODES[1].read_bytes()[:3000])
+    with pytest.raises(QrkitError):
+        view([damaged], Outputs(save=path, spawn=False, overwrite=True))
+    assert path.read_bytes() == b"an earlier recording"  # a failed recording replaces nothing
+    view([SAMPLE], Outputs(save=path, spawn=False, overwrite=True))
+    assert path.read_bytes() != b"an earlier recording" and not list(tmp_path.glob("*.partial"))
 
 
 def test_paths_that_cannot_be_viewed_are_refused_by_name(tmp_path):

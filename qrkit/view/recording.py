@@ -34,6 +34,7 @@ import numpy as np
 import rerun as rr
 
 from qrkit.config import SimConfig
+from qrkit.files import TEMP_SUFFIX, output_file
 from qrkit.log import messages as msg
 from qrkit.palette import Colour, run_colour
 from qrkit.sim import OUTCOMES
@@ -56,16 +57,20 @@ DEFAULT_SAVE = Path("qrkit-view.rrd")
 class Outputs:
     save: Path | None
     spawn: bool
+    overwrite: bool = False
+    """Whether an existing regular file at `save` may be replaced (never a symlink or anything else)."""
 
 
-def choose_outputs(save: str | Path | None, spawn: bool | None, environ: Mapping[str, str] = os.environ) -> Outputs:
+def choose_outputs(save: str | Path | None, spawn: bool | None, environ: Mapping[str, str] = os.environ, *,
+                   overwrite: bool = False) -> Outputs:
     """Where the recording goes: `spawn` None means "a viewer if there is a display and no --save";
-    with no viewer and no --save it is written to DEFAULT_SAVE, so nothing is ever drawn for nobody."""
+    with no viewer and no --save it is written to DEFAULT_SAVE (replacing a regular file of that name, the
+    last such recording), so nothing is ever drawn for nobody."""
     if spawn is None:
         spawn = save is None and bool(environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"))
     if save is None and not spawn:
-        save = DEFAULT_SAVE
-    return Outputs(save=None if save is None else Path(save), spawn=spawn)
+        save, overwrite = DEFAULT_SAVE, True
+    return Outputs(save=None if save is None else Path(save), spawn=spawn, overwrite=overwrite)
 
 
 @dataclass
@@ -220,11 +225,16 @@ def view(paths: list[str | Path], outputs: Outputs, *, on_start: Callable[[int],
     sources = open_sources(paths)
     if outputs.save is not None and not outputs.save.parent.is_dir():
         raise ViewError(f"{outputs.save}: folder {outputs.save.parent} does not exist")
+    if outputs.save is not None:
+        output_file(outputs.save, overwrite=outputs.overwrite, option="--save")  # refuses links, keeps files
+    temp = None if outputs.save is None else outputs.save.with_name(outputs.save.name + TEMP_SUFFIX)
+    if temp is not None and (temp.is_symlink() or temp.exists()):
+        temp.unlink()  # our temporary name: a link there goes, not its target
     if on_start is not None:
         on_start(count_episodes(sources))
     rec = rr.RecordingStream(APPLICATION_ID, send_properties=False)
     rec.set_log_time_enabled(False)  # wall-clock logging time means nothing for replayed data
-    _connect(rec, outputs)
+    _connect(rec, outputs.spawn, temp)
     try:
         rec.send_recording_name("qrkit view " + " ".join(s.label for s in sources))
         drawing = _Drawing(rec)
@@ -237,21 +247,23 @@ def view(paths: list[str | Path], outputs: Outputs, *, on_start: Callable[[int],
         rec.flush()
     except BaseException:
         rec.disconnect()
-        if outputs.save is not None:
-            outputs.save.unlink(missing_ok=True)
+        if temp is not None:
+            temp.unlink(missing_ok=True)
         raise
     rec.disconnect()
+    if temp is not None and outputs.save is not None:
+        os.replace(temp, outputs.save)  # complete: only now does it replace what was there
     return Summary(worlds=len(drawing.worlds), episodes=drawing.episodes, training_runs=drawing.training_runs)
 
 
-def _connect(rec: rr.RecordingStream, outputs: Outputs) -> None:
+def _connect(rec: rr.RecordingStream, spawn: bool, save: Path | None) -> None:
     sinks: list[rr.GrpcSink | rr.FileSink] = []
-    if outputs.spawn:
+    if spawn:
         # The viewer binary sits beside this interpreter in a venv, which need not be on PATH.
         beside = Path(sys.executable).with_name("rerun")
         rr.spawn(connect=False, hide_welcome_screen=True, executable_path=str(beside) if beside.exists() else None,
                  recording=rec)
         sinks.append(rr.GrpcSink())
-    if outputs.save is not None:
-        sinks.append(rr.FileSink(outputs.save))
+    if save is not None:
+        sinks.append(rr.FileSink(save))
     rec.set_sinks(*sinks)
