@@ -353,18 +353,39 @@ def dump_config(config: Any, fmt: str = "yaml") -> str:
 def _parse_text(text: str, suffix: str) -> Any:
     """JSON for .json, else YAML (the caller allows only .json, .yaml and .yml)."""
     if suffix == ".json":
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_no_duplicates)
     import yaml
 
     class NoAliases(yaml.SafeLoader):
         def fetch_alias(self) -> NoReturn:  # a config never needs one; an alias bomb is all aliases
             raise yaml.YAMLError(f"aliases (*name) are not allowed in a qrkit config ({self.get_mark()})")
 
+        def construct_mapping(self, node: Any, deep: bool = False) -> dict[Any, Any]:
+            # PyYAML keeps the last of two equal keys without a word: a typo'd copy would win unseen.
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                if isinstance(key, (str, int, float, bool)) and key in seen:
+                    raise yaml.YAMLError(f"the key {key!r} is given twice in one mapping (again on line "
+                                         f"{key_node.start_mark.line + 1})")
+                seen.add(key)
+            return super().construct_mapping(node, deep=deep)
+
     try:
         return yaml.load(text, Loader=NoAliases)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
         # the file is named already: its stand-in name only lengthens the line
         raise ValueError(str(exc).replace('in "<unicode string>", ', "")) from None
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object whose keys are each given once (json keeps the last of two without a word)."""
+    data: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in data:
+            raise ValueError(f"the key {key!r} is given twice in one object")
+        data[key] = value
+    return data
 
 
 def _get(obj: Any, dotted: str) -> Any:

@@ -117,3 +117,15 @@ def test_eval_replaces_its_report_only_with_overwrite_and_never_through_a_link(t
     assert linked.exit_code == 2 and "is not a regular file" in linked.output
     assert CliRunner().invoke(cli, [*args, "--overwrite"]).exit_code == 0
     assert json.loads(out.read_text())["format"] == "qrkit-eval-report"
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("dup.yaml", "world:\n  size: 10\n  num_obstacles: 3\n  size: 12\n",
+     "the key 'size' is given twice in one mapping (again on line 4)"),
+    ("dup.json", '{"world": {"size": 10, "size": 12}}', "the key 'size' is given twice in one object"),
+])
+def test_a_config_giving_a_key_twice_is_refused_naming_it(tmp_path, name, text, message):
+    path = tmp_path / name
+    path.write_text(text)
+    result = CliRunner().invoke(cli, ["config", "--config", str(path)])
+    assert result.exit_code == 2 and message in result.output and result.output.count("\n") == 1
