@@ -30,6 +30,15 @@ def test_episodes_and_filters_read_what_the_files_hold():
         dataset.where(outcome="crash")
 
 
+def test_a_dataset_opens_by_its_path_as_lerobot_and_h5py_open_theirs(tmp_path):
+    assert qrkit.Dataset(SAMPLE) == qrkit.Dataset.open(SAMPLE)
+    assert qrkit.Dataset(str(SAMPLE)).root == SAMPLE
+    with pytest.raises(DatasetError, match="no such folder"):
+        qrkit.Dataset(tmp_path / "missing")
+    with pytest.raises(TypeError, match="info and rows both"):
+        qrkit.Dataset(SAMPLE, info={})
+
+
 def test_the_torch_view_is_every_transition_in_order():
     dataset = qrkit.Dataset.open(SAMPLE)
     view = dataset.torch(cached_episodes=1)

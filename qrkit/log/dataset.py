@@ -116,9 +116,10 @@ def row_problems(row: Any) -> list[str]:
     return problems
 
 
-@dataclass
+@dataclass(init=False)
 class Dataset:
-    """A dataset folder whose info.json and rows check out (`qrkit.Dataset.open(path)`).
+    """A dataset folder whose info.json and rows check out: `qrkit.Dataset(path)` opens one (as LeRobotDataset
+    and h5py.File open theirs; `Dataset.open(path)` is the same).
 
     Episodes are read lazily, each checked against its row when it is read: by index
     (`dataset[k]`), all in order (`episodes`), as transitions with frame stacks (`transitions`), or as
@@ -130,6 +131,17 @@ class Dataset:
     info: dict[str, Any]
     rows: list[dict[str, Any]]
     """Sorted by episode number."""
+
+    def __init__(self, root: str | Path, info: dict[str, Any] | None = None,
+                 rows: list[dict[str, Any]] | None = None):
+        """`Dataset(path)` opens and checks the folder; `info` and `rows` given (both) take a part of one
+        already open as they are (what `where` returns)."""
+        if info is None or rows is None:
+            if info is not None or rows is not None:
+                raise TypeError("give a dataset folder alone, or its info and rows both")
+            opened = open_dataset(root)
+            root, info, rows = opened.root, opened.info, opened.rows
+        self.root, self.info, self.rows = Path(root), info, rows
 
     @classmethod
     def open(cls, root: str | Path) -> Dataset:
