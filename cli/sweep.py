@@ -103,7 +103,8 @@ def report_text(report: dict) -> str:
     metrics = [m for m in METRICS if m.name in report["per_algorithm"][report["algorithms"][0]]]
     evaluation = report["eval"]
     budget = "" if evaluation["step_budget"] is None else f", rounds within {evaluation['step_budget']} steps"
-    lines = [f"{len(report['algorithms'])} algorithms x {len(report['seeds'])} seeds; each evaluated greedy on "
+    protocol = f"{evaluation['epsilon']}-greedy" if evaluation.get("epsilon") else "greedy"
+    lines = [f"{len(report['algorithms'])} algorithms x {len(report['seeds'])} seeds; each evaluated {protocol} on "
              f"{evaluation['episodes']} held-out worlds (seed {evaluation['seed']}){budget}",
              f"mean and IQM over seeds with 95% bootstrap intervals ({report['bootstrap']['resamples']} resamples)", ""]
     header = f"{'metric':<30} {'algorithm':<12} {'seeds':>5} {'mean [95% CI]':>27} {'IQM [95% CI]':>27}"
