@@ -11,7 +11,9 @@ import click
 import qrkit
 from qrkit.agents.config import ALGORITHMS, PRECISIONS
 from qrkit.config import SimConfig, dump_config
+from qrkit.rollout.metrics import MAX_STEP_BUDGET
 from qrkit.rollout.policies import trained_task
+from qrkit.seeding import MAX_SEED
 from qrkit.train.config import DEFAULT_PRESET, DEVICES, PRESET_HELP, PRESET_NAMES
 
 from .bags import import_command
@@ -67,10 +69,10 @@ def config_command(preset_name: str | None, config_path: str | None, training: b
 @config_options
 @click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True,
               help="Episodes per policy.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=0, show_default=True,
               help="Base seed: episode k's world comes from (seed, k), the same for every policy; "
                    "also seeds the bootstrap.")
-@click.option("--step-budget", type=click.IntRange(min=1), default=None, metavar="STEPS",
+@click.option("--step-budget", type=click.IntRange(min=1, max=MAX_STEP_BUDGET), default=None, metavar="STEPS",
               help="Also the paper's rounds metric: drive STEPS steps back to back (a new world after each "
                    "round) and count rounds and goals (the paper: 6000).")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
@@ -153,7 +155,7 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
               help="Dataset folder to write (meta/info.json, meta/episodes.jsonl, data/*.mcap).")
 @click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True,
               help="Episodes the dataset should hold (with --resume: in total).")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=0, show_default=True,
               help="Base seed: episode k uses a seed derived from (seed, k).")
 @click.option("--policy", default="scripted", show_default=True, metavar="POLICY",
               help="Who drives: random, scripted, or a trained agent (a checkpoint file or run folder), greedy.")
@@ -305,7 +307,8 @@ def _topic_lines(topics: dict[str, TopicStats]) -> list[str]:
 @click.option("--steps", type=click.IntRange(min=1), default=None, help="Override the number of env steps "
               "(with --offline: gradient updates).")
 @click.option("--checkpoint-every", type=click.IntRange(min=1), default=None, help="Override the checkpoint interval.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seeds weights, exploration, "
+@click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=0, show_default=True,
+              help="Seeds weights, exploration, "
               "replay sampling and the training worlds.")
 @click.option("--dataset", "datasets", multiple=True, type=click.Path(exists=True, file_okay=False), metavar="DIR",
               help="Prefill the replay from a recorded dataset (repeatable).")
@@ -381,7 +384,7 @@ def _train_status(row: dict) -> str:
 @config_options
 @click.option("--episodes", type=click.IntRange(min=1, max=10000), default=30, show_default=True,
               help="Held-out worlds to drive (each driver drives every one; a paper world takes about 1 s).")
-@click.option("--seed", type=click.IntRange(min=0), default=1000, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=1000, show_default=True,
               help="Base seed of the worlds (as qrkit eval's: episode k is the world of (seed, k)).")
 @click.option("--gamma", type=click.FloatRange(0, 1), default=0.99, show_default=True,
               help="Discount of the discounted return (Table III: 0.99).")
@@ -617,7 +620,8 @@ def _number(value: float | None, width: int) -> str:
                    "weights-only files).")
 @click.option("--states", type=click.IntRange(min=2), default=512, show_default=True,
               help="States drawn uniformly from the replay or the dataset.")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seeds the draw and the swaps.")
+@click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=0, show_default=True,
+              help="Seeds the draw and the swaps.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def probe_command(checkpoint: str, dataset: str | None, states: int, seed: int, as_json: bool) -> None:
     """How a trained network sees its inputs: on states of its replay (or --dataset), its Q(s, a) against the

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+MAX_SEED = 2**63 - 1
+"""The largest base seed: torch.manual_seed takes a 64-bit integer (SeedSequence would take any)."""
+
 
 def episode_seed(base_seed: int, index: int) -> int:
     """The seed of episode `index` under `base_seed`: independent streams via SeedSequence."""

@@ -129,3 +129,26 @@ def test_a_config_giving_a_key_twice_is_refused_naming_it(tmp_path, name, text, 
     path.write_text(text)
     result = CliRunner().invoke(cli, ["config", "--config", str(path)])
     assert result.exit_code == 2 and message in result.output and result.output.count("\n") == 1
+
+
+@pytest.mark.parametrize("line, message", [
+    ("eval: {step_budget: 100000000000000}", "eval.step_budget: must be in [1, 100000000]"),
+    ("eval: {step_budget: 1.0e+14}", "eval.step_budget: expected an integer"),
+    ("seeds: {start: 100000000000000000000000000000, count: 2}", "seeds.start: must be in [0, "),
+    ("eval: {seed: " + "9" * 400 + "}", "eval.seed: must be in [0, 9223372036854775807]"),
+])
+def test_a_sweep_spec_bounds_what_it_would_run_before_anything_runs(tmp_path, line, message):
+    spec = tmp_path / "spec.yaml"
+    base = {"task": "task: {preset: fast}", "algorithms": "algorithms: [d3qn]", "seeds": "seeds: [0]"}
+    key = line.split(":")[0]
+    spec.write_text("\n".join([*(text for name, text in base.items() if name != key), line]) + "\n")
+    result = CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2 and message in result.output and result.output.count("\n") == 1, result.output
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("args", [["train", "--out", "r", "--seed", "1" + "0" * 29],
+                                  ["eval", "scripted", "--step-budget", "1" + "0" * 14]])
+def test_numeric_options_beyond_what_can_run_are_one_line(args, tmp_path):
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 2 and result.output.count("\n") == 1 and "is not in the range" in result.output

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+MAX_STEP_BUDGET = 10**8
+"""The largest rounds budget: the rounds run drives that many env steps (10^8 take weeks on a CPU)."""
 LOOP_STEPS = 20
 """A timeout is a loop when its last LOOP_STEPS actions were one action and the robot's position moved less
 than LOOP_RADIUS over them: standing still, or turning in place, in a static world, where the observation

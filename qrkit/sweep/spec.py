@@ -28,8 +28,10 @@ from typing import Any
 from qrkit.agents.config import ALGORITHMS
 from qrkit.config import changed_fields, read_config_data, shown
 from qrkit.errors import ConfigError
+from qrkit.rollout.metrics import MAX_STEP_BUDGET
 from qrkit.rollout.policies import BUILTIN_POLICIES
-from qrkit.train.config import TrainConfig, load_train_config, train_preset
+from qrkit.seeding import MAX_SEED
+from qrkit.train.config import MAX_STEP_COUNT, TrainConfig, load_train_config, train_preset
 
 SPEC_FORMAT = "qrkit-sweep-spec"
 SPEC_VERSION = 1
@@ -77,7 +79,7 @@ def resolve_spec(data: Any, base: Path) -> dict[str, Any]:
     _mapping(data, "", _KEYS, required={"task", "algorithms", "seeds"})
     task = _task(data["task"], base)
     if "steps" in data:
-        task["steps"] = _integer(data["steps"], "steps", minimum=1)
+        task["steps"] = _integer(data["steps"], "steps", minimum=1, maximum=MAX_STEP_COUNT)
     algorithms = _algorithms(data["algorithms"], task)
     seeds = _seeds(data["seeds"])
     any_config = next(iter(algorithms.values()))
@@ -232,14 +234,14 @@ def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
 def _seeds(data: Any) -> list[int]:
     if isinstance(data, dict):
         _mapping(data, "seeds", {"start", "count"}, required={"start", "count"})
-        start = _integer(data["start"], "seeds.start", minimum=0)
         count = _integer(data["count"], "seeds.count", minimum=1, maximum=MAX_SEEDS)
+        start = _integer(data["start"], "seeds.start", minimum=0, maximum=MAX_SEED - count + 1)
         return list(range(start, start + count))
     if not isinstance(data, list) or not data:
         raise ConfigError("seeds: expected a non-empty list of seeds or {start: S, count: N}")
     if len(data) > MAX_SEEDS:
         raise ConfigError(f"seeds: at most {MAX_SEEDS}")
-    seeds = [_integer(seed, "seeds", minimum=0) for seed in data]
+    seeds = [_integer(seed, "seeds", minimum=0, maximum=MAX_SEED) for seed in data]
     if len(set(seeds)) != len(seeds):
         raise ConfigError("seeds: each seed may be given once")
     return seeds
@@ -265,8 +267,9 @@ def _eval(data: Any) -> dict[str, Any]:
     if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not 0 <= epsilon <= 1:
         raise ConfigError(f"eval.epsilon: expected a probability in [0, 1], got {shown(epsilon)}")
     return {"episodes": _integer(data.get("episodes", 100), "eval.episodes", minimum=1, maximum=100_000),
-            "seed": _integer(data.get("seed", 1000), "eval.seed", minimum=0),
-            "step_budget": None if budget is None else _integer(budget, "eval.step_budget", minimum=1),
+            "seed": _integer(data.get("seed", 1000), "eval.seed", minimum=0, maximum=MAX_SEED),
+            "step_budget": None if budget is None else _integer(budget, "eval.step_budget", minimum=1,
+                                                                maximum=MAX_STEP_BUDGET),
             "baselines": baselines, "epsilon": float(epsilon)}
 
 
@@ -284,8 +287,8 @@ def _mapping(data: Any, where: str, known: set[str], required: set[str] | frozen
 
 def _integer(value: Any, where: str, *, minimum: int, maximum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        raise ConfigError(f"{where}: expected an integer, got {shown(value)}")
     if value < minimum or (maximum is not None and value > maximum):
         bound = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
-        raise ConfigError(f"{where}: must be {bound}, got {value}")
+        raise ConfigError(f"{where}: must be {bound}, got {shown(value)}")
     return value
