@@ -68,6 +68,15 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
             "agent": {"observation": "lidar", "epsilon_decay_steps": 100000, "lstm_hidden": 32, "hidden": 128},
         },
     },
+    # Table III on the paper's task with the paper's camera + lidar network, read so that it learns
+    # (docs/paper-mapping.md, "The camera + lidar network"): one update every 4 env steps with the target
+    # copied every 800 updates, the conv features projected to 64 (Linear -> LayerNorm -> tanh), and the
+    # camera's far plane over the whole world. About 2.5 hours on one core of a 2-core CPU.
+    "paper-camera": {
+        "sim": "paper",
+        "sim_overrides": {"camera": {"far": 45.0}},
+        "train": {"agent": {"train_freq": 4, "target_update": 3200, "camera_projection": 64}},
+    },
     # The small world from lidar and goal alone with a small net: learns in minutes on 2 cores.
     "fast": {
         "sim": "small",
@@ -101,13 +110,15 @@ def train_preset(name: str) -> TrainConfig:
     spec = copy.deepcopy(TRAIN_PRESETS[name])
     data = spec["train"]
     data["sim"] = sim_preset(spec["sim"]).to_dict()
+    for section, values in spec.get("sim_overrides", {}).items():
+        data["sim"][section].update(values)
     return TrainConfig.from_dict(data)
 
 
 def task_preset(name: str) -> SimConfig:
     """The task a preset name means: a task preset, or the task a training preset trains on."""
     _check_name(name)
-    return sim_preset(name if name in SIM_PRESETS else TRAIN_PRESETS[name]["sim"])
+    return sim_preset(name) if name in SIM_PRESETS else train_preset(name).sim
 
 
 DEFAULT_PRESET = "paper"
@@ -115,6 +126,7 @@ PRESET_HELP = {
     "paper": "Table III on the paper's task, camera + lidar (hours on a CPU)",
     "small": "the small world with Table III's agent",
     "paper-lidar": "the paper's task and Table III from lidar + goal with a small net (under an hour on a CPU)",
+    "paper-camera": "the paper's task and Table III, camera + lidar, read so that it learns (hours on a CPU)",
     "fast": "the small world, lidar + goal, a small net (minutes)",
 }
 """What each of `PRESET_NAMES` trains, for --help."""
