@@ -189,7 +189,7 @@ def test_a_damaged_sweep_file_is_one_line(uninterrupted_root, tmp_path, file, da
     _one_line_error(CliRunner().invoke(cli, ["sweep", "report", str(root)]), message)
 
 
-@pytest.mark.parametrize("name", ["fast-comparison", "paper-lidar-comparison"])
+@pytest.mark.parametrize("name", ["fast-comparison", "paper-lidar-comparison", "camera-ladder-small"])
 def test_the_committed_comparison_regenerates_the_readme_tables(name):
     root = Path(__file__).resolve().parent.parent / "results" / name
     result = CliRunner().invoke(cli, ["sweep", "report", str(root)], catch_exceptions=False)
