@@ -73,11 +73,11 @@ def replacing(path: Path) -> Iterator[BinaryIO]:
     fsync_directory(path.parent)
 
 
-def open_appending(path: Path, *, error: type[QrkitError] = QrkitError) -> BinaryIO:
-    """`path` opened to append to (created if missing); a symlink or anything but a regular file is `error`, in
-    one line: appending through a stranger's link would write into whatever file it points at."""
+def open_own(path: Path, flags: int, *, error: type[QrkitError] = QrkitError) -> int:
+    """A descriptor of `path` opened with `flags` (plus creation): a symlink or anything but a regular file is
+    `error`, in one line, since writing through a stranger's link writes into whatever file it points at."""
     try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+        fd = os.open(path, flags | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
     except OSError as exc:
         if exc.errno == errno.ELOOP:
             raise error(f"{path}: a symlink; qrkit does not write through links") from None
@@ -85,7 +85,12 @@ def open_appending(path: Path, *, error: type[QrkitError] = QrkitError) -> Binar
     if not stat.S_ISREG(os.fstat(fd).st_mode):
         os.close(fd)
         raise error(f"{path}: not a regular file; qrkit writes only its own files")
-    return os.fdopen(fd, "ab")
+    return fd
+
+
+def open_appending(path: Path, *, error: type[QrkitError] = QrkitError) -> BinaryIO:
+    """`path` opened to append to, created if missing (`open_own`)."""
+    return os.fdopen(open_own(path, os.O_WRONLY | os.O_APPEND, error=error), "ab")
 
 
 def write_atomically(path: Path, data: bytes) -> None:

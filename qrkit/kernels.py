@@ -20,6 +20,7 @@ import platform
 import sys
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TypedDict
 
 from qrkit.errors import QrkitError
 
@@ -38,12 +39,20 @@ SHOWN_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx_vnni", "avx512f", "a
 _CPUINFO_BYTES = 1 << 22
 
 
+class Cpu(TypedDict):
+    model: str
+    machine: str
+    cores: int | None
+    flags: list[str]
+    """The kernel-relevant flags of `SHOWN_FLAGS` it has."""
+
+
 class KernelError(QrkitError):
     """The kernels asked for cannot run here, or the reproducible mode is not in force."""
 
 
 @functools.cache
-def cpu() -> dict[str, object]:
+def cpu() -> Cpu:
     """The CPU's model and the kernel-relevant flags it has (from /proc/cpuinfo on Linux)."""
     model, flags = platform.processor() or platform.machine(), set[str]()
     path = Path("/proc/cpuinfo")
@@ -86,9 +95,7 @@ def reproducible_environ(base: Mapping[str, str]) -> dict[str, str]:
 
 def unsupported() -> str | None:
     """Why this machine cannot run the reproducible mode at all; None where it can."""
-    flags = cpu()["flags"]
-    assert isinstance(flags, list)
-    missing = [flag for flag in REQUIRED_FLAGS if flag not in flags]
+    missing = [flag for flag in REQUIRED_FLAGS if flag not in cpu()["flags"]]
     if platform.machine() not in ("x86_64", "AMD64"):
         return f"the capped kernels are x86-64's; this is {platform.machine()}"
     if missing:
@@ -125,7 +132,6 @@ def check_precision(precision: str, device: str) -> None:
     convolutions emulate bfloat16 more slowly than float32 runs."""
     if precision == "bfloat16" and device == "cpu":
         flags = cpu()["flags"]
-        assert isinstance(flags, list)
         if "avx512_bf16" not in flags and "amx_bf16" not in flags:
             raise KernelError(f"precision bfloat16 needs a CPU with AVX512-BF16 or AMX; this one "
                               f"({cpu()['model']}) has neither: use float32")

@@ -116,7 +116,7 @@ def test_camera_only_agent_tells_scenes_apart_by_the_camera_alone():
         assert agent.act(seen, epsilon=0.0, rng=rng) == best[scene]
 
 
-BF16_CPU = bool({"avx512_bf16", "amx_bf16"} & set(kernels.cpu()["flags"]))  # type: ignore[arg-type]
+BF16_CPU = bool({"avx512_bf16", "amx_bf16"} & set(kernels.cpu()["flags"]))
 
 
 @pytest.mark.skipif(not BF16_CPU, reason="bfloat16 on a CPU needs AVX512-BF16 or AMX")

@@ -252,5 +252,5 @@ def test_the_output_is_the_same_with_and_without_gradients():
         without = run(net, observation)
     with_gradients = run(net, observation).detach()
     assert torch.allclose(without, with_gradients, rtol=1e-5, atol=1e-6)
-    if "avx512f" in kernels.cpu()["flags"] and not os.environ.get("ONEDNN_MAX_CPU_ISA"):  # type: ignore[operator]
+    if "avx512f" in kernels.cpu()["flags"] and not os.environ.get("ONEDNN_MAX_CPU_ISA"):
         assert torch.equal(without, with_gradients)

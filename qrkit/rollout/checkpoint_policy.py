@@ -9,7 +9,9 @@ seeded by the episode's seed, so an evaluation stays reproducible.
 from __future__ import annotations
 
 import hashlib
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,7 +24,9 @@ from qrkit.agents.checkpoint import (
     resolve_checkpoint,
     trained_configs,
 )
+from qrkit.agents.config import AgentConfig
 from qrkit.agents.losses import quantile_midpoints
+from qrkit.agents.networks import QNetwork
 from qrkit.config import SimConfig, check_compatible
 from qrkit.files import open_regular
 from qrkit.kernels import check_precision
@@ -41,6 +45,35 @@ def trained_sim_config(path: str | Path) -> SimConfig:
     return trained_configs(load_checkpoint(resolve_checkpoint(path)))[0]
 
 
+@dataclass
+class TrainedNetwork:
+    """A checkpoint's online network, loaded, in eval mode, with what it was trained on."""
+
+    path: Path
+    payload: dict[str, Any]
+    sim: SimConfig
+    agent: AgentConfig
+    network: QNetwork
+    step: int
+
+
+def load_trained_network(path: str | Path) -> TrainedNetwork:
+    """The online network of a checkpoint (or a run folder's last one); weights that do not fit the network
+    its config describes are one `CheckpointError` line."""
+    path = resolve_checkpoint(path)
+    payload = load_checkpoint(path)
+    sim, agent = trained_configs(payload)
+    network = build_network(agent, sim)
+    try:
+        step = int(payload["step"])
+        network.load_state_dict(payload["agent"]["online"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: not the weights of the network it describes "
+                              f"({type(exc).__name__}: {str(exc)[:120]})") from None
+    network.eval()
+    return TrainedNetwork(path, payload, sim, agent, network, step)
+
+
 EXPLORE_STREAM = 7
 """The evaluation's ε draws come from the generator seeded with (episode seed, EXPLORE_STREAM)."""
 
@@ -49,23 +82,15 @@ class CheckpointPolicy:
     distributional = True  # its Z(s, ·, τ̂), one quantile for the expected-value algorithms
 
     def __init__(self, path: str | Path, config: SimConfig, epsilon: float = 0.0):
-        path = resolve_checkpoint(path)
-        payload = load_checkpoint(path)
-        sim, agent = trained_configs(payload)
-        check_compatible(path, sim.to_dict(), config)
-        self.name = str(path)
-        self.sha256 = _sha256(path)
-        self.algo = agent.algo
-        check_precision(agent.precision, "cpu")
-        self._precision = agent.precision  # act as the agent acted in training
-        self._network = build_network(agent, sim)
-        try:
-            self.step = int(payload["step"])
-            self._network.load_state_dict(payload["agent"]["online"])
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise CheckpointError(f"{path}: not the weights of the network it describes "
-                                  f"({type(exc).__name__}: {str(exc)[:120]})") from None
-        self._network.eval()
+        trained = load_trained_network(path)
+        check_compatible(trained.path, trained.sim.to_dict(), config)
+        self.name = str(trained.path)
+        self.sha256 = _sha256(trained.path)
+        self.algo = trained.agent.algo
+        check_precision(trained.agent.precision, "cpu")
+        self._precision = trained.agent.precision  # act as the agent acted in training
+        self._network = trained.network
+        self.step = trained.step
         self._tau = quantile_midpoints(self._network.quantiles)
         self.epsilon = float(epsilon)
         self._explore = np.random.default_rng([0, EXPLORE_STREAM])

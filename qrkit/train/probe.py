@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qrkit.agents.agent import build_network, build_replay
-from qrkit.agents.checkpoint import CheckpointError, load_checkpoint, resolve_checkpoint, trained_configs
+from qrkit.agents.agent import build_replay
+from qrkit.agents.checkpoint import CheckpointError
 from qrkit.agents.diagnostics import ReturnBound, network_health, swap_sensitivity
 from qrkit.agents.losses import chosen, quantile_midpoints
 from qrkit.errors import QrkitError
+from qrkit.rollout.checkpoint_policy import load_trained_network
 from qrkit.train.prefill import prefill
 
 MAX_STATES = 100_000
@@ -49,30 +50,20 @@ def probe_checkpoint(path: str | Path, *, dataset: str | Path | None = None, sta
     replay, or from `dataset`'s episodes."""
     if not 2 <= states <= MAX_STATES:
         raise QrkitError(f"--states: from 2 to {MAX_STATES}, got {states}")
-    checkpoint = resolve_checkpoint(path)
-    payload = load_checkpoint(checkpoint)
-    sim, agent = trained_configs(payload)
-    network = build_network(agent, sim)
-    try:
-        network.load_state_dict(payload["agent"]["online"])
-        step = int(payload["step"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"{checkpoint}: not the weights of the network it describes "
-                              f"({type(exc).__name__}: {str(exc)[:120]})") from None
-    network.eval()
+    trained = load_trained_network(path)
+    checkpoint, sim, network = trained.path, trained.sim, trained.network
+    if dataset is None and "replay" not in trained.payload:
+        raise QrkitError(f"{checkpoint}: holds weights only, no replay to draw states from; give --dataset")
+    replay = build_replay(trained.agent, sim, seed=seed)
     if dataset is not None:
-        replay = build_replay(agent, sim, seed=seed)
         prefill(replay, [dataset], sim)
         source = str(dataset)
-    elif "replay" in payload:
-        replay = build_replay(agent, sim, seed=seed)
+    else:
         try:
-            replay.load_state_dict(payload["replay"])
+            replay.load_state_dict(trained.payload["replay"])
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise CheckpointError(f"{checkpoint}: a replay that does not fit its config ({str(exc)[:120]})") from None
         source = "replay"
-    else:
-        raise QrkitError(f"{checkpoint}: holds weights only, no replay to draw states from; give --dataset")
     rng = np.random.default_rng(seed)
     batch = replay.sample_uniform(states, rng)
     observation = {key: torch.from_numpy(np.ascontiguousarray(batch.observation[key])) for key in network.keys}
@@ -87,7 +78,7 @@ def probe_checkpoint(path: str | Path, *, dataset: str | Path | None = None, sta
     dead_units = health["dead_units"]
     assert isinstance(feature_norm, dict) and isinstance(dead_units, float)
     return ProbeReport(
-        checkpoint=str(checkpoint), step=step, source=source, states=len(batch), q_mean=float(q.mean()),
+        checkpoint=str(checkpoint), step=trained.step, source=source, states=len(batch), q_mean=float(q.mean()),
         q_bound=None if bound is None else bound.task_max, q_above_bound=above, feature_norm=feature_norm,
         dead_units=dead_units, swap=swap_sensitivity(network, tau, observation, rng),
     )

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import errno
 import json
 import os
-import stat
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
 from pathlib import Path
@@ -22,7 +20,7 @@ from qrkit.agents.checkpoint import (
 )
 from qrkit.config import changed_fields
 from qrkit.errors import QrkitError
-from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, open_regular, read_json, write_atomically
+from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, open_own, open_regular, read_json, write_atomically
 from qrkit.train.config import TrainConfig
 
 RUN_CONFIG = "config.json"
@@ -208,18 +206,11 @@ class Metrics:
         if not isinstance(keep_bytes, int) or isinstance(keep_bytes, bool):
             raise RunError(f"{path}: the checkpoint's count of metrics bytes is not a count "
                            f"({type(keep_bytes).__name__})")
-        try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
-        except OSError as exc:
-            if exc.errno == errno.ELOOP:
-                raise RunError(f"{path}: a symlink; qrkit does not write through links") from None
-            raise
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode) or not 0 <= keep_bytes <= info.st_size:
+        fd = open_own(path, os.O_RDWR, error=RunError)
+        size = os.fstat(fd).st_size
+        if keep_bytes > size or keep_bytes < 0:
             os.close(fd)
-            raise RunError(f"{path}: not a regular file" if not stat.S_ISREG(info.st_mode) else
-                           f"{path}: the checkpoint counts {keep_bytes} bytes of metrics, the file holds "
-                           f"{info.st_size}")
+            raise RunError(f"{path}: the checkpoint counts {keep_bytes} bytes of metrics, the file holds {size}")
         os.ftruncate(fd, keep_bytes)
         self._stream = os.fdopen(fd, "r+b")
         self._stream.seek(0, os.SEEK_END)
