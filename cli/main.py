@@ -460,10 +460,9 @@ def export_weights_command(source: str, out: str, overwrite: bool) -> None:
     it wherever they take a checkpoint. It leaves out the replay, optimizer and RNG states, so it is
     small enough to share or commit, and a run cannot resume from it.
     """
-    from qrkit.agents.checkpoint import resolve_checkpoint, save_weights
+    from qrkit.agents.checkpoint import save_weights
 
-    checkpoint = resolve_checkpoint(source)
-    path = save_weights(checkpoint, out, overwrite=overwrite)
+    path, checkpoint = save_weights(source, out, overwrite=overwrite)
     click.echo(f"{path}: weights of {checkpoint}, {path.stat().st_size / 1e6:.2f} MB")
 
 

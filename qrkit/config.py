@@ -18,6 +18,7 @@ from typing import Any, NoReturn, Self
 
 from qrkit.errors import ConfigError
 from qrkit.files import read_regular
+from qrkit.numbers import first_bad_number, loads
 
 # Table I of the paper: (linear m/s, angular rad/s) for actions 1..11, here ids 0..10.
 PAPER_ACTIONS: tuple[tuple[float, float], ...] = (
@@ -204,6 +205,7 @@ class SimConfig(ConfigData):
         for i, pair in enumerate(r.actions):
             if len(pair) != 2 or not all(math.isfinite(x) for x in pair):
                 raise ConfigError(f"robot.actions[{i}]: must be a finite (v, w) pair, got {shown(pair)}")
+        check_numbers(self)
         return self
 
 
@@ -245,6 +247,14 @@ def shown(value: Any) -> str:
     if isinstance(value, float):
         return repr(value)
     return f"a {type(value).__name__} value"
+
+
+def check_numbers(config: Any, prefix: str = "") -> None:
+    """Raise `ConfigError` for a number that `qrkit.numbers` would refuse to read back: a config goes into every
+    report, checkpoint and run folder, which must load again."""
+    problem = first_bad_number(dataclasses.asdict(config))
+    if problem is not None:
+        raise ConfigError(f"{prefix}{problem}")
 
 
 def check_limits(config: Any, limits: dict[str, tuple[float, str]], prefix: str = "") -> None:
@@ -353,7 +363,7 @@ def dump_config(config: Any, fmt: str = "yaml") -> str:
 def _parse_text(text: str, suffix: str) -> Any:
     """JSON for .json, else YAML (the caller allows only .json, .yaml and .yml)."""
     if suffix == ".json":
-        return json.loads(text, object_pairs_hook=_no_duplicates)
+        return loads(text)
     import yaml
 
     class NoAliases(yaml.SafeLoader):
@@ -376,16 +386,6 @@ def _parse_text(text: str, suffix: str) -> Any:
     except yaml.YAMLError as exc:
         # the file is named already: its stand-in name only lengthens the line
         raise ValueError(str(exc).replace('in "<unicode string>", ', "")) from None
-
-
-def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    """A JSON object whose keys are each given once (json keeps the last of two without a word)."""
-    data: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in data:
-            raise ValueError(f"the key {key!r} is given twice in one object")
-        data[key] = value
-    return data
 
 
 def _get(obj: Any, dotted: str) -> Any:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
-import json
 import os
 import stat
 from collections.abc import Iterator
@@ -13,6 +12,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from qrkit.errors import QrkitError
+from qrkit.numbers import loads
 
 
 def output_file(path: str | Path, *, overwrite: bool, option: str = "--out") -> Path:
@@ -147,10 +147,11 @@ def read_regular(path: str | Path, *, limit: int, inside: Path | None = None,
 
 def read_json(path: str | Path, *, limit: int, what: str, inside: Path | None = None,
               error: type[QrkitError] = QrkitError) -> Any:
-    """A JSON file read as `read_regular` reads it; every failure is one `error` line naming `what` it should be."""
+    """A JSON file read as `read_regular` reads it, its numbers checked (`qrkit.numbers.loads`); every failure
+    is one `error` line naming `what` it should be (and the field, for a number out of range)."""
     data = read_regular(path, limit=limit, inside=inside, error=error)
     try:
-        return json.loads(data)
+        return loads(data)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise error(f"{path}: not a readable {what} ({exc})") from None
 

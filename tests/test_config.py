@@ -62,7 +62,7 @@ def test_round_trip_of_unusual_values(tmp_path):
     config.robot.collision_step = 1e-5
     config.world.size = 12.5
     config.reward.walls_are_obstacles = False
-    config.reward.collision_penalty = -1e20
+    config.reward.collision_penalty = -1e12
     config.camera.width = 64
     for fmt in ("yaml", "json"):
         path = tmp_path / f"c.{fmt}"

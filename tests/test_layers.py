@@ -1,6 +1,6 @@
 """Imports run one way: each part of qrkit imports only parts below it (docs/architecture.md).
 
-    base (errors, palette, malloc, seeding, parallel, provenance) → files → config
+    base (errors, palette, malloc, seeding, parallel, provenance, numbers) → files → config
       → sim → log → agents, interop → rollout → train, eval → sweep → view
 
 The CLI (cli/) sits above them all and the library never imports it. Imports inside functions count
@@ -14,7 +14,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
-    {"errors", "palette", "malloc", "seeding", "parallel", "provenance", "schemas"},
+    {"errors", "palette", "malloc", "seeding", "parallel", "provenance", "numbers", "schemas"},
     {"files", "kernels"},
     {"config"},
     {"sim"},

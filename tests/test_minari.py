@@ -55,7 +55,7 @@ def test_export_refuses_an_existing_name_and_a_malformed_one(tmp_path, monkeypat
     assert again.exit_code == 2 and "--overwrite" in again.output
     assert runner.invoke(cli, ["export", str(SAMPLE), "--out", "sample-v0", "--overwrite"]).exit_code == 0
     malformed = runner.invoke(cli, ["export", str(SAMPLE), "--out", "not a name"])
-    assert malformed.exit_code == 2 and "Malformed dataset ID" in malformed.output
+    assert malformed.exit_code == 2 and "not a Minari dataset id" in malformed.output
 
 
 def test_a_relative_minari_datasets_path_is_taken_from_the_working_folder(tmp_path, monkeypatch):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from qrkit.agents.replay import Batch, ObservationSpec, ReplayBuffer
+from qrkit.agents.replay import Batch, ObservationSpec, ReplayBuffer, storage_bytes
 
 FRAME = (3, 4)  # tiny frames: 12 bytes, the first 4 hold the observation id
 STACK = 4
@@ -423,14 +423,15 @@ def test_state_dict_round_trip_continues_bit_identically():
     assert_same_state(original.state_dict(), restored.state_dict())
 
 
-def test_state_dict_is_a_snapshot_and_survives_torch_weights_only_load():
+def test_state_dict_holds_the_buffers_own_arrays_and_survives_torch_weights_only_load():
     torch = pytest.importorskip("torch")
     original = filled_buffer()
     state = original.state_dict()
+    assert np.shares_memory(state["frames"], original._observations["image"])  # no second replay in memory
     before = continue_training(filled_buffer())
-    original.start_episode(obs(frame_of(7), np.zeros(BEAMS), np.zeros(2)))  # mutating after the snapshot
     stream = io.BytesIO()
     torch.save({k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in state.items()}, stream)
+    original.start_episode(obs(frame_of(7), np.zeros(BEAMS), np.zeros(2)))  # mutating after the save
     stream.seek(0)
     loaded = torch.load(stream, weights_only=True)
     restored = tiny_buffer(17)
@@ -493,7 +494,7 @@ def test_paper_configuration_fits_half_a_gigabyte():
     buffer = ReplayBuffer(capacity, specs(frame, beams), frame_stack=stack)
     state = buffer.state_dict()
     stored = sum(v.nbytes for k, v in state.items() if isinstance(v, np.ndarray) and k != "rng_state")
-    assert buffer.nbytes == stored  # nbytes counts every storage array
+    assert buffer.nbytes == stored == storage_bytes(capacity, specs(frame, beams), stack)  # known before allocating
     assert state["frames"].nbytes == (capacity + stack) * 80 * 80  # one frame per observation
     assert buffer.nbytes <= 0.5e9
     observation = stack * 80 * 80 + beams * 4 + 2 * 4  # uint8 stack, float32 scan and goal

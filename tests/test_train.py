@@ -95,7 +95,8 @@ def test_info_on_a_strangers_run_folder_is_one_line_or_leaves_out_what_it_cannot
                for step in ("soon", 7.0, True, -3, 10**400, 1201)]
     foreign += [json.dumps({"kind": "episode", "step": 5, "outcome": outcome})
                 for outcome in (3, "a\n\x1b[31mred", "x" * 99)]
-    foreign.append(json.dumps({"kind": "train", "step": 1200, "loss": None, "success_rate": "x", "q_mean": 10**400,
+    foreign.append(json.dumps({"kind": "train", "step": 1200, "loss": None, "q_mean": 10**400}))  # not a number of ours
+    foreign.append(json.dumps({"kind": "train", "step": 1200, "loss": None, "success_rate": "x", "q_mean": "many",
                                "epsilon": float("nan")}))
     root = copy("foreign", foreign)
     result = info(root, "--json")

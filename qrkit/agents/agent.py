@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Mapping
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
+from qrkit.agents.checkpoint import CheckpointError, check_tensors
 from qrkit.agents.config import AgentConfig
 from qrkit.agents.diagnostics import ReturnBound, network_health
 from qrkit.agents.losses import (
@@ -20,10 +21,12 @@ from qrkit.agents.losses import (
     select_next_actions,
 )
 from qrkit.agents.networks import EXTRACTORS, QNetwork
-from qrkit.agents.replay import Batch, ObservationSpec, ReplayBuffer
+from qrkit.agents.replay import Batch, ObservationSpec, ReplayBuffer, storage_bytes
 from qrkit.agents.target_cache import TargetCache
 from qrkit.config import SimConfig
+from qrkit.errors import ConfigError
 from qrkit.kernels import check_precision
+from qrkit.malloc import available_memory
 
 
 def build_network(agent: AgentConfig, sim: SimConfig) -> QNetwork:
@@ -49,10 +52,21 @@ REPLAY_ARRAYS: dict[str, Callable[[SimConfig], ObservationSpec]] = {
 
 
 def build_replay(agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
-    """The replay the agent learns from: an array for each of its sensors, Table III's size and PER."""
+    """The replay the agent learns from: an array for each of its sensors, Table III's size and PER.
+
+    Its memory is allocated lazily as it fills, so a replay larger than the machine's memory would only fail
+    hours in (or take the machine down with it): one that needs more than is available now is refused here,
+    with the figure.
+    """
+    observations = {EXTRACTORS[name].key: REPLAY_ARRAYS[name](sim) for name in agent.sensors}
+    needed, available = storage_bytes(agent.replay_size, observations, sim.camera.frame_stack), available_memory()
+    if available is not None and needed > available:
+        raise ConfigError(f"agent.replay_size: {agent.replay_size} transitions take {needed / 2**30:.1f} GiB once "
+                          f"the replay fills, and this machine has {available / 2**30:.1f} GiB available; "
+                          "lower agent.replay_size")
     return ReplayBuffer(
         agent.replay_size,
-        {EXTRACTORS[name].key: REPLAY_ARRAYS[name](sim) for name in agent.sensors},
+        observations,
         frame_stack=sim.camera.frame_stack,
         prioritized=agent.per,
         alpha=agent.per_alpha,
@@ -170,6 +184,11 @@ class Agent:
                 "optimizer": self.optimizer.state_dict(), "target_cache": self.target_cache.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore a `state_dict()`; tensors that do not fit these networks (or are not finite) are a
+        CheckpointError naming the first, before anything is loaded."""
+        for name in ("online", "target"):
+            check_tensors(state[name], getattr(self, name).state_dict(), f"the {name} network")
+        _check_optimizer(state["optimizer"], list(self.online.parameters()))
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
@@ -181,3 +200,19 @@ class Agent:
         """The arrays the network reads (its `keys`; others are ignored), as tensors on the device."""
         return {key: torch.from_numpy(np.ascontiguousarray(arrays[key])).to(self.device) for key in self.online.keys}
 
+
+
+def _check_optimizer(state: Any, parameters: list[torch.Tensor]) -> None:
+    """Adam's moments, one set per parameter, each with its parameter's shape and finite (torch casts a wrong
+    shape in without a word and fails at the next update)."""
+    moments = state.get("state") if isinstance(state, dict) else None
+    if not isinstance(moments, dict) or not all(isinstance(k, int) and 0 <= k < len(parameters) for k in moments):
+        raise CheckpointError("the optimizer state: not Adam's moments for this network")
+    for index, entry in moments.items():
+        expected = parameters[index]
+        for key in ("exp_avg", "exp_avg_sq"):
+            tensor = entry.get(key) if isinstance(entry, dict) else None
+            if not isinstance(tensor, torch.Tensor) or tensor.shape != expected.shape:
+                raise CheckpointError(f"the optimizer state: {key} of parameter {index} is not shaped as it")
+            if not bool(torch.isfinite(tensor).all()):
+                raise CheckpointError(f"the optimizer state: {key} of parameter {index} holds NaN or infinite values")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -47,15 +48,16 @@ def last_checkpoint(run: Path) -> Path | None:
     return run / relative
 
 
-def resolve_checkpoint(path: str | Path) -> Path:
-    """A checkpoint file, or a run folder meaning its last checkpoint."""
+def read_checkpoint(path: str | Path) -> tuple[Path, dict[str, Any]]:
+    """A checkpoint file, or a run folder meaning its last checkpoint (which must lie in the folder: a link
+    in a stranger's run cannot lead elsewhere), and its contents (`load_checkpoint`)."""
     path = Path(path)
-    if path.is_dir():
-        checkpoint = last_checkpoint(path)
-        if checkpoint is None:
-            raise CheckpointError(f"{path}: a folder without a `{LAST}` pointer, not a run folder")
-        return checkpoint
-    return path
+    if not path.is_dir():
+        return path, load_checkpoint(path)
+    checkpoint = last_checkpoint(path)
+    if checkpoint is None:
+        raise CheckpointError(f"{path}: a folder without a `{LAST}` pointer, not a run folder")
+    return checkpoint, load_checkpoint(checkpoint, inside=path)
 
 
 def to_tensors(state: Any) -> Any:
@@ -67,12 +69,38 @@ def to_tensors(state: Any) -> Any:
     return state
 
 
+def check_tensors(given: Any, expected: dict[str, torch.Tensor], what: str) -> None:
+    """Raise CheckpointError, naming the first tensor that differs, unless `given` holds exactly `expected`'s
+    tensors, each with its shape and dtype, the floating ones finite (load_state_dict would take NaN weights
+    without a word, and copy a wrong-shaped tensor's message over several lines)."""
+    if not isinstance(given, dict):
+        raise CheckpointError(f"{what}: not a set of tensors")
+    missing, extra = [k for k in expected if k not in given], [str(k) for k in given if k not in expected]
+    if missing or extra:
+        raise CheckpointError(f"{what}: " + (f"no tensor {missing[0]}" if missing else f"a tensor {extra[0][:60]} "
+                                             "that the network does not have"))
+    for key, reference in expected.items():
+        tensor = given[key]
+        if not isinstance(tensor, torch.Tensor):
+            raise CheckpointError(f"{what}: {key} is not a tensor")
+        if tensor.shape != reference.shape or tensor.dtype != reference.dtype:
+            raise CheckpointError(f"{what}: {key} is {tensor.dtype} {tuple(tensor.shape)}, the network's "
+                                  f"{reference.dtype} {tuple(reference.shape)}")
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise CheckpointError(f"{what}: {key} holds NaN or infinite values")
+
+
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write atomically: a reader sees the old checkpoint or the new one, never a torn file."""
     payload = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
                "qrkit_version": qrkit.__version__, **to_tensors(payload)}
     with replacing(path) as stream:
-        torch.save(payload, stream)
+        try:
+            torch.save(payload, stream)
+        except RuntimeError as exc:  # torch's writer turns a failed write (a full disk) into "unexpected pos"
+            free = shutil.disk_usage(path.parent).free
+            raise CheckpointError(f"{path}: cannot write the checkpoint ({str(exc).splitlines()[0][:120]}; "
+                                  f"{free / 1e6:.0f} MB free on its disk); the previous checkpoint is intact") from None
 
 
 def load_checkpoint(path: str | Path, *, inside: Path | None = None) -> dict[str, Any]:
@@ -107,25 +135,26 @@ def trained_configs(payload: dict[str, Any]) -> tuple[SimConfig, AgentConfig]:
         raise CheckpointError(f"a checkpoint whose config is not valid ({exc})") from None
 
 
-def save_weights(checkpoint: str | Path, out: str | Path, *, overwrite: bool = False) -> Path:
-    """Write the online network of `checkpoint` with its config, seed and step alone: a small file
-    that works wherever a checkpoint is a policy (eval, record, view), without the replay,
-    optimizer or RNG states a resume needs."""
+def save_weights(source: str | Path, out: str | Path, *, overwrite: bool = False) -> tuple[Path, Path]:
+    """Write the online network of `source` (a checkpoint, or a run folder's last) with its config, seed and
+    step alone: a small file that works wherever a checkpoint is a policy (eval, record, view), without the
+    replay, optimizer or RNG states a resume needs. Returns the file written and the checkpoint read."""
     from qrkit.agents.agent import build_network
 
-    checkpoint = Path(checkpoint)
-    payload = load_checkpoint(checkpoint)
+    checkpoint, payload = read_checkpoint(source)
     out = output_file(out, overwrite=overwrite)
     if out.exists() and out.samefile(checkpoint):
         raise CheckpointError(f"{out}: is the checkpoint itself; write the weights to another file")
     try:
         sim, agent = trained_configs(payload)
         online = payload["agent"]["online"]
-        build_network(agent, sim).load_state_dict(online)  # strict: every tensor, right shapes
+        network = build_network(agent, sim)
+        check_tensors(online, network.state_dict(), "its network")
+        network.load_state_dict(online)
         weights = {"config": payload["config"], "seed": int(payload["seed"]), "step": int(payload["step"]),
                    "agent": {"online": online}, "weights_only": True}
     except (KeyError, TypeError, ValueError, RuntimeError, QrkitError) as exc:
         reason = f"no {exc}" if isinstance(exc, KeyError) else str(exc).splitlines()[0][:160]
         raise CheckpointError(f"{checkpoint}: not a trained agent's checkpoint ({reason})") from None
     save_checkpoint(out, weights)
-    return out
+    return out, checkpoint

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from qrkit.config import check_limits, shown
+from qrkit.config import check_limits, check_numbers, shown
 from qrkit.errors import ConfigError
 
 # Each algorithm is a combination of three switches (PER is a fourth, independent one).
@@ -127,6 +127,7 @@ class AgentConfig:
             if not ok:
                 raise ConfigError(f"{name}: impossible value {shown(getattr(self, name.split('.')[1]))}")
         check_limits(self, AGENT_LIMITS, prefix="agent.")
+        check_numbers(self, prefix="agent.")
         return self
 
 

@@ -121,8 +121,7 @@ class ReplayBuffer:
             raise ValueError("observation shapes must be >= 1")
         if not self.alpha >= 0 or not self.priority_eps > 0:
             raise ValueError(f"need alpha >= 0 and priority_eps > 0, got {self.alpha}, {self.priority_eps}")
-        stacked = any(spec.stacked for spec in self.observations.values())
-        self.slots = self.capacity + (self.frame_stack if stacked else 1)  # M: ring + guard band
+        self.slots = _slots(self.capacity, self.observations, self.frame_stack)
         m = self.slots
         self._observations: dict[str, np.ndarray] = {key: np.zeros((m, *spec.shape), spec.dtype)
                                                      for key, spec in self.observations.items()}
@@ -331,7 +330,9 @@ class ReplayBuffer:
         return arrays
 
     def state_dict(self) -> dict:
-        """Everything, as copies: Python int/float scalars and numpy arrays (see `load_state_dict`).
+        """Everything: Python int/float scalars and numpy arrays (see `load_state_dict`). The big arrays are the
+        buffer's own, not copies, so that a checkpoint holds no second replay in memory: save (or copy) the
+        state before the buffer changes.
 
         Arrays: one per observation key, named by its `state_name`, (M, ...) of its dtype (the camera's
         frames uint8 (M, H, W), scans float32 (M, beams), goals float32 (M, goal_dim)), steps int64
@@ -342,7 +343,7 @@ class ReplayBuffer:
         state = {"format": STATE_FORMAT, **self._config()}
         state.update(count=self._count, size=self._size, episode_step=self._episode_step,
                      max_priority=self._max_priority)
-        state.update({name: array.copy() for name, array in self._arrays().items()})
+        state.update(self._arrays())
         state["priority_tree"] = self._tree.state_dict()["tree"]
         state["rng_state"] = pack_generator(self._rng)
         return state
@@ -377,6 +378,21 @@ class ReplayBuffer:
     def _config(self) -> dict:
         return {"capacity": self.capacity, "frame_stack": self.frame_stack, "prioritized": int(self.prioritized),
                 "alpha": self.alpha, "priority_eps": self.priority_eps}
+
+
+def _slots(capacity: int, observations: Mapping[str, ObservationSpec], frame_stack: int) -> int:
+    """M: the ring of `capacity` transitions and its guard band (a stack's older frames, or the next observation)."""
+    stacked = any(spec.stacked for spec in observations.values())
+    return capacity + (frame_stack if stacked else 1)
+
+
+def storage_bytes(capacity: int, observations: Mapping[str, ObservationSpec], frame_stack: int) -> int:
+    """What a `ReplayBuffer(capacity, observations, frame_stack)` holds once filled (its `nbytes`), computed
+    without allocating it: each slot's observations, step, action, reward and flag, and the sum tree."""
+    slots = _slots(capacity, observations, frame_stack)
+    per_slot = sum(int(np.prod(spec.shape)) * np.dtype(spec.dtype).itemsize for spec in observations.values())
+    per_slot += 8 + 8 + 4 + 1  # steps int64, actions int64, rewards float32, terminated bool
+    return slots * per_slot + SumTree.bytes_for(slots)
 
 
 def _value(observation: Mapping[str, np.ndarray], key: str) -> np.ndarray:

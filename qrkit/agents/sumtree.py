@@ -38,6 +38,11 @@ class SumTree:
     def nbytes(self) -> int:
         return self._tree.nbytes
 
+    @staticmethod
+    def bytes_for(capacity: int) -> int:
+        """The `nbytes` of a tree of `capacity` leaves."""
+        return 2 * (1 << (int(capacity) - 1).bit_length()) * np.dtype(np.float64).itemsize
+
     def get(self, indices: np.ndarray) -> np.ndarray:
         """Leaf values (float64) at `indices`."""
         return self._tree[self._leaves + self._check_indices(indices)]

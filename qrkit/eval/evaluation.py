@@ -44,6 +44,22 @@ class PolicyEvaluation:
         return sum(r.steps for r in self.results)
 
 
+MAX_REPORT_POSES = 2_000_000
+"""The most poses an evaluation may put in its report (policies × episodes × (episode.max_steps + 1) at worst):
+a pose takes about 110 bytes of the indented JSON qrkit writes, and 2 million stay within the 256 MiB that
+`qrkit.eval.report.read_report` reads back."""
+
+
+def check_report_size(config: SimConfig, policies: int, episodes: int) -> None:
+    """Raise QrkitError, before anything runs, for an evaluation whose report could outgrow `MAX_REPORT_POSES`."""
+    poses = config.episode.max_steps + 1
+    if policies * episodes * poses > MAX_REPORT_POSES:
+        most = max(MAX_REPORT_POSES // (policies * poses), 1)
+        raise QrkitError(f"{episodes} episodes of {policies} policies: their report would hold up to "
+                         f"{policies * episodes * poses} poses (at most {MAX_REPORT_POSES}, the paths qrkit reads "
+                         f"back); give at most {most} episodes on this task")
+
+
 def evaluate(
     config: SimConfig,
     policies: list[str],
@@ -67,6 +83,7 @@ def evaluate(
     """
     if len(set(policies)) != len(policies):
         raise QrkitError("each policy may be given once")
+    check_report_size(config, len(policies), episodes)
     if not 0 <= epsilon <= 1:
         raise QrkitError(f"the evaluation's epsilon must be in [0, 1], got {epsilon}")
     probes = [make_policy(spec, config, epsilon) for spec in policies]  # bad names and checkpoints fail here

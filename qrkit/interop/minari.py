@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import warnings
 from collections.abc import Iterator
@@ -37,8 +38,16 @@ class ExportError(QrkitError):
     """A dataset cannot be exported: a bad name, an existing target, a missing extra."""
 
 
+DATASET_ID = re.compile(r"(?:[A-Za-z0-9_][A-Za-z0-9_-]*/)*[A-Za-z0-9_][A-Za-z0-9_-]*-v[0-9]+")
+"""A Minari dataset id as qrkit takes it: namespaces, a name and its version; no dots, so no `..`, and no
+leading slash: the id names a folder inside MINARI_DATASETS_PATH and must not lead out of it."""
+
+
 def export_minari(dataset: Dataset, name: str, *, overwrite: bool = False) -> Any:
     """Write `dataset` as the Minari dataset `name` ("namespace/name-v0" or "name-v0") and return it."""
+    if not DATASET_ID.fullmatch(name) or len(name) > 200:
+        raise ExportError(f"{name[:80]!r}: not a Minari dataset id such as qrkit/sample-small-v0 (namespaces and a "
+                          "name of letters, digits, _ and -, then -v and a version number)")
     try:
         import minari  # noqa: F401 (only to say it is missing)
     except ImportError:

@@ -25,6 +25,7 @@ from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError, check_format
 from qrkit.files import LOCK_FILE, TEMP_SUFFIX, read_regular
 from qrkit.log.reader import MAX_EPISODE_BYTES, TRANSITION_TOPICS, EpisodeLog, LogError, Transitions, parse_episode
+from qrkit.numbers import loads
 from qrkit.sim import OUTCOMES
 
 if TYPE_CHECKING:  # torch loads only for Dataset.torch()
@@ -64,9 +65,9 @@ def read_info(root: Path) -> dict[str, Any]:
         raise DatasetError(f"{root}: not a qrkit dataset (no {INFO})")
     data = read_regular(root / INFO, limit=MAX_INFO_BYTES, inside=root, error=DatasetError)
     try:
-        info = json.loads(data)
+        info = loads(data)
     except (ValueError, RecursionError) as exc:
-        raise DatasetError(f"{root / INFO}: not JSON ({exc})") from None
+        raise DatasetError(f"{root / INFO}: not a readable info file ({exc})") from None
     check_format(info, root / INFO, "dataset info file", DATASET_FORMAT, DATASET_FORMAT_VERSION, DatasetError)
     if not isinstance(info.get("config"), dict):
         raise DatasetError(f"{root / INFO}: no 'config' object")
@@ -85,11 +86,13 @@ def read_rows(root: Path) -> list[Any]:
         if not line.strip():
             continue
         try:
-            rows.append(json.loads(line))
-        except (ValueError, RecursionError):
+            rows.append(loads(line))
+        except (json.JSONDecodeError, UnicodeDecodeError):
             if number == len(lines):  # no trailing newline: the append was cut short
                 break
             raise DatasetError(f"{root / EPISODES}: line {number} is not JSON") from None
+        except (ValueError, RecursionError) as exc:  # a number out of range, a key twice, nesting
+            raise DatasetError(f"{root / EPISODES}: line {number} is not a row ({exc})") from None
     return rows
 
 

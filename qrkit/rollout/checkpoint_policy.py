@@ -20,8 +20,8 @@ from qrkit.agents.agent import autocast, build_network
 from qrkit.agents.checkpoint import (
     MAX_CHECKPOINT_BYTES,
     CheckpointError,
-    load_checkpoint,
-    resolve_checkpoint,
+    check_tensors,
+    read_checkpoint,
     trained_configs,
 )
 from qrkit.agents.config import AgentConfig
@@ -42,7 +42,7 @@ def _sha256(path: Path) -> str:
 
 def trained_sim_config(path: str | Path) -> SimConfig:
     """The task a checkpoint (or a run folder's last one) was trained on."""
-    return trained_configs(load_checkpoint(resolve_checkpoint(path)))[0]
+    return trained_configs(read_checkpoint(path)[1])[0]
 
 
 @dataclass
@@ -60,13 +60,15 @@ class TrainedNetwork:
 def load_trained_network(path: str | Path) -> TrainedNetwork:
     """The online network of a checkpoint (or a run folder's last one); weights that do not fit the network
     its config describes are one `CheckpointError` line."""
-    path = resolve_checkpoint(path)
-    payload = load_checkpoint(path)
+    path, payload = read_checkpoint(path)
     sim, agent = trained_configs(payload)
     network = build_network(agent, sim)
     try:
         step = int(payload["step"])
+        check_tensors(payload["agent"]["online"], network.state_dict(), f"{path}: its network")
         network.load_state_dict(payload["agent"]["online"])
+    except CheckpointError:
+        raise
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: not the weights of the network it describes "
                               f"({type(exc).__name__}: {str(exc)[:120]})") from None

@@ -98,7 +98,7 @@ def _curve(spec: dict[str, Any], cell: Cell, run: Path, folder: Path, log: _Log)
         return
     curve = spec["curve"]
     path = folder / CURVE
-    points = read_curve(path)["points"] if path.exists() else []
+    points = read_curve(path, folder)["points"] if path.exists() else []
     done = {point["step"] for point in points}
     sim = train_config(spec, cell.algorithm).sim
     for step in steps:
@@ -131,8 +131,8 @@ def _evaluate(spec: dict[str, Any], policies: list[str], folder: Path, names: li
     return report
 
 
-def read_curve(path: Path) -> dict[str, Any]:
-    data = read_json(path, "learning curve")
+def read_curve(path: Path, root: str | Path) -> dict[str, Any]:
+    data = read_json(path, "learning curve", root)
     check_format(data, path, "learning curve", CURVE_FORMAT, CURVE_VERSION, QrkitError)
     points = data.get("points")
     if not isinstance(points, list) or not all(_is_point(p) for p in points):
@@ -149,9 +149,10 @@ def _is_point(point: Any) -> bool:
             and (point.get("mean_path_length") is None or number(point["mean_path_length"])))
 
 
-def read_json(path: Path, kind: str) -> Any:
-    """A JSON file qrkit wrote, read with its size bounded; every failure is one line."""
-    return read_json_file(path, limit=MAX_JSON_BYTES, what=kind)
+def read_json(path: Path, kind: str, root: str | Path) -> Any:
+    """A JSON file qrkit wrote in the sweep folder `root`, read with its size bounded and its numbers checked; a
+    symlink leading out of the folder is refused (a shared folder is a stranger's); every failure is one line."""
+    return read_json_file(path, limit=MAX_JSON_BYTES, what=kind, inside=Path(root))
 
 
 def _brief(summary: dict[str, Any]) -> str:

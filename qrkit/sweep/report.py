@@ -90,7 +90,7 @@ def _eval_report(root: Path, cell: Cell, spec: dict[str, Any]) -> dict[str, Any]
     path = cell_dir(root, cell) / EVAL
     if not path.exists():
         return None
-    report = read_json(path, "eval report")
+    report = read_json(path, "eval report", root)
     check_format(report, path, "eval report", REPORT_FORMAT, REPORT_VERSION, QrkitError)
     evaluation = spec["eval"]
     names = evaluation["baselines"] if cell.algorithm is None else [cell.algorithm]
@@ -191,7 +191,7 @@ def _curves(root: Path, spec: dict[str, Any], finished: dict[str, list[int]], re
         points: dict[int, dict[int, dict[str, Any]]] = {}
         for k in finished[name]:
             path = cell_dir(root, Cell(name, k)) / CURVE
-            for point in read_curve(path)["points"] if path.exists() else []:
+            for point in read_curve(path, root)["points"] if path.exists() else []:
                 points.setdefault(point["step"], {})[k] = point
         curves[name] = [
             {"step": step, **{metric: _aggregate({k: p.get(metric) for k, p in sorted(by_seed.items())},

@@ -78,7 +78,7 @@ def run_sweep(spec: dict[str, Any], root: str | Path, *, backend: str = "local",
 def read_spec(root: str | Path) -> dict[str, Any]:
     """The resolved spec a sweep folder was run with."""
     path = Path(root) / SPEC_FILE
-    data = read_json(path, "sweep spec")
+    data = read_json(path, "sweep spec", root)
     check_format(data, path, "sweep spec", SPEC_FORMAT, SPEC_VERSION, SweepError)
     try:
         return check_resolved(data)

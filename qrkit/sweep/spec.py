@@ -27,7 +27,8 @@ from typing import Any
 
 from qrkit.agents.config import ALGORITHMS
 from qrkit.config import changed_fields, read_config_data, shown
-from qrkit.errors import ConfigError
+from qrkit.errors import ConfigError, QrkitError
+from qrkit.eval.evaluation import check_report_size
 from qrkit.rollout.metrics import MAX_STEP_BUDGET
 from qrkit.rollout.policies import BUILTIN_POLICIES
 from qrkit.seeding import MAX_SEED
@@ -88,6 +89,11 @@ def resolve_spec(data: Any, base: Path) -> dict[str, Any]:
         for config in algorithms.values():
             config["checkpoint_every"], config["keep_checkpoints"] = curve["every"], 0
     evaluation = _eval(data.get("eval") or {})
+    try:  # the task's episode length bounds what each cell's report holds
+        check_report_size(TrainConfig.from_dict(any_config).sim, max(len(evaluation["baselines"]), 1),
+                          evaluation["episodes"])
+    except QrkitError as exc:
+        raise ConfigError(f"eval.episodes: {exc}") from None
     device = data.get("device", "cpu")
     if device not in DEVICES:
         raise ConfigError(f"device: must be one of {', '.join(DEVICES)}, got {device!r}")

@@ -13,8 +13,15 @@ from qrkit.config import ConfigData, SimConfig, check_limits, read_config_data
 from qrkit.config import preset as sim_preset
 from qrkit.errors import ConfigError
 
-MAX_STEP_COUNT = 10**10
-"""The largest step count (budget, interval) a training config may give."""
+MAX_STEP_COUNT = 10**7
+"""The largest step count (budget, interval) a training config may give: a run writes a metrics row per
+episode, and qrkit reads back at most `qrkit.train.run.MAX_METRICS_LINES` (2^20) of them; 10^7 steps are
+also 9 hours at the fast preset's 300 steps/s on one core, days for the paper's camera network."""
+MAX_CHECKPOINTS = 10_000
+"""The most checkpoints a run may write (steps / checkpoint_every): each holds the replay, so more would
+make the run mostly checkpointing."""
+MAX_LOG_ROWS = 100_000
+"""The most loss/throughput rows a run may write (steps / log_every), beside its episode rows."""
 
 
 @dataclass
@@ -50,7 +57,12 @@ class TrainConfig(ConfigData):
             raise ConfigError("reproducible: the reproducible mode caps the kernels at AVX2, which has no bfloat16 "
                               "LSTM; train it with agent.precision float32")
         counts = ("steps", "checkpoint_every", "log_every", "keep_checkpoints")
-        check_limits(self, dict.fromkeys(counts, (MAX_STEP_COUNT, "a step count")))
+        check_limits(self, dict.fromkeys(counts, (MAX_STEP_COUNT, "a step count whose rows qrkit reads back")))
+        for name, most, what in (("checkpoint_every", MAX_CHECKPOINTS, "checkpoints, each with the replay"),
+                                 ("log_every", MAX_LOG_ROWS, "metrics rows")):
+            if self.steps // getattr(self, name) > most:
+                raise ConfigError(f"{name}: {getattr(self, name)} makes {self.steps // getattr(self, name)} {what} "
+                                  f"over {self.steps} steps (at most {most}); raise it")
         return self
 
 

@@ -14,11 +14,13 @@ import numpy as np
 import torch
 
 from qrkit.agents.agent import Agent, build_replay
+from qrkit.agents.checkpoint import CheckpointError
 from qrkit.agents.replay import ReplayBuffer
 from qrkit.errors import QrkitError
 from qrkit.kernels import check_reproducible, machine
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.malloc import keep_freed_memory
+from qrkit.numbers import is_count
 from qrkit.provenance import provenance
 from qrkit.seeding import pack_generator, train_episode_seed, unpack_generator
 from qrkit.sim import NavEnv
@@ -66,9 +68,13 @@ def train(
     with run.locked():
         run.start(settings_of(cfg, seed=seed, datasets=names, offline=offline, record=record_dir), resume=resume,
                   overwrite=overwrite, machine=machine())
-        checkpoint = run.load_last(on_note) if resume else None
-        return _train(run, cfg, checkpoint, seed=seed, datasets=names, offline=offline, resume=resume,
-                      record_dir=record_dir, device=device, on_progress=on_progress)
+        keep_freed_memory()  # each update's tensors reuse the last one's memory instead of faulting in anew
+        learner = Trained(TrainState(), Agent(cfg.agent, cfg.sim, device=device, seed=seed),
+                          build_replay(cfg.agent, cfg.sim, seed=seed), np.random.default_rng([seed, 1]))
+        # a checkpoint that does not fit this run (tampered tensors, NaN weights) is passed over like a damaged one
+        metrics_bytes = run.load_last(lambda checkpoint: _restore(checkpoint, learner), on_note) if resume else None
+        return _train(run, cfg, learner, metrics_bytes, seed=seed, datasets=names, offline=offline, resume=resume,
+                      record_dir=record_dir, on_progress=on_progress)
 
 
 @dataclass
@@ -105,33 +111,30 @@ class TrainState:
 
 @dataclass
 class Trained:
-    """What `train` ends with."""
+    """What `train` ends with: the counters, the agent, its replay and the exploration RNG."""
 
     state: TrainState
     agent: Agent
     replay: ReplayBuffer
+    explore: np.random.Generator
 
 
-def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, seed: int, datasets: list[str],
-           offline: bool, resume: bool, record_dir: str | None, device: str,
+def _train(run: RunDir, cfg: TrainConfig, learner: Trained, metrics_bytes: int | None, *,
+           seed: int, datasets: list[str], offline: bool, resume: bool, record_dir: str | None,
            on_progress: Callable[[dict[str, Any]], None] | None) -> Trained:
     agent_cfg = cfg.agent
 
-    # ---- set-up: agent, replay, exploration RNG, at the state the run had reached -------------
-    keep_freed_memory()  # each update's tensors reuse the last one's memory instead of faulting in anew
-    agent = Agent(agent_cfg, cfg.sim, device=device, seed=seed)
-    replay = build_replay(agent_cfg, cfg.sim, seed=seed)
-    explore = np.random.default_rng([seed, 1])
-    if checkpoint is None:
-        state = TrainState(prefilled=prefill(replay, datasets, cfg.sim))
-    else:
-        state = _restore(checkpoint, agent, replay, explore)
+    # ---- set-up: agent, replay, exploration RNG, at the state the run had reached ---------------
+    agent, replay, explore = learner.agent, learner.replay, learner.explore
+    if metrics_bytes is None:  # a fresh run (or one resumed before its first checkpoint)
+        learner.state = TrainState(prefilled=prefill(replay, datasets, cfg.sim))
+    state = learner.state
     # A run resumed before its first checkpoint starts afresh: the rows it had logged go too.
-    metrics = Metrics(run.metrics_path, keep_bytes=0 if checkpoint is None else checkpoint["metrics_bytes"])
+    metrics = Metrics(run.metrics_path, keep_bytes=metrics_bytes or 0)
     env = None if offline else NavEnv(cfg.sim)
     log = None if record_dir is None else _EpisodeLog(record_dir, cfg, seed, resume, state.episodes)
     if env is not None:
-        observation, episode_return = _enter_episode(env, state, seed, replay, log, fresh=checkpoint is None)
+        observation, episode_return = _enter_episode(env, state, seed, replay, log, fresh=metrics_bytes is None)
     started, started_step = time.perf_counter(), state.step
     batch = None  # the interval's last update's, which its log row's network health is measured on
 
@@ -209,17 +212,33 @@ def _train(run: RunDir, cfg: TrainConfig, checkpoint: dict[str, Any] | None, *, 
             log.close()
         if env is not None:
             env.close()
-    return Trained(state, agent, replay)
+    learner.state = state
+    return learner
 
 
-def _restore(checkpoint: dict[str, Any], agent: Agent, replay: ReplayBuffer,
-             explore: np.random.Generator) -> TrainState:
-    """Load a checkpoint into the agent, the replay and the RNGs; its counters."""
-    agent.load_state_dict(checkpoint["agent"])
-    replay.load_state_dict(checkpoint["replay"])
-    explore.bit_generator.state = unpack_generator(checkpoint["explore_rng"].numpy())
-    torch.set_rng_state(checkpoint["torch_rng"])
-    return TrainState.from_checkpoint(checkpoint)
+def _restore(checkpoint: dict[str, Any], learner: Trained) -> int:
+    """Load a checkpoint into the learner (agent, replay, RNGs, counters); the metrics bytes it had logged.
+    Anything in it that does not fit the run (a missing, extra, wrong-shaped or non-finite tensor, a counter
+    that is no count) is one CheckpointError line."""
+    try:
+        state = TrainState.from_checkpoint(checkpoint)
+        counters = {"step": state.step, "updates": state.updates, "episodes": state.episodes,
+                    "prefilled": state.prefilled, "loss_count": state.loss_count, "q_above": state.q_above}
+        wrong = [name for name, value in counters.items() if not is_count(value)]
+        if wrong:
+            raise CheckpointError(f"{wrong[0]} is not a count")
+        learner.agent.load_state_dict(checkpoint["agent"])
+        learner.replay.load_state_dict(checkpoint["replay"])
+        learner.explore.bit_generator.state = unpack_generator(checkpoint["explore_rng"].numpy())
+        torch.set_rng_state(checkpoint["torch_rng"])
+        metrics_bytes = checkpoint["metrics_bytes"]  # checked by Metrics, against the file
+    except CheckpointError as exc:
+        raise CheckpointError(f"does not fit this run ({exc})") from None
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as exc:
+        reason = f"no {exc}" if isinstance(exc, KeyError) else str(exc).split("\n")[0][:160]
+        raise CheckpointError(f"does not fit this run ({type(exc).__name__}: {reason})") from None
+    learner.state = state
+    return metrics_bytes
 
 
 def _enter_episode(env: NavEnv, state: TrainState, seed: int, replay: ReplayBuffer, log: _EpisodeLog | None, *,

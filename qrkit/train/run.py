@@ -7,7 +7,7 @@ import os
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from qrkit.agents.checkpoint import (
     CHECKPOINT_NAME,
@@ -21,7 +21,10 @@ from qrkit.agents.checkpoint import (
 from qrkit.config import changed_fields
 from qrkit.errors import QrkitError
 from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, open_own, open_regular, read_json, write_atomically
+from qrkit.numbers import is_count, loads
 from qrkit.train.config import TrainConfig
+
+T = TypeVar("T")
 
 RUN_CONFIG = "config.json"
 METRICS = "metrics.jsonl"
@@ -114,32 +117,31 @@ class RunDir:
         except CheckpointError as exc:
             raise RunError(str(exc)) from None
 
-    def load_last(self, on_note: Callable[[str], None] | None = None) -> dict[str, Any] | None:
-        """The newest intact checkpoint: the one `last` names, or when that one is damaged (a disk
-        that filled up, a copy cut short), the newest older one that loads, with a note saying so."""
+    def load_last(self, restore: Callable[[dict[str, Any]], T],
+                  on_note: Callable[[str], None] | None = None) -> T | None:
+        """What `restore` makes of the newest checkpoint that loads and that it takes (it raises CheckpointError
+        for one that does not fit the run): the one `last` names, or when that one is damaged (a disk that
+        filled up, a copy cut short, tampered tensors), the newest older one, with a note saying so."""
         path = self.last_checkpoint()
         if path is None:
             return None
-        payload: dict[str, Any] | None  # None while no checkpoint has loaded
-        try:
-            payload = load_checkpoint(path, inside=self.root)
-        except CheckpointError as exc:
-            older = sorted((p for p in (self.root / CHECKPOINTS).glob("step_*.pt") if p.name < path.name), reverse=True)
-            payload = None
-            for candidate in older:
-                try:
-                    payload = load_checkpoint(candidate, inside=self.root)
-                except CheckpointError:
-                    continue
-                if on_note is not None:
-                    on_note(f"{exc}; resuming from {candidate.name}, the newest intact checkpoint")
-                path = candidate
-                break
-            if payload is None:
-                raise RunError(f"{exc}; and no older checkpoint in {self.root / CHECKPOINTS} loads") from None
-        if payload.get("weights_only"):
-            raise RunError(f"{path}: weights alone (qrkit export-weights); a run resumes only from its own checkpoints")
-        return payload
+        older = sorted((p for p in (self.root / CHECKPOINTS).glob("step_*.pt") if p.name < path.name), reverse=True)
+        problem: str | None = None  # why the checkpoint `last` names was passed over
+        for candidate in [path, *older]:
+            try:
+                payload = load_checkpoint(candidate, inside=self.root)
+                if payload.get("weights_only"):
+                    raise RunError(f"{candidate}: weights alone (qrkit export-weights); a run resumes only from "
+                                   "its own checkpoints")
+                restored = restore(payload)
+            except CheckpointError as exc:
+                text = str(exc)
+                problem = problem or (text if text.startswith(str(candidate)) else f"{candidate}: {text}")
+                continue
+            if candidate != path and on_note is not None:
+                on_note(f"{problem}; resuming from {candidate.name}, the newest intact checkpoint")
+            return restored
+        raise RunError(f"{problem}; and no older checkpoint in {self.root / CHECKPOINTS} loads")
 
     def save(self, step: int, payload: dict[str, Any], keep: int) -> Path:
         """Write checkpoints/step_N.pt, point `last` at it, then keep only the newest `keep` (0: all)."""
@@ -165,34 +167,51 @@ MAX_METRICS_LINES = 1 << 20
 """A 435000-step run writes about 20000 rows: a million lines is no run's log (and would take seconds)."""
 
 
-def iter_metrics(root: Path) -> Iterator[dict[str, Any]]:
-    """The rows of `root`/metrics.jsonl, read a line at a time; a torn last line (a run killed
-    mid-write) is ignored, anything else that is not a row is one RunError line."""
-    path = root / METRICS
-    with open_regular(path, limit=MAX_METRICS_BYTES, inside=root, error=RunError) as stream:
-        pending: tuple[int, bytes] | None = None  # a line that did not parse: fine only if it is the last
-        for number, line in enumerate(iter(lambda: stream.readline(MAX_METRICS_LINE + 1), b""), start=1):
-            if pending is not None:
-                raise RunError(f"{path}: line {pending[0]} is not JSON")
-            if number > MAX_METRICS_LINES:
-                raise RunError(f"{path}: more than the {MAX_METRICS_LINES} lines of any run's metrics")
-            if len(line) > MAX_METRICS_LINE:
-                raise RunError(f"{path}: line {number} is longer than any metrics row ({MAX_METRICS_LINE} bytes)")
-            if not line.strip():
-                continue
-            try:
-                row = json.loads(line)
-            except (ValueError, RecursionError):  # UnicodeDecodeError is a ValueError
-                pending = (number, line)
-                continue
-            if not isinstance(row, dict) or "step" not in row:
-                raise RunError(f"{path}: line {number} is not a metrics row (no step)")
-            yield row
+class MetricsRows:
+    """The rows of `root`/metrics.jsonl, read a line at a time as they are iterated.
+
+    A torn last line (a run killed mid-write) is ignored; a line that is not JSON, or not an object with a
+    step, is one RunError line. A row qrkit cannot have written (a number beyond `qrkit.numbers`' limits, a
+    step that is not a count) is left out and counted in `skipped`: the rest of a stranger's log still reads.
+    """
+
+    def __init__(self, root: Path):
+        self.path = root / METRICS
+        self.root = root
+        self.skipped = 0
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        path = self.path
+        with open_regular(path, limit=MAX_METRICS_BYTES, inside=self.root, error=RunError) as stream:
+            pending: tuple[int, bytes] | None = None  # a line that did not parse: fine only if it is the last
+            for number, line in enumerate(iter(lambda: stream.readline(MAX_METRICS_LINE + 1), b""), start=1):
+                if pending is not None:
+                    raise RunError(f"{path}: line {pending[0]} is not JSON")
+                if number > MAX_METRICS_LINES:
+                    raise RunError(f"{path}: more than the {MAX_METRICS_LINES} lines of any run's metrics")
+                if len(line) > MAX_METRICS_LINE:
+                    raise RunError(f"{path}: line {number} is longer than any metrics row ({MAX_METRICS_LINE} bytes)")
+                if not line.strip():
+                    continue
+                try:
+                    row = loads(line, any_float=True)  # a diverged loss is a measurement too: NaN, inf, 1e30
+                except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+                    pending = (number, line)
+                    continue
+                except ValueError:  # a number out of range, a key given twice
+                    self.skipped += 1
+                    continue
+                if not isinstance(row, dict) or "step" not in row:
+                    raise RunError(f"{path}: line {number} is not a metrics row (no step)")
+                if not is_count(row["step"]):
+                    self.skipped += 1
+                    continue
+                yield row
 
 
 def read_metrics(root: Path) -> list[dict[str, Any]]:
-    """Every row of `root`/metrics.jsonl (`iter_metrics`)."""
-    return list(iter_metrics(root))
+    """Every row of `root`/metrics.jsonl that qrkit could have written (`MetricsRows`)."""
+    return list(MetricsRows(root))
 
 
 class Metrics:

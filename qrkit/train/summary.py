@@ -16,8 +16,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from qrkit.numbers import is_count
 from qrkit.train.config import MAX_STEP_COUNT
-from qrkit.train.run import RUN_CONFIG, RunDir, RunError, iter_metrics, read_settings
+from qrkit.train.run import RUN_CONFIG, MetricsRows, RunDir, RunError, read_settings
 
 PARTS = 10
 """The run's budget is cut into this many equal stretches of steps for the outcome table."""
@@ -63,10 +64,6 @@ class RunSummary:
         return asdict(self)
 
 
-def _count(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 def _number(value: Any) -> float | None:
     """A finite real as a float; anything else None."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -82,15 +79,16 @@ def summarise_run(root: str | Path) -> RunSummary:
     """The summary of the run folder `root`; a folder that is not a readable run raises RunError."""
     root = Path(root)
     steps = read_settings(root / RUN_CONFIG)["config"].get("steps")
-    if not _count(steps) or not 1 <= steps <= MAX_STEP_COUNT:
+    if not is_count(steps) or not 1 <= steps <= MAX_STEP_COUNT:
         raise RunError(f"{root / RUN_CONFIG}: no step budget (config.steps a count from 1 to {MAX_STEP_COUNT})")
     width = -(-steps // PARTS)
     stretches = [Stretch(start, min(start + width, steps)) for start in range(0, steps, width)]
     outcomes: Counter[str] = Counter()
     last_step, skipped, latest = 0, 0, {}
-    for row in iter_metrics(root):
+    rows = MetricsRows(root)
+    for row in rows:
         step, kind = row["step"], row.get("kind")
-        if not _count(step) or not 0 <= step <= steps or kind not in ("episode", "train"):
+        if not 0 <= step <= steps or kind not in ("episode", "train"):
             skipped += 1
             continue
         if kind == "episode":
@@ -115,5 +113,5 @@ def summarise_run(root: str | Path) -> RunSummary:
         checkpoint_present=checkpoint is not None and not checkpoint.is_symlink() and checkpoint.is_file()
         and checkpoint.resolve().is_relative_to(root.resolve()),
         outcomes=dict(outcomes), stretches=[s for s in stretches if s.start < last_step], latest=latest,
-        skipped=skipped,
+        skipped=skipped + rows.skipped,
     )

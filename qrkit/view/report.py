@@ -16,6 +16,8 @@ import rerun as rr
 from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import ConfigError, QrkitError
 from qrkit.eval.report import read_report
+from qrkit.numbers import is_count
+from qrkit.sim import OUTCOMES
 from qrkit.sim.world import World
 from qrkit.view.episode import draw_motion, draw_outcome
 from qrkit.view.runs import Run
@@ -43,11 +45,11 @@ def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
         for policy in report["policies"]:
             for row in report["per_episode"][policy["name"]]:
                 entry = worlds[row["episode"]]
+                poses = _poses(row, config.episode.max_steps)
                 summary = (f"{row['outcome']} after {row['steps']} steps, return {row['return']:.2f}, "
                            f"path {row['path_length']:.2f} m (eval episode {row['episode']})")
                 episodes.append(ReportEpisode(policy["name"], row["episode"], entry["seed"],
-                                              World.from_dict(entry["world"]),
-                                              np.asarray(row["path"], np.float64).reshape(-1, 3), summary,
+                                              World.from_dict(entry["world"]), poses, summary,
                                               row["outcome"], float(row["path_length"])))
     except ConfigError as exc:
         raise QrkitError(f"{path}: {exc}") from None
@@ -56,6 +58,21 @@ def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
     except (TypeError, ValueError) as exc:
         raise QrkitError(f"{path}: malformed eval report ({exc})") from None
     return config, episodes
+
+
+def _poses(row: dict, max_steps: int) -> np.ndarray:
+    """An episode row's poses (steps + 1, 3), checked: its outcome is one an episode has, its path holds from
+    1 to max_steps + 1 poses of three finite numbers (the report's numbers are bounded as they are read)."""
+    if not isinstance(row["outcome"], str) or row["outcome"] not in OUTCOMES:
+        raise ValueError(f"episode {row['episode']}: outcome {str(row['outcome'])[:40]!r} is not one of "
+                         f"{', '.join(OUTCOMES)}")
+    if not is_count(row["steps"]) or not isinstance(row["path"], list) or not 1 <= len(row["path"]) <= max_steps + 1:
+        raise ValueError(f"episode {row['episode']}: not a path of 1 to {max_steps + 1} poses "
+                         "(the task's episode.max_steps + 1)")
+    poses = np.asarray(row["path"], np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3:
+        raise ValueError(f"episode {row['episode']}: path poses are not (x, y, yaw)")
+    return poses
 
 
 def draw_report_episode(rec: rr.RecordingStream, run: Run, episode: ReportEpisode, config: SimConfig) -> None:
