@@ -16,7 +16,8 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 # reward check -> record -> export (Minari) and import (a ROS bag) -> train (offline from the import; live,
-# prefilled from the recording) -> eval against the baselines -> view;
+# prefilled from the recording) -> eval against the baselines -> view -> dataset merge, filter, split and
+# offline training from the successes;
 # then the committed paper-lidar agent on the paper's own task; then a smoke sweep across seeds.
 demo: $(STAMP)
 	mkdir -p runs
@@ -36,6 +37,14 @@ demo: $(STAMP)
 	$(BIN)/qrkit eval scripted runs/demo-train random --preset small --episodes 20 --seed 0 --step-budget 2000 \
 		--workers 2 --out runs/demo-eval.json --plot runs/demo-paths.png --record runs/demo-eval --overwrite
 	$(BIN)/qrkit view runs/demo-eval.json runs/demo-eval/demo-train runs/demo-train --save runs/demo.rrd --no-spawn --overwrite
+	# the scripted driver's episodes, recorded and evaluated, as an offline training set: its successes, 25 % held out
+	$(BIN)/qrkit dataset merge runs/demo-dataset runs/demo-eval/scripted --out runs/demo-scripted --overwrite
+	$(BIN)/qrkit dataset filter runs/demo-scripted --outcome success --out runs/demo-successes --overwrite
+	$(BIN)/qrkit dataset split runs/demo-successes --fraction 0.75 --seed 0 --out runs/demo-split --overwrite
+	$(BIN)/qrkit info runs/demo-split/train
+	rm -rf runs/demo-offline-successes
+	$(BIN)/qrkit train --out runs/demo-offline-successes --preset fast --dataset runs/demo-split/train --offline \
+		--steps 300
 	$(BIN)/qrkit eval results/paper-lidar/weights-seed0.pt scripted --preset paper --episodes 10 --seed 1000 \
 		--workers 2 --out runs/demo-paper-eval.json --overwrite
 	rm -rf runs/demo-sweep
@@ -52,6 +61,8 @@ demo: $(STAMP)
 	@echo "  runs/demo-paths.png   every policy's path on the first 4 worlds"
 	@echo "  runs/demo-eval/       the evaluation episodes, one dataset per policy (agent with quantiles)"
 	@echo "  runs/demo.rrd         the Rerun recording: open with  .venv/bin/rerun runs/demo.rrd"
+	@echo "  runs/demo-split/      the scripted successes (merged, filtered) as train and val datasets;"
+	@echo "                        runs/demo-offline-successes trained offline from train"
 	@echo "  runs/demo-paper-eval.json  the committed paper-lidar agent against scripted on 10 paper worlds"
 	@echo "  runs/demo-sweep       a 2 algorithms x 2 seeds smoke sweep; its report: qrkit sweep report runs/demo-sweep"
 	@echo "  runs/demo-sweep-curves.png  its learning curves (IQM over seeds, 95% bands)"

@@ -18,6 +18,7 @@ from qrkit.train.config import DEFAULT_PRESET, DEVICES, PRESET_HELP, PRESET_NAME
 
 from .bags import import_command
 from .common import QrkitGroup, config_options, reproducible_option, restart_reproducible
+from .dataset import dataset
 from .progress import Progress
 from .sweep import sweep
 
@@ -707,6 +708,7 @@ def doctor_command(no_check: bool, as_json: bool) -> None:
 
 
 cli.add_command(sweep)
+cli.add_command(dataset)
 cli.add_command(import_command)
 
 

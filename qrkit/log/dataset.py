@@ -96,6 +96,20 @@ def read_rows(root: Path) -> list[Any]:
     return rows
 
 
+def held_episode(row: dict[str, Any]) -> int:
+    """The episode number the row's file holds: its own, or, in a dataset made from others (`qrkit.log.edit`),
+    the number it had in its source (`source_episode`)."""
+    return row.get("source_episode", row["episode"])
+
+
+def totals(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """info.json's totals over the rows: episodes, steps, outcomes, success rate, bytes."""
+    outcomes = {name: sum(row["outcome"] == name for row in rows) for name in OUTCOMES}
+    return {"episodes": len(rows), "steps": sum(row["steps"] for row in rows), "outcomes": outcomes,
+            "success_rate": outcomes["success"] / len(rows) if rows else None,
+            "bytes": sum(row["bytes"] for row in rows)}
+
+
 def row_problems(row: Any) -> list[str]:
     """What is wrong with one index row: a missing field, a wrong type, a file that is not its
     episode's in data/ (so no row can name a file elsewhere); [] for a good row."""
@@ -107,6 +121,9 @@ def row_problems(row: Any) -> list[str]:
             problems.append(f"no {key!r}")
         elif not isinstance(row[key], types) or isinstance(row[key], bool):
             problems.append(f"{key!r} is {row[key]!r}")
+    for key in ("source", "source_episode"):  # a derived dataset's rows say where each episode came from
+        if key in row and (not isinstance(row[key], int) or isinstance(row[key], bool) or row[key] < 0):
+            problems.append(f"{key!r} is {row[key]!r}, not a count")
     if problems:
         return problems
     if row["episode"] < 0 or row["seed"] < 0 or row["steps"] < 0 or row["bytes"] < 0:
@@ -161,12 +178,16 @@ class Dataset:
     def __getitem__(self, index: int) -> EpisodeLog:
         return self.read(self.rows[index])
 
-    def where(self, *, outcome: str | None = None, seed: int | None = None) -> Dataset:
-        """The episodes that ended in `outcome` and/or were drawn with episode `seed`."""
+    def where(self, *, outcome: str | None = None, seed: int | None = None, min_return: float | None = None,
+              episodes: range | None = None) -> Dataset:
+        """The episodes that ended in `outcome`, were drawn with episode `seed`, returned at least `min_return`
+        and are numbered within `episodes` (each left out: any); `.save(path)` writes them as a dataset."""
         if outcome is not None and outcome not in OUTCOMES:
             raise DatasetError(f"outcome {outcome!r} is not one of {', '.join(OUTCOMES)}")
         rows = [row for row in self.rows
-                if (outcome is None or row["outcome"] == outcome) and (seed is None or row["seed"] == seed)]
+                if (outcome is None or row["outcome"] == outcome) and (seed is None or row["seed"] == seed)
+                and (min_return is None or row["return"] >= min_return)
+                and (episodes is None or row["episode"] in episodes)]
         return Dataset(self.root, self.info, rows)
 
     def episodes(self, topics: Iterable[str] | None = None) -> Iterator[EpisodeLog]:
@@ -196,10 +217,32 @@ class Dataset:
             raise LogError(f"{path}: not the file {EPISODES} lists (its size or sha256 differs); "
                            f"`qrkit info {self.root}` says more")
         log = parse_episode(path, data, topics)
-        if (log.episode, log.episode_seed) != (row["episode"], row["seed"]):
+        if (log.episode, log.episode_seed) != (held_episode(row), row["seed"]):
             raise LogError(f"{path}: holds episode {log.episode} seed {log.episode_seed}, {EPISODES} says "
-                           f"episode {row['episode']} seed {row['seed']}")
+                           f"episode {held_episode(row)} seed {row['seed']}")
         return log
+
+    def save(self, path: str | Path, *, overwrite: bool = False) -> Dataset:
+        """These episodes (all of the folder, or the part `where` or `split` kept) as a dataset at `path`, their
+        files copied byte for byte and numbered from 0 (`qrkit.log.edit`); the new dataset, opened."""
+        from qrkit.log.edit import save
+
+        return save(self, path, overwrite=overwrite)
+
+    def split(self, fraction: float, *, seed: int) -> tuple[Dataset, Dataset]:
+        """Two parts, the first with round(fraction × N) episodes, drawn by episode with `seed` (the same split
+        for the same seed anywhere); `.save` each."""
+        from qrkit.log.edit import split
+
+        return split(self, fraction, seed)
+
+    @staticmethod
+    def merge(datasets: Iterable[str | Path | Dataset], path: str | Path, *, overwrite: bool = False) -> Dataset:
+        """One dataset at `path` with every episode of `datasets` (folders or opened datasets), in order; they
+        must share the task, action table, sensors, topics and episode format."""
+        from qrkit.log.edit import merge
+
+        return merge([d if isinstance(d, Dataset) else open_dataset(d) for d in datasets], path, overwrite=overwrite)
 
 
 def open_dataset(root: str | Path) -> Dataset:

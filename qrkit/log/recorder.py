@@ -213,6 +213,9 @@ class DatasetAppender:
 
 def _check_resumable(root: Path, config: SimConfig, recording: dict[str, Any], topics: dict[str, str]) -> None:
     info = ds.read_info(root)
+    if isinstance(info.get("recording"), dict) and "derived" in info["recording"]:
+        raise ds.DatasetError(f"{root}: made by `qrkit dataset {info['recording']['derived']}` from other datasets, "
+                              "not recorded; record into a new folder (and merge the two if you wish)")
     if info.get("episode_format_version") != FORMAT_VERSION:
         raise ds.DatasetError(f"{root}: recorded in episode format {info.get('episode_format_version')!r}, this "
                               f"qrkit writes {FORMAT_VERSION}; record the rest into a new folder (the old "
@@ -232,7 +235,6 @@ def _check_resumable(root: Path, config: SimConfig, recording: dict[str, Any], t
 
 def _info(config: SimConfig, recording: dict[str, Any], stamp: dict[str, str], topics: dict[str, str],
           rows: list[dict]) -> bytes:
-    outcomes = {name: sum(row["outcome"] == name for row in rows) for name in OUTCOMES}
     info = {
         "format": ds.DATASET_FORMAT,
         "format_version": ds.DATASET_FORMAT_VERSION,
@@ -254,12 +256,6 @@ def _info(config: SimConfig, recording: dict[str, Any], stamp: dict[str, str], t
                       "range_min": config.lidar.range_min, "range_max": config.lidar.range_max},
         },
         "topics": topics,
-        "totals": {
-            "episodes": len(rows),
-            "steps": sum(row["steps"] for row in rows),
-            "outcomes": outcomes,
-            "success_rate": outcomes["success"] / len(rows) if rows else None,
-            "bytes": sum(row["bytes"] for row in rows),
-        },
+        "totals": ds.totals(rows),
     }
     return (json.dumps(info, indent=2, sort_keys=True) + "\n").encode()

@@ -94,7 +94,7 @@ def _check_row_file(root: Path, row: dict[str, Any], report: DatasetReport) -> N
         mine.append(f"{path}: sha256 {digest} does not match {ds.EPISODES} ({row['sha256']})")
     episode = inspect_bytes(path, data)
     mine += episode.problems
-    checks = (("episode", episode.episode, row["episode"]), ("seed", episode.episode_seed, row["seed"]),
+    checks = (("episode", episode.episode, ds.held_episode(row)), ("seed", episode.episode_seed, row["seed"]),
               ("steps", episode.steps, row["steps"]), ("outcome", episode.outcome, row["outcome"]))
     for key, found, stated in checks:
         if found is not None and found != stated:
