@@ -190,9 +190,9 @@ def test_a_damaged_sweep_file_is_one_line(uninterrupted_root, tmp_path, file, da
 
 
 @pytest.mark.parametrize("name", ["fast-comparison", "paper-lidar-comparison", "camera-ladder-small"])
-def test_the_committed_comparison_regenerates_the_readme_tables(name):
+def test_the_committed_comparison_regenerates_the_tables_of_the_results_page(name):
     root = Path(__file__).resolve().parent.parent / "results" / name
     result = CliRunner().invoke(cli, ["sweep", "report", str(root)], catch_exceptions=False)
     assert result.output == (root / "report.txt").read_text()
-    readme = (root.parent.parent / "README.md").read_text()
-    assert result.output.strip() in readme
+    page = (root.parent.parent / "docs" / "results.md").read_text()
+    assert result.output.strip() in page

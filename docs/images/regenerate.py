@@ -1,4 +1,4 @@
-"""Regenerate every picture in the README from committed results (run from the repository root):
+"""Regenerate every picture in the docs (guide.md, results.md) from committed results (run from the repository root):
 
     .venv/bin/python docs/images/regenerate.py
 
