@@ -4,7 +4,7 @@ __version__ = "0.1.0"
 
 from typing import TYPE_CHECKING, Any
 
-from qrkit.sim.registration import register_envs as _register_envs
+from qrkit.registration import register_envs as _register_envs
 
 if TYPE_CHECKING:  # for type checkers only: at run time `__getattr__` imports it when first used
     from qrkit.log.dataset import Dataset as Dataset

@@ -86,6 +86,13 @@ def test_gymnasium_env_checker(small_env):
     assert messages == []
 
 
+def test_the_registered_step_limit_is_the_paper_presets():
+    from qrkit.config import EpisodeConfig
+    from qrkit.registration import MAX_EPISODE_STEPS
+
+    assert gym.spec("qrkit/Nav-v0").max_episode_steps == MAX_EPISODE_STEPS == EpisodeConfig().max_steps
+
+
 def test_gymnasium_make():
     env = gym.make("qrkit/Nav-v0", preset_name="small")
     try:

@@ -1,6 +1,6 @@
 """Imports run one way: each part of qrkit imports only parts below it (docs/architecture.md).
 
-    base (errors, palette, malloc, seeding, parallel, provenance, numbers) → files → config
+    registration → base (errors, palette, malloc, seeding, parallel, provenance, numbers) → files → config
       → sim → log → agents, interop → rollout → train, eval → sweep → view
 
 The CLI (cli/) sits above them all and the library never imports it. Imports inside functions count
@@ -14,6 +14,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
+    {"registration"},  # what `import qrkit` loads: the env's name for Gymnasium, nothing of qrkit's
     {"errors", "palette", "malloc", "seeding", "parallel", "provenance", "numbers", "schemas"},
     {"files", "kernels"},
     {"config"},
@@ -50,6 +51,21 @@ def test_every_library_module_has_a_layer():
     assert parts - RANK.keys() == set(), "give each new part of qrkit a layer here and in docs/architecture.md"
 
 
+def eager_imports(path: Path) -> list[str]:
+    """The modules a file imports as it loads (its top level; not inside functions or `if TYPE_CHECKING`)."""
+    found = []
+    for node in ast.parse(path.read_text(), str(path)).body:
+        if isinstance(node, ast.Import):
+            found += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.append(node.module)
+    return found
+
+
+PACKAGE = [part_of(module) for module in eager_imports(ROOT / "qrkit" / "__init__.py") if part_of(module)]
+"""What a bare `import qrkit` loads: a module that imports qrkit imports these parts too."""
+
+
 def test_imports_run_one_way():
     wrong = []
     for path in sorted((ROOT / "qrkit").rglob("*.py")):
@@ -57,9 +73,22 @@ def test_imports_run_one_way():
         if source == "__init__":
             continue
         for line, module in imports(path):
-            target = part_of(module)
+            targets = PACKAGE if module == "qrkit" else [part_of(module)]
             if module.startswith("qrkit_cli"):
                 wrong.append(f"{path.relative_to(ROOT)}:{line} imports the CLI ({module})")
-            elif target is not None and target != source and RANK[target] >= RANK[source]:
-                wrong.append(f"{path.relative_to(ROOT)}:{line}: {source} imports {module} ({target} is not below it)")
+            for target in targets:
+                if target is not None and target != source and RANK[target] >= RANK[source]:
+                    wrong.append(f"{path.relative_to(ROOT)}:{line}: {source} imports {module} ({target} is not "
+                                 "below it)")
     assert not wrong, "\n".join(wrong)
+
+
+def test_import_qrkit_loads_only_the_base_and_registers_the_env():
+    import subprocess
+    import sys
+
+    code = ("import sys, qrkit, gymnasium; print(sorted(m for m in sys.modules if m.startswith('qrkit.')), "
+            "'qrkit/Nav-v0' in gymnasium.registry, 'pybullet' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "['qrkit.registration'] True False"
+    assert all(RANK[part] == 0 for part in PACKAGE)

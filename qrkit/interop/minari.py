@@ -26,7 +26,7 @@ import numpy as np
 from qrkit.errors import QrkitError
 from qrkit.log.dataset import Dataset
 from qrkit.log.reader import TRANSITION_TOPICS, stack_indices
-from qrkit.sim.registration import ENV_ID
+from qrkit.registration import ENV_ID
 
 if TYPE_CHECKING:  # minari loads only when a dataset is exported
     from minari.data_collector.episode_buffer import EpisodeBuffer

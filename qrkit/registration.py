@@ -1,10 +1,12 @@
-"""Registers qrkit's environments with Gymnasium (called on `import qrkit`)."""
+"""Registers qrkit's environments with Gymnasium on `import qrkit`, without loading the simulator: the entry
+point is a string, so the world, the sensors and PyBullet load only when an env is made."""
 
 import gymnasium as gym
 
-from qrkit.config import EpisodeConfig
-
 ENV_ID = "qrkit/Nav-v0"
+MAX_EPISODE_STEPS = 400
+"""The paper preset's episode.max_steps (`qrkit.config.EpisodeConfig`'s default; tests/test_env.py checks it),
+stated here so that registering needs no config."""
 
 
 def register_envs() -> None:
@@ -13,4 +15,4 @@ def register_envs() -> None:
         # paper preset's) so that tools reading it see the limit. A config with a longer limit needs
         # gym.make(..., max_episode_steps=N) too, or Gymnasium's TimeLimit cuts first.
         gym.register(id=ENV_ID, entry_point="qrkit.sim.env:NavEnv", disable_env_checker=False,
-                     max_episode_steps=EpisodeConfig().max_steps)
+                     max_episode_steps=MAX_EPISODE_STEPS)
