@@ -15,7 +15,7 @@ import torch
 
 from qrkit.agents.agent import Agent, build_replay
 from qrkit.agents.checkpoint import CheckpointError
-from qrkit.agents.replay import ReplayBuffer
+from qrkit.agents.replay import Batch, ReplayBuffer
 from qrkit.errors import QrkitError
 from qrkit.kernels import check_reproducible, machine
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
@@ -122,98 +122,122 @@ class Trained:
 def _train(run: RunDir, cfg: TrainConfig, learner: Trained, metrics_bytes: int | None, *,
            seed: int, datasets: list[str], offline: bool, resume: bool, record_dir: str | None,
            on_progress: Callable[[dict[str, Any]], None] | None) -> Trained:
-    agent_cfg = cfg.agent
-
-    # ---- set-up: agent, replay, exploration RNG, at the state the run had reached ---------------
-    agent, replay, explore = learner.agent, learner.replay, learner.explore
+    """Set up from where the run had got to (`metrics_bytes` None: a fresh run), then the live or the offline loop."""
     if metrics_bytes is None:  # a fresh run (or one resumed before its first checkpoint)
-        learner.state = TrainState(prefilled=prefill(replay, datasets, cfg.sim))
-    state = learner.state
+        learner.state = TrainState(prefilled=prefill(learner.replay, datasets, cfg.sim))
     # A run resumed before its first checkpoint starts afresh: the rows it had logged go too.
     metrics = Metrics(run.metrics_path, keep_bytes=metrics_bytes or 0)
-    env = None if offline else NavEnv(cfg.sim)
-    log = None if record_dir is None else _EpisodeLog(record_dir, cfg, seed, resume, state.episodes)
-    if env is not None:
-        observation, episode_return = _enter_episode(env, state, seed, replay, log, fresh=metrics_bytes is None)
-    started, started_step = time.perf_counter(), state.step
-    batch = None  # the interval's last update's, which its log row's network health is measured on
-
     try:
-        while state.step < cfg.steps:
+        steps = _Steps(run, cfg, learner, metrics, seed, on_progress)
+        if offline:
+            _offline(steps)
+        else:
+            _live(steps, NavEnv(cfg.sim), None if record_dir is None else
+                  _EpisodeLog(record_dir, cfg, seed, resume, learner.state.episodes), fresh=metrics_bytes is None)
+    finally:
+        metrics.close()
+    return learner
+
+
+def _offline(steps: _Steps) -> None:
+    """Gradient updates from the replay alone (prefilled from logs), one per step of the budget."""
+    state = steps.learner.state
+    while state.step < steps.cfg.steps:
+        state.step += 1
+        steps.learn_and_report(state.step, learning=True, epsilon=None)
+
+
+def _live(steps: _Steps, env: NavEnv, log: _EpisodeLog | None, *, fresh: bool) -> None:
+    """ε-greedy in the sim: act, store the transition (and log it), then learn and report; episodes as they end."""
+    cfg, state, agent, replay = steps.cfg.agent, steps.learner.state, steps.learner.agent, steps.learner.replay
+    try:
+        observation, episode_return = _enter_episode(env, state, steps.seed, replay, log, fresh=fresh)
+        steps.started = time.perf_counter()  # the rate counts steps, not the resumed episode's replay
+        while state.step < steps.cfg.steps:
             step = state.step
-            # ---- act (live only) --------------------------------------------------------------
-            if env is not None:
-                epsilon = linear(agent_cfg.epsilon_start, agent_cfg.epsilon_final, step / agent_cfg.epsilon_decay_steps)
-                action = agent.act(observation, epsilon, explore)
-                observation, reward, terminated, truncated, info = env.step(action)
-                replay.add(action, reward, observation, terminated)
-                state.episode_actions.append(action)
-                episode_return += reward
+            epsilon = linear(cfg.epsilon_start, cfg.epsilon_final, step / cfg.epsilon_decay_steps)
+            action = agent.act(observation, epsilon, steps.learner.explore)
+            observation, reward, terminated, truncated, info = env.step(action)
+            replay.add(action, reward, observation, terminated)
+            state.episode_actions.append(action)
+            episode_return += reward
+            if log is not None:
+                log.write(env)
+            if terminated or truncated:
+                state.recent.append(info["outcome"])
+                steps.metrics.write({"kind": "episode", "step": step + 1, "episode": state.episodes,
+                                     "return": episode_return, "outcome": info["outcome"], "steps": info["step"],
+                                     "path_length": info["path_length"], "success": info["outcome"] == "success",
+                                     "collision": info["outcome"] == "collision", "epsilon": epsilon})
+                state.episodes += 1
+                state.episode_actions = []
                 if log is not None:
-                    log.write(env)
-                if terminated or truncated:
-                    state.recent.append(info["outcome"])
-                    metrics.write({"kind": "episode", "step": step + 1, "episode": state.episodes,
-                                   "return": episode_return, "outcome": info["outcome"], "steps": info["step"],
-                                   "path_length": info["path_length"], "success": info["outcome"] == "success",
-                                   "collision": info["outcome"] == "collision", "epsilon": epsilon})
-                    state.episodes += 1
-                    state.episode_actions = []
-                    if log is not None:
-                        log.end()
-                    observation, episode_return = _enter_episode(env, state, seed, replay, log, fresh=True)
-            state.step = step = step + 1
-
-            # ---- learn -----------------------------------------------------------------------
-            learning = offline or step >= agent_cfg.learning_starts
-            if learning and step % agent_cfg.train_freq == 0 and len(replay) >= agent_cfg.batch_size:
-                # eq. 9's exponent (the paper writes 0.4 + 0.6/N), read as beta annealed 0.4 → 1
-                beta = linear(agent_cfg.per_beta_start, 1.0, step / cfg.steps)
-                batch = replay.sample(agent_cfg.batch_size, beta)
-                update = agent.update(batch, agent_cfg.gamma)
-                state.loss_sum, state.loss_count = state.loss_sum + update.loss, state.loss_count + 1
-                state.q_sum += update.q_mean
-                state.q_above += update.q_above
-                replay.update_priorities(batch.indices, update.priorities)
-                state.updates += 1
-            if step % agent_cfg.target_update == 0:
-                agent.sync_target()
-
-            # ---- report and checkpoint ---------------------------------------------------------
-            if step % cfg.log_every == 0 or step == cfg.steps:
-                elapsed = time.perf_counter() - started
-                row = {"kind": "train", "step": step, "updates": state.updates,
-                       "loss": state.loss_sum / state.loss_count if state.loss_count else float("nan"),
-                       "q_mean": state.q_sum / state.loss_count if state.loss_count else float("nan"),
-                       "steps_per_s": (step - started_step) / max(elapsed, 1e-9),
-                       "success_rate": _rate(state.recent, "success"),
-                       "collision_rate": _rate(state.recent, "collision"),
-                       # the instruments: Q against the bound, each extractor's features, the head's units
-                       "q_bound": None if agent.bound is None else agent.bound.task_max,
-                       "q_above_bound": state.q_above / (state.loss_count * agent_cfg.batch_size)
-                       if state.loss_count and agent.bound is not None else None}
-                if batch is not None:  # this interval's last update's
-                    row.update(agent.health(batch))
-                    batch = None
-                if env is not None:
-                    row["epsilon"] = epsilon
-                metrics.write(row)
-                state.loss_sum, state.loss_count, state.q_sum, state.q_above = 0.0, 0, 0.0, 0
-                if on_progress is not None:
-                    on_progress(row)
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                run.save(step, _checkpoint(cfg, seed, state, agent, replay, explore, metrics),
-                         keep=cfg.keep_checkpoints)
+                    log.end()
+                observation, episode_return = _enter_episode(env, state, steps.seed, replay, log, fresh=True)
+            state.step = step + 1
+            steps.learn_and_report(state.step, learning=state.step >= cfg.learning_starts, epsilon=epsilon)
         if log is not None:
             log.discard()  # the episode in flight when the budget ran out is incomplete
     finally:
-        metrics.close()
         if log is not None:
             log.close()
-        if env is not None:
-            env.close()
-    learner.state = state
-    return learner
+        env.close()
+
+
+class _Steps:
+    """What every step does after acting, in the live loop and the offline one alike: learn (an update every
+    `train_freq` steps, the target copied every `target_update`), a metrics row every `log_every`, a
+    checkpoint every `checkpoint_every`."""
+
+    def __init__(self, run: RunDir, cfg: TrainConfig, learner: Trained, metrics: Metrics, seed: int,
+                 on_progress: Callable[[dict[str, Any]], None] | None):
+        self.run, self.cfg, self.learner, self.metrics, self.seed, self.on_progress = (
+            run, cfg, learner, metrics, seed, on_progress)
+        self.started, self.started_step = time.perf_counter(), learner.state.step
+        self.batch: Batch | None = None  # the interval's last update's, which its row's network health is measured on
+
+    def learn_and_report(self, step: int, *, learning: bool, epsilon: float | None) -> None:
+        cfg, state, agent, replay = self.cfg.agent, self.learner.state, self.learner.agent, self.learner.replay
+        if learning and step % cfg.train_freq == 0 and len(replay) >= cfg.batch_size:
+            # eq. 9's exponent (the paper writes 0.4 + 0.6/N), read as beta annealed 0.4 → 1
+            beta = linear(cfg.per_beta_start, 1.0, step / self.cfg.steps)
+            self.batch = replay.sample(cfg.batch_size, beta)
+            update = agent.update(self.batch, cfg.gamma)
+            state.loss_sum, state.loss_count = state.loss_sum + update.loss, state.loss_count + 1
+            state.q_sum += update.q_mean
+            state.q_above += update.q_above
+            replay.update_priorities(self.batch.indices, update.priorities)
+            state.updates += 1
+        if step % cfg.target_update == 0:
+            agent.sync_target()
+        if step % self.cfg.log_every == 0 or step == self.cfg.steps:
+            self._row(step, epsilon)
+        if step % self.cfg.checkpoint_every == 0 or step == self.cfg.steps:
+            self.run.save(step, _checkpoint(self.cfg, self.seed, state, agent, replay, self.learner.explore,
+                                            self.metrics), keep=self.cfg.keep_checkpoints)
+
+    def _row(self, step: int, epsilon: float | None) -> None:
+        cfg, state, agent = self.cfg.agent, self.learner.state, self.learner.agent
+        elapsed = time.perf_counter() - self.started
+        row = {"kind": "train", "step": step, "updates": state.updates,
+               "loss": state.loss_sum / state.loss_count if state.loss_count else float("nan"),
+               "q_mean": state.q_sum / state.loss_count if state.loss_count else float("nan"),
+               "steps_per_s": (step - self.started_step) / max(elapsed, 1e-9),
+               "success_rate": _rate(state.recent, "success"),
+               "collision_rate": _rate(state.recent, "collision"),
+               # the instruments: Q against the bound, each extractor's features, the head's units
+               "q_bound": None if agent.bound is None else agent.bound.task_max,
+               "q_above_bound": state.q_above / (state.loss_count * cfg.batch_size)
+               if state.loss_count and agent.bound is not None else None}
+        if self.batch is not None:  # this interval's last update's
+            row.update(agent.health(self.batch))
+            self.batch = None
+        if epsilon is not None:
+            row["epsilon"] = epsilon
+        self.metrics.write(row)
+        state.loss_sum, state.loss_count, state.q_sum, state.q_above = 0.0, 0, 0.0, 0
+        if self.on_progress is not None:
+            self.on_progress(row)
 
 
 def _restore(checkpoint: dict[str, Any], learner: Trained) -> int:
