@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import click
 
 from qrkit.config import SimConfig
+from qrkit.parallel import MAX_WORKERS
 from qrkit.rollout.metrics import MAX_STEP_BUDGET
 from qrkit.rollout.policies import trained_task
 from qrkit.seeding import MAX_SEED
@@ -41,7 +42,7 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
                    "agents add /qrkit/quantiles, their per-step return distributions).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing --out or --plot file (regular files only; "
               "never a link) and datasets already in the --record DIR.")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--workers", type=click.IntRange(min=1, max=MAX_WORKERS), default=1, show_default=True,
               help="Parallel processes; results are identical for any number.")
 @click.option("--epsilon", type=click.FloatRange(0, 1), default=0.0, show_default=True,
               help="Trained agents act ε-greedily: 0 is greedy; 0.05 is the protocol of Mnih et al. (2015), which "

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from qrkit.config import SimConfig
+from qrkit.parallel import MAX_WORKERS
 from qrkit.seeding import MAX_SEED
 
 from .common import config_options, reproducible_option
@@ -28,7 +29,7 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
 @click.option("--policy", default="scripted", show_default=True, metavar="POLICY",
               help="Who drives: random, scripted, or a trained agent (a checkpoint file or run folder), greedy.")
 @config_options
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--workers", type=click.IntRange(min=1, max=MAX_WORKERS), default=1, show_default=True,
               help="Parallel processes; the files are the same for any number.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted recording in DIR.")
 @click.option("--overwrite", is_flag=True, help="Replace the dataset in DIR.")

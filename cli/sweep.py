@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from qrkit.parallel import MAX_WORKERS
+
 from .common import reproducible_option
 from .progress import duration
 
@@ -35,7 +37,7 @@ def sweep() -> None:
 @click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local: worker processes on this machine; ray: one Ray task per cell (pip install "
                    "'qrkit[ray]').")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--workers", type=click.IntRange(min=1, max=MAX_WORKERS), default=1, show_default=True,
               help="Cells at once (one core each). With --backend ray and no --address: the CPUs of the local "
                    "Ray instance.")
 @click.option("--address", default=None, metavar="ADDRESS",

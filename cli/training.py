@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from qrkit.agents.config import ALGORITHMS, PRECISIONS
+from qrkit.parallel import MAX_THREADS
 from qrkit.seeding import MAX_SEED
 from qrkit.train.config import DEFAULT_PRESET, DEVICES, PRESET_HELP, PRESET_NAMES
 
@@ -51,7 +52,7 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
               "files).")
 @click.option("--device", type=click.Choice(DEVICES), default="auto", show_default=True,
               help="auto: CUDA when available.")
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--threads", type=click.IntRange(min=1, max=MAX_THREADS), default=1, show_default=True,
               help="torch CPU threads. One per process is fastest where runs share the cores (two runs on "
                    "two cores); more only pay on an otherwise idle machine.")
 @reproducible_option

@@ -14,6 +14,12 @@ import signal
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
+MAX_WORKERS = 256
+"""The most worker processes a command may start: more than the cores of any machine qrkit runs on, each a
+Python with PyBullet or torch loaded (hundreds of MB), would only exhaust memory."""
+MAX_THREADS = 1024
+"""The most torch threads a run may ask for (`qrkit train --threads`): beyond any machine's cores."""
+
 
 def pool_map(
     function: Callable[[Any], Any],

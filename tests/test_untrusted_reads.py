@@ -276,3 +276,15 @@ def test_an_evaluation_whose_report_could_not_be_read_back_is_refused_before_it_
     spec.write_text("task: {preset: paper}\nalgorithms: [d3qn]\nseeds: [0]\neval: {episodes: 6000}\n")
     one_line(invoke("sweep", "run", str(spec), "--out", str(tmp_path / "sweep")), "eval.episodes: 6000 episodes")
     assert not (tmp_path / "sweep").exists() and not (tmp_path / "r.json").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["record", "--out", "d", "--episodes", "2000000"], "a dataset holds from 1 to 1000000 episodes"),
+    (["record", "--out", "d", "--workers", "100000"], "'--workers': 100000 is not in the range 1<=x<=256"),
+    (["eval", "scripted", "--workers", "100000"], "'--workers': 100000 is not in the range 1<=x<=256"),
+    (["train", "--out", "r", "--threads", "100000"], "'--threads': 100000 is not in the range 1<=x<=1024"),
+])
+def test_options_that_would_start_more_work_than_any_machine_holds_are_one_line(tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    one_line(invoke(*args), message)
+    assert list(tmp_path.iterdir()) == []

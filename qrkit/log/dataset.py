@@ -38,6 +38,8 @@ EPISODES = Path("meta/episodes.jsonl")
 DATA = Path("data")
 MAX_INFO_BYTES = 1 << 24  # 16 MiB: a config, an action table and totals
 MAX_INDEX_BYTES = 1 << 28  # 256 MiB: about a million rows
+MAX_EPISODES = 1_000_000
+"""The most episodes a dataset may hold: its index (about 250 bytes a row) stays within MAX_INDEX_BYTES."""
 ROW_FIELDS: dict[str, tuple[type, ...]] = {
     "episode": (int,), "file": (str,), "seed": (int,), "steps": (int,), "return": (int, float),
     "outcome": (str,), "path_length": (int, float), "start_goal_distance": (int, float), "bytes": (int,),

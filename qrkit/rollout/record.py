@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from qrkit.config import SimConfig
+from qrkit.log.dataset import MAX_EPISODES, DatasetError
 from qrkit.parallel import pool_map
 from qrkit.provenance import provenance
 from qrkit.rollout import worker
@@ -38,6 +39,9 @@ def record_dataset(
 
     `on_note` hears what resuming did to data/ (an unlisted finished episode listed, a stranger's
     file moved aside)."""
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise DatasetError(f"--episodes {episodes}: a dataset holds from 1 to {MAX_EPISODES} episodes (its index "
+                           "must stay readable)")
     probe = make_policy(policy, config)  # fails early on a bad name or checkpoint
     stamp = provenance()
     index = open_recording(root, config, probe, {"seed": seed, "policy": policy}, stamp, resume=resume,
