@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import re
 from typing import TYPE_CHECKING
 
 import click
@@ -64,14 +66,19 @@ def merge_command(sources: tuple[str, ...], out: str, overwrite: bool) -> None:
 def _episodes(context: click.Context, parameter: click.Parameter, text: str | None) -> range | None:
     if text is None:
         return None
-    first, _, last = text.partition("-")
-    try:
-        start, end = int(first), int(last or first)
-    except ValueError:
-        raise click.BadParameter(f"{text!r}: give A-B (e.g. 0-99) or one episode number") from None
-    if not 0 <= start <= end:
-        raise click.BadParameter(f"{text!r}: A-B with 0 <= A <= B")
+    match = re.fullmatch(r"([0-9]{1,19})(?:-([0-9]{1,19}))?", text)
+    if match is None:
+        raise click.BadParameter(f"{text[:40]!r}: give A-B (e.g. 0-99) or one episode number")
+    start, end = int(match.group(1)), int(match.group(2) or match.group(1))
+    if start > end:
+        raise click.BadParameter(f"{text!r}: A-B with A <= B")
     return range(start, end + 1)
+
+
+def _finite(context: click.Context, parameter: click.Parameter, value: float | None) -> float | None:
+    if value is not None and not math.isfinite(value):
+        raise click.BadParameter(f"{value}: not a finite number")
+    return value
 
 
 @dataset.command("filter")
@@ -81,7 +88,8 @@ def _episodes(context: click.Context, parameter: click.Parameter, text: str | No
               help="Keep the episodes that ended so.")
 @click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=None,
               help="Keep the episodes drawn with this episode seed.")
-@click.option("--min-return", type=float, default=None, help="Keep the episodes that returned at least this.")
+@click.option("--min-return", type=float, default=None, callback=_finite,
+              help="Keep the episodes that returned at least this.")
 @click.option("--episodes", "numbers", default=None, metavar="A-B", callback=_episodes,
               help="Keep the episodes numbered A to B (inclusive) in DATASET, e.g. 0-99.")
 @click.option("--overwrite", is_flag=True, help=OVERWRITE_HELP)

@@ -158,8 +158,12 @@ def test_overwrite_replaces_only_what_qrkit_dataset_wrote(recordings, tmp_path):
     link = tmp_path / "link"
     link.symlink_to(out)
     one_line(invoke("dataset", "merge", str(recordings[0]), "--out", str(link), "--overwrite"), "a symlink")
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    (plain / "notes.txt").write_text("mine")
     with pytest.raises(DatasetError, match="not what qrkit dataset writes there"):
-        merge([open_dataset(recordings[0])], recordings[1].parent, overwrite=True)
+        merge([open_dataset(recordings[0])], plain, overwrite=True)
+    assert (plain / "notes.txt").read_text() == "mine"
 
 
 SLOW_MERGE = """
@@ -180,3 +184,43 @@ def test_a_merge_killed_midway_leaves_no_output_and_the_next_one_completes(recor
                              "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert not partial.exists() and inspect_dataset(out).problems == [] and len(open_dataset(out)) == 11
+
+
+def test_what_a_stranger_left_beside_or_in_the_output_is_never_taken(recordings, merged, tmp_path):
+    one_line(invoke("dataset", "split", str(merged), "--fraction", "0.5", "--out", str(merged.parent)),
+             "holds the source")  # a split over a folder that holds its own source
+    aside = tmp_path / ".out.qrkit-replaced"
+    aside.mkdir()
+    (aside / "mine.txt").write_text("mine")
+    partial = tmp_path / "out.partial"
+    partial.mkdir()
+    (partial / ".qrkit-partial").touch()
+    (partial / "mine.txt").write_text("mine")
+    one_line(invoke("dataset", "merge", str(recordings[0]), "--out", str(tmp_path / "out")), "not an output qrkit")
+    (partial / "mine.txt").unlink()
+    assert invoke("dataset", "merge", str(recordings[0]), "--out", str(tmp_path / "out")).exit_code == 0
+    assert invoke("dataset", "merge", *map(str, recordings), "--out", str(tmp_path / "out"),
+                  "--overwrite").exit_code == 0
+    assert (aside / "mine.txt").read_text() == "mine" and not partial.exists()
+    recording = tmp_path / "recording"
+    shutil.copytree(recordings[2], recording)
+    one_line(invoke("dataset", "merge", str(recordings[0]), "--out", str(recording), "--overwrite"),
+             "a recording is replaced only by `qrkit record --overwrite`")
+
+
+@pytest.mark.parametrize("field, value, message", [("seed", 5, "holds episode"), ("steps", 5000, "steps and outcome"),
+                                                   ("source_episode", 2, "holds episode")])
+def test_a_row_that_does_not_describe_its_file_is_not_copied(recordings, tmp_path, field, value, message):
+    source = tmp_path / "source"
+    shutil.copytree(recordings[0], source)
+    rows = [json.loads(line) for line in (source / EPISODES).read_text().splitlines()]
+    rows[1][field] = value
+    (source / EPISODES).write_text("".join(json.dumps(row) + "\n" for row in rows))
+    one_line(invoke("dataset", "filter", str(source), "--out", str(tmp_path / "out")), message)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "out.partial").exists()
+
+
+@pytest.mark.parametrize("text", ["3-", "1 - 2", " 3-4", "+1-+2", "1_0-2", "\u0663-\u0664", "5-2"])
+def test_an_episode_range_is_plain_digits(merged, tmp_path, text):
+    result = invoke("dataset", "filter", str(merged), "--episodes", text, "--out", str(tmp_path / "out"))
+    assert result.exit_code == 2 and "--episodes" in result.output, result.output

@@ -81,6 +81,14 @@ def tampered(report: Path, tmp_path: Path, edit) -> Path:
     return path
 
 
+def test_view_of_a_report_whose_world_holds_more_cubes_than_any_task_is_one_line(report, tmp_path):
+    data = json.loads(report.read_text())
+    data["worlds"][0]["world"]["obstacles"] = [[0.0, 0.0]] * 20000
+    (tmp_path / "cubes.json").write_text(json.dumps(data))
+    one_line(invoke("view", str(tmp_path / "cubes.json"), "--save", str(tmp_path / "v.rrd")),
+             "the world has 20000 obstacles, more than any task's 10000")
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda row: row.update(path_length="BIG"), "per_episode.scripted[0].path_length: an integer of"),
     (lambda row: row["path"][0].__setitem__(0, 1e300), "per_episode.scripted[0].path[0][0]: 1e+300, beyond"),
@@ -105,6 +113,8 @@ def sweep(tmp_path) -> Path:
     ("eval.json", '"path_length": ', '"path_length": ' + BIG + ', "x": ', "not a readable eval report"),
     ("eval.json", '"spl": ', '"spl": 1.7e308, "x": ', "beyond ±1e+15"),
     ("curve.json", '"step": ', '"step": ' + BIG + ', "x": ', "not a readable learning curve (points["),
+    ("eval.json", '"success_rate": ', '"success_rate": 1e14, "x": ', "a success rate or SPL outside [0, 1]"),
+    ("curve.json", '"success_rate": ', '"success_rate": 1e14, "x": ', "a learning curve without a list of points"),
 ])
 def test_sweep_report_of_a_tampered_cell_is_one_line(sweep, name, old, new, message):
     path = sweep / "cells" / "d3qn-seed0" / name
@@ -156,6 +166,16 @@ TAMPERINGS = {
     "optimizer moment": lambda _, payload: payload["agent"]["optimizer"]["state"][0].__setitem__(
         "exp_avg", torch.zeros(1)),
     "counter": lambda _, payload: payload.__setitem__("updates", "many"),
+    "step beyond the budget": lambda _, payload: payload.__setitem__("step", 10**30),
+    "learning rate": lambda _, payload: payload["agent"]["optimizer"]["param_groups"][0].__setitem__("lr", "x"),
+    "replay count": lambda _, payload: payload["replay"].__setitem__("count", 10**30),
+    "replay size": lambda _, payload: payload["replay"].__setitem__("size", -1),
+    "priorities": lambda _, payload: payload["replay"]["priority_tree"].fill_(float("nan")),
+    "replay actions": lambda _, payload: payload["replay"]["actions"].fill_(999),
+    "episode in flight": lambda _, payload: payload.__setitem__("episode_actions", torch.zeros(10**6)),
+    "loss sum": lambda _, payload: payload.__setitem__("loss_sum", "x"),
+    "outcomes": lambda _, payload: payload.__setitem__("recent_outcomes", [5, 5, 5]),
+    "target cache": lambda _, payload: payload["agent"]["target_cache"].__setitem__("rows", torch.arange(5.0)),
 }
 
 
@@ -166,6 +186,14 @@ def test_resume_passes_over_a_tampered_checkpoint_to_the_previous_one(run, how):
     assert result.exit_code == 0, result.output
     assert "step_000000060.pt: does not fit this run (" in result.output
     assert "resuming from step_000000030.pt, the newest intact checkpoint" in result.output
+
+
+def test_resume_never_cuts_a_metrics_row_that_changed_since_the_checkpoint(run):
+    metrics = run / "metrics.jsonl"
+    text = metrics.read_text()
+    metrics.write_text(text.replace('{"', '{"note": "a row made longer", "', 1))  # the first row, longer
+    one_line(resume(run), "changed since the checkpoint")
+    assert metrics.read_text().count("\n") == text.count("\n")
 
 
 def test_resume_with_every_checkpoint_tampered_is_one_line(run):

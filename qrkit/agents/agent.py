@@ -188,7 +188,10 @@ class Agent:
         CheckpointError naming the first, before anything is loaded."""
         for name in ("online", "target"):
             check_tensors(state[name], getattr(self, name).state_dict(), f"the {name} network")
-        _check_optimizer(state["optimizer"], list(self.online.parameters()))
+        _check_optimizer(state["optimizer"], list(self.online.parameters()), self.optimizer.state_dict())
+        if "target_cache" in state:
+            _check_cache(state["target_cache"], (self.online.actions, self.config.effective_quantiles),
+                         self.target_cache.limit)
         self.online.load_state_dict(state["online"])
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
@@ -202,9 +205,19 @@ class Agent:
 
 
 
-def _check_optimizer(state: Any, parameters: list[torch.Tensor]) -> None:
-    """Adam's moments, one set per parameter, each with its parameter's shape and finite (torch casts a wrong
-    shape in without a word and fails at the next update)."""
+def _check_optimizer(state: Any, parameters: list[torch.Tensor], fresh: dict[str, Any]) -> None:
+    """Adam's settings as this run's (the learning rate and the rest never change during a run), and its moments,
+    one set per parameter, each with its parameter's shape and finite (torch casts a wrong shape in without a
+    word and fails at the next update)."""
+    groups = state.get("param_groups") if isinstance(state, dict) else None
+    settings = ("params", "lr", "betas", "eps", "weight_decay", "amsgrad", "maximize")  # not torch's own flags
+
+    def chosen(group: Any) -> Any:
+        return {key: group.get(key) for key in settings} if isinstance(group, dict) else None
+
+    if not isinstance(groups, list) or [chosen(g) for g in groups] != [chosen(g) for g in fresh["param_groups"]]:
+        raise CheckpointError("the optimizer state: its settings (learning rate, eps, parameter groups) are not "
+                              "this run's")
     moments = state.get("state") if isinstance(state, dict) else None
     if not isinstance(moments, dict) or not all(isinstance(k, int) and 0 <= k < len(parameters) for k in moments):
         raise CheckpointError("the optimizer state: not Adam's moments for this network")
@@ -216,3 +229,16 @@ def _check_optimizer(state: Any, parameters: list[torch.Tensor]) -> None:
                 raise CheckpointError(f"the optimizer state: {key} of parameter {index} is not shaped as it")
             if not bool(torch.isfinite(tensor).all()):
                 raise CheckpointError(f"the optimizer state: {key} of parameter {index} holds NaN or infinite values")
+
+
+def _check_cache(state: Any, row: tuple[int, int], limit: int) -> None:
+    """The target cache's rows: at most `limit`, one (actions, quantiles) row of finite values per distinct serial."""
+    serials, rows = (state.get("serials"), state.get("rows")) if isinstance(state, dict) else (None, None)
+    if not isinstance(serials, torch.Tensor) or not isinstance(rows, torch.Tensor) or serials.ndim != 1:
+        raise CheckpointError("the target cache: not serials and rows")
+    if len(serials) > limit or (len(serials) and (rows.shape != (len(serials), *row) or not rows.is_floating_point()
+                                                  or not bool(torch.isfinite(rows).all()))):
+        raise CheckpointError(f"the target cache: not up to {limit} finite rows of {row[0]} actions × {row[1]} "
+                              "quantiles")
+    if len(set(serials.tolist())) != len(serials):
+        raise CheckpointError("the target cache: a serial is given twice")

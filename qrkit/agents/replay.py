@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -363,16 +364,25 @@ class ReplayBuffer:
         if differ or missing:
             raise ValueError("replay state is for another buffer configuration ("
                              + "; ".join(differ + [f"no {name!r}" for name in missing]) + ")")
+        counters = {key: _scalar(state[key], np.integer) for key in ("count", "size", "episode_step")}
+        count, size, episode_step = counters["count"], counters["size"], counters["episode_step"]
+        if count is None or size is None or episode_step is None \
+                or not (0 <= size <= min(self.capacity, count) and count < 2**62 and -1 <= episode_step < 2**62):
+            raise ValueError(f"replay state counters are not a replay's ({str(counters)[:120]})")
+        max_priority = _scalar(state["max_priority"], np.floating)
+        if max_priority is None or not 0 < max_priority < np.inf:
+            raise ValueError(f"replay state max_priority {str(state['max_priority'])[:40]} is not a positive number")
+        tree = np.asarray(state["priority_tree"])
+        if not (np.issubdtype(tree.dtype, np.floating) and np.isfinite(tree).all() and (tree >= 0).all()):
+            raise ValueError("replay state priority_tree holds negative or non-finite priorities")
         for name, array in self._arrays().items():
             value = np.asarray(state[name])
             if value.shape != array.shape:
                 raise ValueError(f"replay state {name!r} has shape {value.shape}, expected {array.shape}")
             array[...] = value
-        self._tree.load_state_dict({"capacity": self.slots, "tree": np.asarray(state["priority_tree"])})
-        self._count = int(state["count"])
-        self._size = int(state["size"])
-        self._episode_step = int(state["episode_step"])
-        self._max_priority = float(state["max_priority"])
+        self._tree.load_state_dict({"capacity": self.slots, "tree": tree})
+        self._count, self._size, self._episode_step = int(count), int(size), int(episode_step)
+        self._max_priority = float(max_priority)
         self._rng.bit_generator.state = unpack_generator(np.asarray(state["rng_state"]))
 
     def _config(self) -> dict:
@@ -393,6 +403,21 @@ def storage_bytes(capacity: int, observations: Mapping[str, ObservationSpec], fr
     per_slot = sum(int(np.prod(spec.shape)) * np.dtype(spec.dtype).itemsize for spec in observations.values())
     per_slot += 8 + 8 + 4 + 1  # steps int64, actions int64, rewards float32, terminated bool
     return slots * per_slot + SumTree.bytes_for(slots)
+
+
+def _scalar(value: Any, kind: type) -> Any:
+    """A checkpoint's scalar (a Python number, a numpy scalar or a 0-d array or tensor) of `kind` (np.integer, or
+    np.floating, which takes integers too) as a Python number; None for anything else (a bool, a string, an array)."""
+    if isinstance(value, (bool, str, bytes)):
+        return None
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError, RuntimeError):
+        return None
+    accepted = np.issubdtype(array.dtype, kind) or kind is np.floating and np.issubdtype(array.dtype, np.integer)
+    if array.ndim != 0 or array.dtype == np.bool_ or not accepted:
+        return None
+    return array.item()
 
 
 def _value(observation: Mapping[str, np.ndarray], key: str) -> np.ndarray:

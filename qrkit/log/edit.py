@@ -16,6 +16,7 @@ import hashlib
 import json
 import os
 import shutil
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,8 @@ import numpy as np
 
 from qrkit.files import TEMP_SUFFIX, fsync_directory, read_regular, write_atomically
 from qrkit.log import dataset as ds
-from qrkit.log.reader import MAX_EPISODE_BYTES
+from qrkit.log.messages import STEP
+from qrkit.log.reader import MAX_EPISODE_BYTES, LogError
 from qrkit.log.writer import IMPORTED
 from qrkit.provenance import provenance
 from qrkit.seeding import MAX_SEED
@@ -118,8 +120,10 @@ def _write(out: str | Path, layout: dict[str, list[ds.Dataset]], how: str, *, ov
     out = Path(out)
     sources = [source for part in layout.values() for source in part]
     for source in sources:
-        if out.resolve() == source.root.resolve() or out.resolve().is_relative_to(source.root.resolve()):
-            raise ds.DatasetError(f"{out}: inside the source {source.root}; write the new dataset elsewhere")
+        mine, theirs = out.resolve(), source.root.resolve()
+        if mine.is_relative_to(theirs) or theirs.is_relative_to(mine):
+            raise ds.DatasetError(f"{out}: {'inside' if mine.is_relative_to(theirs) else 'holds'} the source "
+                                  f"{source.root}; write the new dataset elsewhere")
     if not any(source.rows for source in sources):
         raise ds.DatasetError(f"no episodes to write to {out} (the sources, or the part kept, hold none)")
     _check_target(out, list(layout), overwrite)
@@ -162,6 +166,14 @@ def _copy_episode(source: ds.Dataset, row: dict[str, Any], folder: Path, number:
     if len(data) != row["bytes"] or hashlib.sha256(data).hexdigest() != row["sha256"]:
         raise ds.DatasetError(f"{path}: not the file {ds.EPISODES} lists (its size or sha256 differs); "
                               f"`qrkit info {source.root}` says more")
+    try:
+        log = source.read(row, (STEP,))  # the episode and seed it holds, against the row's
+    except LogError as exc:
+        raise ds.DatasetError(str(exc)) from None
+    held = (int(log.steps[-1]), log.outcomes[-1]) if log.steps is not None and log.outcomes else None
+    if held != (row["steps"], row["outcome"]):
+        raise ds.DatasetError(f"{path}: holds steps and outcome {held}, {ds.EPISODES} says {row['steps']} and "
+                              f"{row['outcome']}; `qrkit info {source.root}` says more")
     file = ds.episode_file(number)
     with open(folder / file, "xb") as stream:
         stream.write(data)
@@ -180,9 +192,17 @@ def _info(sources: Sequence[ds.Dataset], how: str, rows: list[dict[str, Any]]) -
     info.update(qrkit_version=stamp["qrkit_version"], provenance=stamp, recording=recording, totals=ds.totals(rows),
                 sources=[{"dataset": str(source.root), "episodes": len(source.rows),
                           **{key: source.info.get(key) for key in ("recording", "qrkit_version", "provenance")},
-                          **({"sources": source.info["sources"]} if "sources" in source.info else {})}
+                          **({"sources": _shallow(source.info["sources"])} if "sources" in source.info else {})}
                          for source in sources])
     return (json.dumps(info, indent=2, sort_keys=True) + "\n").encode()
+
+
+def _shallow(sources: Any) -> list[Any]:
+    """A source's own sources, one level deep (their datasets and recordings): a merge of merges stays flat."""
+    if not isinstance(sources, list):
+        return []
+    return [{key: entry.get(key) for key in ("dataset", "episodes", "recording")} for entry in sources[:1000]
+            if isinstance(entry, dict)]
 
 
 def _check_target(out: Path, parts: list[str], overwrite: bool) -> None:
@@ -194,18 +214,28 @@ def _check_target(out: Path, parts: list[str], overwrite: bool) -> None:
         return
     if not overwrite:
         raise ds.DatasetError(f"{out}: exists; choose another --out or pass --overwrite")
-    if not out.is_dir() or not all((out / part / ds.INFO).is_file() for part in parts):
-        raise ds.DatasetError(f"{out}: not what qrkit dataset writes there; --overwrite replaces only that")
+    if not out.is_dir() or not all(_derived(out / part) for part in parts):
+        raise ds.DatasetError(f"{out}: not what qrkit dataset writes there (a recording is replaced only by `qrkit "
+                              "record --overwrite`); --overwrite replaces only that")
     foreign = _foreign(out, parts)
     if foreign is not None:
         raise ds.DatasetError(f"{out}: holds {foreign}, which qrkit did not write; --overwrite leaves it alone, "
                               "so move it or choose another --out")
 
 
-def _foreign(root: Path, parts: list[str]) -> str | None:
+def _derived(root: Path) -> bool:
+    """Whether `root` is a dataset that `qrkit dataset` wrote (its recording says `derived`)."""
+    try:
+        recording = ds.read_info(root).get("recording")
+    except ds.DatasetError:
+        return False
+    return isinstance(recording, dict) and "derived" in recording
+
+
+def _foreign(root: Path, parts: list[str], *, writing: bool = False) -> str | None:
     """The first entry of `root` that is not a folder or file of the datasets in `parts` (their info, index and
     listed episodes), or None."""
-    folders, files = set(), set()
+    folders, files = set(), {Path(PARTIAL_MARK)} if writing else set()
     for part in parts:
         try:
             rows = ds.read_rows(root / part)
@@ -213,11 +243,12 @@ def _foreign(root: Path, parts: list[str]) -> str | None:
             rows = []
         folders |= {Path(part), Path(part) / ds.DATA, Path(part) / ds.INFO.parent}
         files |= {Path(part) / ds.INFO, Path(part) / ds.EPISODES}
-        files |= {Path(part) / row["file"] for row in rows
-                  if isinstance(row, dict) and isinstance(row.get("file"), str)}
+        files |= {Path(part) / row["file"] for row in rows if not ds.row_problems(row)}
     for path in sorted(root.rglob("*")):
         relative = path.relative_to(root)
-        if path.is_symlink() or relative not in (folders if path.is_dir() else files):
+        being_written = (writing and path.is_file() and relative.parent.name == ds.DATA.name
+                         and ds.episode_number(relative.name) is not None)  # copied, not listed yet
+        if path.is_symlink() or (relative not in (folders if path.is_dir() else files) and not being_written):
             return str(relative)
     return None
 
@@ -225,12 +256,12 @@ def _foreign(root: Path, parts: list[str]) -> str | None:
 def _replace(temp: Path, out: Path) -> None:
     """Rename the complete output into place; an existing one (checked to hold only qrkit's files) goes
     aside first and is removed once the new one is there."""
-    aside = out.with_name(f".{out.name}.qrkit-replaced")
-    if out.exists():
-        os.replace(out, aside)
+    aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.qrkit-replaced-", dir=out.parent)) if out.exists() else None
+    if aside is not None:
+        os.replace(out, aside / out.name)
     os.replace(temp, out)
     fsync_directory(out.parent)
-    if aside.exists():
+    if aside is not None:
         shutil.rmtree(aside)
 
 
@@ -238,7 +269,6 @@ def _remove_partial(temp: Path, parts: list[str]) -> None:
     """A temporary output that qrkit left (it holds the mark, or qrkit's files only) is removed."""
     if not os.path.lexists(temp):
         return
-    if temp.is_symlink() or not temp.is_dir() or not (
-            (temp / PARTIAL_MARK).is_file() or _foreign(temp, parts) is None):
+    if temp.is_symlink() or not temp.is_dir() or _foreign(temp, parts, writing=True) is not None:
         raise ds.DatasetError(f"{temp}: exists and is not an output qrkit was writing; move it")
     shutil.rmtree(temp)

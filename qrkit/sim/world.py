@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from qrkit.config import WorldConfig
+from qrkit.config import SIM_LIMITS, WorldConfig
 from qrkit.errors import WorldGenerationError
 from qrkit.sim.geometry import distance_to_boxes
 
@@ -78,6 +78,9 @@ class World:
         missing = [key for key in _WORLD_FIELDS if key not in data]
         if missing:
             raise ValueError(f"the world has no {missing[0]!r}")
+        most = int(SIM_LIMITS["world.num_obstacles"][0])
+        if isinstance(data["obstacles"], list) and len(data["obstacles"]) > most:
+            raise ValueError(f"the world has {len(data['obstacles'])} obstacles, more than any task's {most}")
         arrays = {}
         for key in _WORLD_FIELDS:
             try:

@@ -145,7 +145,7 @@ def _is_point(point: Any) -> bool:
         return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
     return (isinstance(point, dict) and isinstance(point.get("step"), int) and not isinstance(point["step"], bool)
-            and number(point.get("success_rate"))
+            and number(point.get("success_rate")) and 0 <= point["success_rate"] <= 1
             and (point.get("mean_path_length") is None or number(point["mean_path_length"])))
 
 

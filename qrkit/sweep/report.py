@@ -102,6 +102,8 @@ def _eval_report(root: Path, cell: Cell, spec: dict[str, Any]) -> dict[str, Any]
             aggregate, episodes = report["aggregate"][name], report["per_episode"][name]
             for key in ("success_rate", "spl", "mean_path_length", "mean_avoidance_path"):
                 _number(aggregate[key], optional=key.startswith("mean_"))
+            if not (0 <= aggregate["success_rate"] <= 1 and 0 <= aggregate["spl"] <= 1):
+                raise ValueError(f"{name}: a success rate or SPL outside [0, 1]")
             if evaluation["step_budget"] is not None:
                 _number(aggregate["rounds"]["rounds"])
             if not isinstance(episodes, list) or len(episodes) != evaluation["episodes"]:

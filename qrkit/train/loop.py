@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Collection, Sequence
@@ -23,7 +24,7 @@ from qrkit.malloc import keep_freed_memory
 from qrkit.numbers import is_count
 from qrkit.provenance import provenance
 from qrkit.seeding import pack_generator, train_episode_seed, unpack_generator
-from qrkit.sim import NavEnv
+from qrkit.sim import OUTCOMES, NavEnv
 from qrkit.train.config import TrainConfig
 from qrkit.train.prefill import prefill
 from qrkit.train.run import Metrics, RunDir, settings_of
@@ -72,7 +73,8 @@ def train(
         learner = Trained(TrainState(), Agent(cfg.agent, cfg.sim, device=device, seed=seed),
                           build_replay(cfg.agent, cfg.sim, seed=seed), np.random.default_rng([seed, 1]))
         # a checkpoint that does not fit this run (tampered tensors, NaN weights) is passed over like a damaged one
-        metrics_bytes = run.load_last(lambda checkpoint: _restore(checkpoint, learner), on_note) if resume else None
+        metrics_bytes = (run.load_last(lambda checkpoint: _restore(checkpoint, learner, cfg), on_note) if resume
+                         else None)
         return _train(run, cfg, learner, metrics_bytes, seed=seed, datasets=names, offline=offline, resume=resume,
                       record_dir=record_dir, on_progress=on_progress)
 
@@ -240,17 +242,13 @@ class _Steps:
             self.on_progress(row)
 
 
-def _restore(checkpoint: dict[str, Any], learner: Trained) -> int:
+def _restore(checkpoint: dict[str, Any], learner: Trained, cfg: TrainConfig) -> int:
     """Load a checkpoint into the learner (agent, replay, RNGs, counters); the metrics bytes it had logged.
     Anything in it that does not fit the run (a missing, extra, wrong-shaped or non-finite tensor, a counter
-    that is no count) is one CheckpointError line."""
+    that is no count or beyond the run, an action outside the task's) is one CheckpointError line."""
     try:
         state = TrainState.from_checkpoint(checkpoint)
-        counters = {"step": state.step, "updates": state.updates, "episodes": state.episodes,
-                    "prefilled": state.prefilled, "loss_count": state.loss_count, "q_above": state.q_above}
-        wrong = [name for name, value in counters.items() if not is_count(value)]
-        if wrong:
-            raise CheckpointError(f"{wrong[0]} is not a count")
+        _check_state(state, cfg, checkpoint["replay"]["actions"])
         learner.agent.load_state_dict(checkpoint["agent"])
         learner.replay.load_state_dict(checkpoint["replay"])
         learner.explore.bit_generator.state = unpack_generator(checkpoint["explore_rng"].numpy())
@@ -263,6 +261,32 @@ def _restore(checkpoint: dict[str, Any], learner: Trained) -> int:
         raise CheckpointError(f"does not fit this run ({type(exc).__name__}: {reason})") from None
     learner.state = state
     return metrics_bytes
+
+
+def _check_state(state: TrainState, cfg: TrainConfig, replay_actions: Any) -> None:
+    """The loop's counters as a run of `cfg` can have them: counts within its budget, finite sums, the episode in
+    flight shorter than an episode, outcomes and actions the task has."""
+    counters = {"step": state.step, "updates": state.updates, "episodes": state.episodes,
+                "prefilled": state.prefilled, "loss_count": state.loss_count, "q_above": state.q_above}
+    wrong = [name for name, value in counters.items() if not is_count(value) or value > 2**62]
+    if wrong:
+        raise CheckpointError(f"{wrong[0]} is not a count")
+    if state.step > cfg.steps or state.updates > state.step or state.episodes > state.step + 1:
+        raise CheckpointError(f"step {state.step}, {state.updates} updates and {state.episodes} episodes do not fit "
+                              f"a budget of {cfg.steps} steps")
+    sums = (state.loss_sum, state.q_sum)
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in sums):
+        raise CheckpointError("the interval's loss or Q sum is not a finite number")
+    actions = len(cfg.sim.robot.actions)
+    flight = state.episode_actions
+    if len(flight) >= cfg.sim.episode.max_steps or not all(is_count(a) and a < actions for a in flight):
+        raise CheckpointError(f"the episode in flight is not up to {cfg.sim.episode.max_steps - 1} of the task's "
+                              f"{actions} actions")
+    if not all(isinstance(outcome, str) and outcome in OUTCOMES for outcome in state.recent):
+        raise CheckpointError("the recent outcomes are not outcomes")
+    stored = np.asarray(replay_actions)
+    if stored.size and not (np.issubdtype(stored.dtype, np.integer) and stored.min() >= -1 and stored.max() < actions):
+        raise CheckpointError(f"the replay holds actions outside the task's {actions} (and -1 at episode starts)")
 
 
 def _enter_episode(env: NavEnv, state: TrainState, seed: int, replay: ReplayBuffer, log: _EpisodeLog | None, *,

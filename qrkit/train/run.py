@@ -230,6 +230,10 @@ class Metrics:
         if keep_bytes > size or keep_bytes < 0:
             os.close(fd)
             raise RunError(f"{path}: the checkpoint counts {keep_bytes} bytes of metrics, the file holds {size}")
+        if keep_bytes and os.pread(fd, 1, keep_bytes - 1) != b"\n":  # cutting there would leave half a row
+            os.close(fd)
+            raise RunError(f"{path}: changed since the checkpoint (its byte {keep_bytes} is not the end of a row); "
+                           "resuming would cut a row in two")
         os.ftruncate(fd, keep_bytes)
         self._stream = os.fdopen(fd, "r+b")
         self._stream.seek(0, os.SEEK_END)
