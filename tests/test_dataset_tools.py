@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -224,3 +225,18 @@ def test_a_row_that_does_not_describe_its_file_is_not_copied(recordings, tmp_pat
 def test_an_episode_range_is_plain_digits(merged, tmp_path, text):
     result = invoke("dataset", "filter", str(merged), "--episodes", text, "--out", str(tmp_path / "out"))
     assert result.exit_code == 2 and "--episodes" in result.output, result.output
+
+
+def test_two_merges_into_one_output_never_take_each_others_files(recordings, tmp_path):
+    out, partial = tmp_path / "all", tmp_path / "all.partial"
+    first = subprocess.Popen([sys.executable, "-c", SLOW_MERGE, str(out), *map(str, recordings)])
+    try:
+        deadline = time.monotonic() + 60
+        while not list((partial / "data").glob("*.mcap")):  # the first is at work
+            assert first.poll() is None and time.monotonic() < deadline
+            time.sleep(0.01)
+        one_line(invoke("dataset", "merge", *map(str, recordings), "--out", str(out)), "qrkit dataset is writing")
+    finally:
+        assert first.wait(timeout=60) == 0
+    assert inspect_dataset(out).problems == [] and len(open_dataset(out)) == 11 and not partial.exists()
+    assert not (out / ".lock").exists()

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from qrkit.files import TEMP_SUFFIX, fsync_directory, read_regular, write_atomically
+from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, fsync_directory, read_regular, write_atomically
 from qrkit.log import dataset as ds
 from qrkit.log.messages import STEP
 from qrkit.log.reader import MAX_EPISODE_BYTES, LogError
@@ -130,18 +130,25 @@ def _write(out: str | Path, layout: dict[str, list[ds.Dataset]], how: str, *, ov
     temp = out.with_name(out.name + TEMP_SUFFIX)
     _remove_partial(temp, list(layout))
     try:
-        temp.mkdir()
-        (temp / PARTIAL_MARK).touch()
-        for part, part_sources in layout.items():
-            _write_dataset(temp / part, part_sources, how, on_episode)
-        (temp / PARTIAL_MARK).unlink()
-        fsync_directory(temp)
-        _replace(temp, out)
+        temp.mkdir()  # atomic: of two writers of one output, one makes the folder, the other stops here
+    except FileExistsError:
+        raise ds.DatasetError(f"{temp}: another qrkit dataset command is writing {out}; wait for it") from None
     except OSError as exc:
-        _remove_partial(temp, list(layout))
+        raise ds.DatasetError(f"{out}: cannot write the dataset ({exc.strerror or exc})") from None
+    try:
+        with exclusive(temp, "qrkit dataset"):
+            (temp / PARTIAL_MARK).touch()
+            for part, part_sources in layout.items():
+                _write_dataset(temp / part, part_sources, how, on_episode)
+            (temp / PARTIAL_MARK).unlink()
+            (temp / LOCK_FILE).unlink()  # the output carries no lock file; the folder is renamed next
+            fsync_directory(temp)
+            _replace(temp, out)
+    except OSError as exc:
+        shutil.rmtree(temp, ignore_errors=True)  # ours: this process made it
         raise ds.DatasetError(f"{out}: cannot write the dataset ({exc.strerror or exc})") from None
     except BaseException:
-        _remove_partial(temp, list(layout))
+        shutil.rmtree(temp, ignore_errors=True)
         raise
 
 
@@ -235,7 +242,7 @@ def _derived(root: Path) -> bool:
 def _foreign(root: Path, parts: list[str], *, writing: bool = False) -> str | None:
     """The first entry of `root` that is not a folder or file of the datasets in `parts` (their info, index and
     listed episodes), or None."""
-    folders, files = set(), {Path(PARTIAL_MARK)} if writing else set()
+    folders, files = set(), {Path(PARTIAL_MARK), Path(LOCK_FILE)} if writing else set()
     for part in parts:
         try:
             rows = ds.read_rows(root / part)
@@ -271,4 +278,5 @@ def _remove_partial(temp: Path, parts: list[str]) -> None:
         return
     if temp.is_symlink() or not temp.is_dir() or _foreign(temp, parts, writing=True) is not None:
         raise ds.DatasetError(f"{temp}: exists and is not an output qrkit was writing; move it")
-    shutil.rmtree(temp)
+    with exclusive(temp, "qrkit dataset"):  # a writer still at work holds it: one line naming its pid
+        shutil.rmtree(temp)
