@@ -222,3 +222,38 @@ def test_goal_observation_tracks_motion(small_env, world_factory):
     x, y = 0.5 * math.cos(0.5), 0.5 * math.sin(0.5)
     assert obs["goal"][0] == pytest.approx(math.hypot(3 - x, 3 - y), abs=1e-6)
     assert obs["goal"][1] == pytest.approx(math.atan2(3 - y, 3 - x) - 0.5, abs=1e-6)
+
+
+# -- one description per sensor (qrkit.sim.sensors) ------------------------------------------------------------
+
+
+def test_everything_that_reads_a_sensor_agrees_with_its_description(small_env):
+    import dataclasses
+
+    from qrkit.agents.agent import build_replay
+    from qrkit.agents.config import AgentConfig
+    from qrkit.agents.networks import EXTRACTORS
+    from qrkit.log.reader import EpisodeLog, Transitions
+    from qrkit.log.torch_view import FIELDS
+    from qrkit.sim.sensors import SENSORS
+    from qrkit.train.prefill import LOG_COLUMNS
+
+    sim = small_env.config
+    assert set(small_env.observation_space.spaces) == {sensor.key for sensor in SENSORS.values()}  # Dict sorts them
+    observation, _ = small_env.reset(seed=0)
+    replay = build_replay(dataclasses.replace(AgentConfig(), replay_size=64, batch_size=8, learning_starts=8), sim,
+                          seed=0)
+    assert set(EXTRACTORS) == set(SENSORS)
+    transition_fields = [field.name for field in dataclasses.fields(Transitions)]
+    log_fields = {field.name for field in dataclasses.fields(EpisodeLog)}
+    for sensor in SENSORS.values():
+        space = small_env.observation_space[sensor.key]
+        assert EXTRACTORS[sensor.name].key == sensor.key
+        assert space.shape == sensor.shape(sim) == observation[sensor.key].shape and space.dtype == sensor.dtype
+        assert space.contains(observation[sensor.key])
+        spec = replay.observations[sensor.key]
+        assert (spec.shape, spec.dtype, spec.stacked, spec.state_name) == (
+            sensor.step_shape(sim), sensor.dtype, sensor.stacked, sensor.column)
+        assert LOG_COLUMNS[sensor.key] == sensor.column and sensor.column in log_fields
+        assert sensor.key in transition_fields and f"next_{sensor.key}" in transition_fields
+    assert list(FIELDS) == transition_fields

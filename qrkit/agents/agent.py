@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -27,6 +27,7 @@ from qrkit.config import SimConfig
 from qrkit.errors import ConfigError
 from qrkit.kernels import check_precision
 from qrkit.malloc import available_memory
+from qrkit.sim.sensors import SENSORS, Sensor
 
 
 def build_network(agent: AgentConfig, sim: SimConfig) -> QNetwork:
@@ -41,14 +42,10 @@ def autocast(precision: str, device: torch.device) -> torch.autocast:
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
 
 
-# What the replay stores of each sensor (by its name in `EXTRACTORS`, under its extractor's observation
-# key): one slot's array, whether the env stacks it, and the array's name in replay checkpoints.
-REPLAY_ARRAYS: dict[str, Callable[[SimConfig], ObservationSpec]] = {
-    "camera": lambda sim: ObservationSpec((sim.camera.height, sim.camera.width), np.uint8, stacked=True,
-                                          state_name="frames"),
-    "lidar": lambda sim: ObservationSpec((sim.lidar.beams,), np.float32, state_name="scans"),
-    "goal": lambda sim: ObservationSpec((2,), np.float32, state_name="goals"),
-}
+def replay_array(sensor: Sensor, sim: SimConfig) -> ObservationSpec:
+    """What the replay stores of a sensor: one step's array in a slot (a stacked sensor's stacks are rebuilt by
+    index), under its log column's name in checkpoints."""
+    return ObservationSpec(sensor.step_shape(sim), sensor.dtype, stacked=sensor.stacked, state_name=sensor.column)
 
 
 def build_replay(agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
@@ -58,7 +55,7 @@ def build_replay(agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
     hours in (or take the machine down with it): one that needs more than is available now is refused here,
     with the figure.
     """
-    observations = {EXTRACTORS[name].key: REPLAY_ARRAYS[name](sim) for name in agent.sensors}
+    observations = {SENSORS[name].key: replay_array(SENSORS[name], sim) for name in agent.sensors}
     needed, available = storage_bytes(agent.replay_size, observations, sim.camera.frame_stack), available_memory()
     if available is not None and needed > available:
         raise ConfigError(f"agent.replay_size: {agent.replay_size} transitions take {needed / 2**30:.1f} GiB once "

@@ -16,12 +16,14 @@ import torch
 
 from qrkit.log.dataset import DatasetError
 from qrkit.log.reader import TRANSITION_TOPICS, Transitions
+from qrkit.sim.sensors import SENSORS
 
 if TYPE_CHECKING:
     from qrkit.log.dataset import Dataset
 
-FIELDS = ("image", "scan", "goal", "action", "reward", "next_image", "next_scan", "next_goal", "terminated",
-          "truncated")
+KEYS = tuple(sensor.key for sensor in SENSORS.values())
+FIELDS = (*KEYS, "action", "reward", *(f"next_{key}" for key in KEYS), "terminated", "truncated")
+"""A transition's fields, as `Transitions` names them: each sensor's observation key, then s′'s."""
 
 
 class TransitionDataset(torch.utils.data.Dataset):

@@ -16,6 +16,7 @@ from qrkit.sim.lidar import Lidar
 from qrkit.sim.records import StepRecord
 from qrkit.sim.reward import TERMS, reward_terms, total_reward
 from qrkit.sim.scene import Scene
+from qrkit.sim.sensors import SENSORS
 from qrkit.sim.world import World, generate_world
 
 
@@ -69,12 +70,7 @@ class NavEnv(gym.Env):
         self.metadata = {**type(self).metadata, "render_fps": 1.0 / cfg.robot.control_period}
         self.actions = np.asarray(cfg.robot.actions, dtype=np.float64)
         self.action_space = spaces.Discrete(len(self.actions))
-        diagonal = math.sqrt(2) * cfg.world.size
-        self.observation_space = spaces.Dict({
-            "image": spaces.Box(0, 255, (cfg.camera.frame_stack, cfg.camera.height, cfg.camera.width), np.uint8),
-            "scan": spaces.Box(cfg.lidar.range_min, cfg.lidar.range_max, (cfg.lidar.beams,), np.float32),
-            "goal": spaces.Box(np.array([0.0, -math.pi], np.float32), np.array([diagonal, math.pi], np.float32)),
-        })
+        self.observation_space = spaces.Dict({sensor.key: sensor.space(cfg) for sensor in SENSORS.values()})
         self._scene = Scene(cfg)
         self._lidar = Lidar(cfg.lidar)
         self._reach = 0.5 * math.hypot(cfg.robot.length, cfg.robot.width)

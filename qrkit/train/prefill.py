@@ -10,8 +10,9 @@ from qrkit.config import SimConfig, check_compatible
 from qrkit.errors import QrkitError
 from qrkit.log.dataset import open_dataset
 from qrkit.log.reader import TRANSITION_TOPICS, EpisodeLog
+from qrkit.sim.sensors import SENSORS
 
-LOG_COLUMNS = {"image": "frames", "scan": "scans", "goal": "goals"}
+LOG_COLUMNS = {sensor.key: sensor.column for sensor in SENSORS.values()}
 """The `EpisodeLog` column that holds each observation key, one array per step (the camera's single frames)."""
 
 
