@@ -39,6 +39,7 @@ import numpy as np
 
 from qrkit.agents.sumtree import SumTree
 from qrkit.seeding import pack_generator, unpack_generator
+from qrkit.sim.sensors import stack_lookback
 
 STATE_FORMAT = 1
 _CONFIG_INTS = ("capacity", "frame_stack", "prioritized")
@@ -131,7 +132,6 @@ class ReplayBuffer:
         self._rewards = np.zeros(m, np.float32)
         self._terminated = np.zeros(m, np.bool_)
         self._tree = SumTree(m)
-        self._back = np.arange(self.frame_stack - 1, -1, -1)  # how far back each stack position looks
         self._count = 0  # observations written so far; the next goes to slot count % M
         self._size = 0  # sampleable transitions
         self._episode_step = -1  # step of the open episode's latest observation; -1: none open
@@ -275,7 +275,7 @@ class ReplayBuffer:
 
     def _stack_slots(self, slots: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """(B,) observation slots and their episode steps → (B, S) frame slots, oldest first."""
-        return (slots[:, None] - np.minimum(self._back[None, :], steps[:, None])) % self.slots
+        return (slots[:, None] - stack_lookback(self.frame_stack, steps)) % self.slots
 
     # -- priorities --------------------------------------------------------------------------------
 

@@ -19,6 +19,7 @@ from qrkit.log.chunks import DATA_ERRORS, channel_payloads
 from qrkit.log.values import value_problems
 from qrkit.log.writer import METADATA_NAME, WORLD_ATTACHMENT
 from qrkit.sim.reward import TERMS
+from qrkit.sim.sensors import stack_lookback
 from qrkit.sim.world import World
 
 # What `EpisodeLog.transitions` needs; reading only these skips decoding the rest.
@@ -120,7 +121,8 @@ def stack_indices(count: int, frame_stack: int) -> np.ndarray:
 
     The env starts an episode with the first frame repeated, so indices clip at 0.
     """
-    return np.maximum(np.arange(count)[:, None] - np.arange(frame_stack - 1, -1, -1)[None, :], 0)
+    steps = np.arange(count)
+    return steps[:, None] - stack_lookback(frame_stack, steps)
 
 
 READ_TOPICS = (msg.STEP, msg.IMAGE, msg.SCAN, msg.ODOM, msg.QUANTILES)

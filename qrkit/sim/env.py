@@ -16,7 +16,7 @@ from qrkit.sim.lidar import Lidar
 from qrkit.sim.records import StepRecord
 from qrkit.sim.reward import TERMS, reward_terms, total_reward
 from qrkit.sim.scene import Scene
-from qrkit.sim.sensors import SENSORS
+from qrkit.sim.sensors import SENSORS, stack_lookback
 from qrkit.sim.world import World, generate_world
 
 
@@ -203,11 +203,13 @@ class NavEnv(gym.Env):
         return record
 
     def _observation(self, record: StepRecord) -> dict[str, np.ndarray]:
-        if self._frames is None:  # after reset the stack is the first frame repeated
-            self._frames = np.repeat(record.frame[None], self.config.camera.frame_stack, axis=0)
+        stack = self.config.camera.frame_stack
+        if self._frames is None:  # the last `stack` frames, newest last; those before the episode are never read
+            self._frames = np.repeat(record.frame[None], stack, axis=0)
         else:
             self._frames = np.concatenate([self._frames[1:], record.frame[None]])
-        return {"image": self._frames.copy(), "scan": record.scan.copy(), "goal": record.goal.copy()}
+        image = self._frames[stack - 1 - stack_lookback(stack, np.array([record.step]))[0]]  # a copy
+        return {"image": image, "scan": record.scan.copy(), "goal": record.goal.copy()}
 
     @staticmethod
     def _info(record: StepRecord) -> dict[str, Any]:

@@ -12,9 +12,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 
 from qrkit.config import SimConfig
 
@@ -39,7 +39,10 @@ class Sensor:
         """The observation's shape: the stack of frames for a stacked sensor, else one step's."""
         return (sim.camera.frame_stack, *self.step_shape(sim)) if self.stacked else self.step_shape(sim)
 
-    def space(self, sim: SimConfig) -> spaces.Box:
+    def space(self, sim: SimConfig) -> Any:
+        """The observation's `gymnasium.spaces.Box` (gymnasium loads here: readers of logs need none of it)."""
+        from gymnasium import spaces
+
         low, high = self.bounds(sim)
         return spaces.Box(low, high, self.shape(sim) if np.isscalar(low) else None, self.dtype)
 
@@ -57,3 +60,10 @@ SENSORS: dict[str, Sensor] = {sensor.name: sensor for sensor in (
     Sensor("goal", "goal", "goals", np.float32, lambda sim: (2,), False, _goal_bounds),
 )}
 """Every sensor, in the order the env's observation lists them."""
+
+
+def stack_lookback(frame_stack: int, steps: np.ndarray) -> np.ndarray:
+    """How many steps back each position of a frame stack looks, oldest first, for observations at episode
+    steps `steps` (B,) → (B, S): S − 1, …, 1, 0, clipped at the episode's first step, so that after a reset the
+    stack is the first frame repeated. The one rule the env, the log reader and the replay stack by."""
+    return np.minimum(np.arange(frame_stack - 1, -1, -1)[None, :], np.asarray(steps)[:, None])
