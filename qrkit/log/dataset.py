@@ -25,7 +25,7 @@ from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import QrkitError, check_format
 from qrkit.files import LOCK_FILE, TEMP_SUFFIX, read_regular
 from qrkit.log.reader import MAX_EPISODE_BYTES, TRANSITION_TOPICS, EpisodeLog, LogError, Transitions, parse_episode
-from qrkit.numbers import loads
+from qrkit.numbers import is_count, loads
 from qrkit.sim import OUTCOMES
 
 if TYPE_CHECKING:  # torch loads only for Dataset.torch()
@@ -124,7 +124,7 @@ def row_problems(row: Any) -> list[str]:
         elif not isinstance(row[key], types) or isinstance(row[key], bool):
             problems.append(f"{key!r} is {row[key]!r}")
     for key in ("source", "source_episode"):  # a derived dataset's rows say where each episode came from
-        if key in row and (not isinstance(row[key], int) or isinstance(row[key], bool) or row[key] < 0):
+        if key in row and not is_count(row[key]):
             problems.append(f"{key!r} is {row[key]!r}, not a count")
     if problems:
         return problems
@@ -213,11 +213,20 @@ class Dataset:
 
     def read(self, row: dict[str, Any], topics: Iterable[str] | None = None) -> EpisodeLog:
         """The row's episode, which must be the very file the row describes (size, sha256, episode, seed)."""
+        return self.parse(row, self.episode_bytes(row), topics)
+
+    def episode_bytes(self, row: dict[str, Any]) -> bytes:
+        """The bytes of the row's file, which must be the very file the row describes (size, sha256)."""
         path = self.root / row["file"]
         data = read_regular(path, limit=MAX_EPISODE_BYTES, inside=self.root, error=LogError)
         if len(data) != row["bytes"] or hashlib.sha256(data).hexdigest() != row["sha256"]:
             raise LogError(f"{path}: not the file {EPISODES} lists (its size or sha256 differs); "
                            f"`qrkit info {self.root}` says more")
+        return data
+
+    def parse(self, row: dict[str, Any], data: bytes, topics: Iterable[str] | None = None) -> EpisodeLog:
+        """`data`, the row's file (`episode_bytes`), as its episode, which must be the row's (episode, seed)."""
+        path = self.root / row["file"]
         log = parse_episode(path, data, topics)
         if (log.episode, log.episode_seed) != (held_episode(row), row["seed"]):
             raise LogError(f"{path}: holds episode {log.episode} seed {log.episode_seed}, {EPISODES} says "

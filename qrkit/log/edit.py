@@ -12,7 +12,6 @@ leaves no output (only the temporary, which the next write there removes) or a c
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -23,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, fsync_directory, read_regular, write_atomically
+from qrkit.files import LOCK_FILE, TEMP_SUFFIX, exclusive, fsync_directory, write_atomically
 from qrkit.log import dataset as ds
 from qrkit.log.messages import STEP
-from qrkit.log.reader import MAX_EPISODE_BYTES, LogError
+from qrkit.log.reader import LogError
 from qrkit.log.writer import IMPORTED
 from qrkit.provenance import provenance
 from qrkit.seeding import MAX_SEED
@@ -169,12 +168,9 @@ def _write_dataset(root: Path, sources: list[ds.Dataset], how: str,
 def _copy_episode(source: ds.Dataset, row: dict[str, Any], folder: Path, number: int, index: int) -> dict[str, Any]:
     """The source row's file, checked against the row, written as episode `number`; its new row."""
     path = source.root / row["file"]
-    data = read_regular(path, limit=MAX_EPISODE_BYTES, inside=source.root, error=ds.DatasetError)
-    if len(data) != row["bytes"] or hashlib.sha256(data).hexdigest() != row["sha256"]:
-        raise ds.DatasetError(f"{path}: not the file {ds.EPISODES} lists (its size or sha256 differs); "
-                              f"`qrkit info {source.root}` says more")
     try:
-        log = source.read(row, (STEP,))  # the episode and seed it holds, against the row's
+        data = source.episode_bytes(row)
+        log = source.parse(row, data, (STEP,))  # the episode and seed it holds, against the row's
     except LogError as exc:
         raise ds.DatasetError(str(exc)) from None
     held = (int(log.steps[-1]), log.outcomes[-1]) if log.steps is not None and log.outcomes else None
