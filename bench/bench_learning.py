@@ -65,8 +65,8 @@ def main() -> None:
     for checkpoint in sorted((out / "checkpoints").glob("step_*.pt")):
         rows.append((f"{config.agent.algo} @ {int(checkpoint.stem.split('_')[1])}", success(str(checkpoint))))
     for name, s in rows:
-        print(f"{name:<22} {s['success_rate']:>8.0%} {s['collision_rate']:>9.0%} {s['timeout_rate']:>8.0%} "
-              f"{s['mean_path_length'] or float('nan'):>7.2f}")  # route over successes
+        print(f"{name:<22} {s.success_rate:>8.0%} {s.collision_rate:>9.0%} {s.timeout_rate:>8.0%} "
+              f"{s.mean_path_length or float('nan'):>7.2f}")  # route over successes
 
 
 if __name__ == "__main__":

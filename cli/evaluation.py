@@ -89,10 +89,10 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
                                record_dir=record_dir, overwrite=overwrite, epsilon=epsilon, on_episode=advance)
     report = build_report(config, evaluations, seed=seed, step_budget=step_budget, epsilon=epsilon)
     click.echo(summary_table(report))
-    for comparison in report["comparison"]:
-        click.echo(f"\n{comparison['policy']} vs {comparison['baseline']} (paired by world; 95% bootstrap CI):")
-        for entry in comparison["metrics"].values():
-            click.echo(f"  {entry['verdict']}  [{entry['paired']} worlds]")
+    for comparison in report.comparison:
+        click.echo(f"\n{comparison.policy} vs {comparison.baseline} (paired by world; 95% bootstrap CI):")
+        for entry in comparison.metrics.values():
+            click.echo(f"  {entry.verdict}  [{entry.paired} worlds]")
     if out is not None:
         write_report(out, report)
         click.echo(f"\nreport: {out}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import click
 
@@ -14,7 +14,8 @@ from .common import reproducible_option
 from .progress import duration
 
 if TYPE_CHECKING:  # the library loads only when a command runs, so that --help stays fast
-    from qrkit.sweep.report import SweepMetric
+    from qrkit.eval.metrics import Metric
+    from qrkit.sweep.report import SweepReport
     from qrkit.sweep.runner import Progress as SweepProgress
 
 
@@ -52,14 +53,14 @@ def run_command(spec_path: str, out: str, backend: str, workers: int, address: s
     from qrkit.sweep.spec import cells, load_spec
 
     spec = load_spec(spec_path, reproducible=reproducible)
-    click.echo(f"sweep {spec_path}: {len(spec['algorithms'])} algorithms x {len(spec['seeds'])} seeds "
+    click.echo(f"sweep {spec_path}: {len(spec.algorithms)} algorithms x {len(spec.seeds)} seeds "
                f"({len(cells(spec))} cells) into {out}, {backend} backend, {workers} workers", err=True)
 
     def progress(p: SweepProgress) -> None:
         eta = "" if p.eta is None else f", about {duration(p.eta)} left"
         summary = p.summary
         speed = "" if summary["steps_per_s"] is None else f", trained at {summary['steps_per_s']:.0f} steps/s"
-        rates = ", ".join(f"{name} success {a['success_rate']:.0%}" for name, a in summary["aggregate"].items())
+        rates = ", ".join(f"{name} success {a.success_rate:.0%}" for name, a in summary["aggregate"].items())
         click.echo(f"[{p.finished}/{p.total}] {summary['cell']}: {duration(summary['seconds'])}{speed}; "
                    f"{rates}{eta}", err=True)
 
@@ -89,7 +90,9 @@ def report_command(root: str, as_json: bool, plot: str | None) -> None:
         raise QrkitError(f"--plot {plot_file}: give a .png, .svg or .pdf file")
     report = sweep_report(root)
     if as_json:
-        click.echo(json.dumps(report, indent=1, sort_keys=True, allow_nan=False))
+        from qrkit.typed import plain
+
+        click.echo(json.dumps(plain(report), indent=1, sort_keys=True, allow_nan=False))
     else:
         click.echo(report_text(report))
     if plot_file is not None:
@@ -99,69 +102,62 @@ def report_command(root: str, as_json: bool, plot: str | None) -> None:
         click.echo(f"learning curves: {plot_file}", err=True)  # stdout stays the report alone
 
 
-def report_text(report: dict) -> str:
-    from qrkit.sweep.report import METRICS
+def report_text(report: SweepReport) -> str:
+    from qrkit.sweep.report import sweep_metrics
 
-    metrics = [m for m in METRICS if m.name in report["per_algorithm"][report["algorithms"][0]]]
-    evaluation = report["eval"]
-    budget = "" if evaluation["step_budget"] is None else f", rounds within {evaluation['step_budget']} steps"
-    protocol = f"{evaluation['epsilon']}-greedy" if evaluation.get("epsilon") else "greedy"
-    lines = [f"{len(report['algorithms'])} algorithms x {len(report['seeds'])} seeds; each evaluated {protocol} on "
-             f"{evaluation['episodes']} held-out worlds (seed {evaluation['seed']}){budget}",
-             f"mean and IQM over seeds with 95% bootstrap intervals ({report['bootstrap']['resamples']} resamples)", ""]
+    metrics = sweep_metrics(report.eval)
+    evaluation = report.eval
+    budget = "" if evaluation.step_budget is None else f", rounds within {evaluation.step_budget} steps"
+    protocol = f"{evaluation.epsilon}-greedy" if evaluation.epsilon else "greedy"
+    lines = [f"{len(report.algorithms)} algorithms x {len(report.seeds)} seeds; each evaluated {protocol} on "
+             f"{evaluation.episodes} held-out worlds (seed {evaluation.seed}){budget}",
+             f"mean and IQM over seeds with 95% bootstrap intervals ({report.bootstrap.resamples} resamples)", ""]
     header = f"{'metric':<30} {'algorithm':<12} {'seeds':>5} {'mean [95% CI]':>27} {'IQM [95% CI]':>27}"
     lines += [header, "-" * len(header)]
     for metric in metrics:
-        for name in report["algorithms"]:
-            entry = report["per_algorithm"][name][metric.name]
-            lines.append(f"{metric.label:<30} {name:<12} {entry['seeds']:>5} "
-                         f"{_estimate(entry, 'mean', metric.name):>27} {_estimate(entry, 'iqm', metric.name):>27}")
-        for baseline, values in (report["baselines"] or {}).items():
-            lines.append(f"{metric.label:<30} {baseline:<12} {'-':>5} {_value(values[metric.name], metric.name):>27}")
-    for comparison in report["comparisons"]:
-        lines += ["", f"{comparison['algorithm']} vs {comparison['baseline']}: P(improvement) over seeds, and the "
+        for name in report.algorithms:
+            entry = report.per_algorithm[name][metric.name]
+            lines.append(f"{metric.heading:<30} {name:<12} {entry.seeds:>5} "
+                         f"{_estimate(entry.mean, entry.mean_ci95, metric):>27} "
+                         f"{_estimate(entry.iqm, entry.iqm_ci95, metric):>27}")
+        for baseline, values in (report.baselines or {}).items():
+            lines.append(f"{metric.heading:<30} {baseline:<12} {'-':>5} {metric.format(values[metric.name]):>27}")
+    for comparison in report.comparisons:
+        lines += ["", f"{comparison.algorithm} vs {comparison.baseline}: P(improvement) over seeds, and the "
                       "paired per-seed difference (route and avoidance path on the worlds both reached)"]
         header = (f"{'metric':<30} {'P(improvement) [95% CI]':>25} {'paired diff: IQM [95% CI]':>32} "
                   f"{'seeds better/worse':>19}")
         lines += [header, "-" * len(header)]
         for metric in metrics:
-            entry = comparison["metrics"][metric.name]
-            poi = "-" if entry["probability_of_improvement"] is None else (
-                f"{entry['probability_of_improvement']:.2f}"
-                + _interval(entry["probability_of_improvement_ci95"], "{:.2f}".format))
+            paired = comparison.metrics[metric.name]
+            poi = "-" if paired.probability_of_improvement is None else (
+                f"{paired.probability_of_improvement:.2f}"
+                + _interval(paired.probability_of_improvement_ci95, "{:.2f}".format))
 
             # the unit is said once, after the IQM
-            def bound(value: float, entry: dict[str, Any] = entry, metric: SweepMetric = metric) -> str:
-                return _difference(value, entry, metric.name).removesuffix(" pts")
+            def bound(value: float, metric: Metric = metric) -> str:
+                return _difference(value, metric).removesuffix(" pts")
 
-            diff = "-" if entry["iqm"] is None else (_difference(entry["iqm"], entry, metric.name)
-                                                     + _interval(entry["iqm_ci95"], bound))
-            lines.append(f"{metric.label:<30} {poi:>25} {diff:>32} "
-                         f"{str(entry['seeds_better']) + '/' + str(entry['seeds_worse']):>19}")
-    unfinished = {name: len(report["seeds"]) - len(done) for name, done in report["finished"].items()}
+            diff = "-" if paired.iqm is None else (_difference(paired.iqm, metric) + _interval(paired.iqm_ci95, bound))
+            lines.append(f"{metric.heading:<30} {poi:>25} {diff:>32} "
+                         f"{str(paired.seeds_better) + '/' + str(paired.seeds_worse):>19}")
+    unfinished = {name: len(report.seeds) - len(done) for name, done in report.finished.items()}
     if any(unfinished.values()):
         lines += ["", "unfinished cells: " + ", ".join(f"{name} {n}" for name, n in unfinished.items() if n)]
     return "\n".join(lines)
 
 
-def _estimate(entry: dict, kind: str, metric: str) -> str:
-    if entry[kind] is None:
-        return "-"
-    fmt = "{:.1%}" if metric == "success_rate" else ("{:.1f}" if metric == "rounds" else "{:.2f}")
-    return fmt.format(entry[kind]) + _interval(entry[f"{kind}_ci95"], fmt.format)
-
-
-def _value(value: float | None, metric: str) -> str:
+def _estimate(value: float | None, interval: tuple[float, float] | None, metric: Metric) -> str:
     if value is None:
         return "-"
-    return f"{value:.1%}" if metric == "success_rate" else (f"{value:.0f}" if metric == "rounds" else f"{value:.2f}")
+    return metric.format(value, estimate=True) + _interval(interval, lambda x: metric.format(x, estimate=True))
 
 
-def _difference(value: float, entry: dict, metric: str) -> str:
+def _difference(value: float, metric: Metric) -> str:
     """Relative differences as a share of the baseline's value, success in percentage points."""
-    if entry["paired"] == "relative":
+    if metric.paired == "relative":
         return f"{value:+.1%}"
-    return f"{value * 100:+.1f} pts" if metric == "success_rate" else f"{value:+.3f}"
+    return f"{value * 100:+.1f} pts" if metric.name == "success_rate" else f"{value:+.3f}"
 
 
 def _interval(interval: Sequence[float] | None, show: Callable[[float], str]) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the library loads only when a command runs, so that --help stays fast
+    from qrkit.eval.report import EvalReport
     from qrkit.eval.reward_audit import AuditResult
     from qrkit.log.validate.reports import DatasetReport, EpisodeReport, TopicStats
     from qrkit.train.summary import RunSummary
@@ -119,39 +120,30 @@ def percent(value: float, width: int) -> str:
     return f"{'-':>{width}}" if value != value else f"{value:>{width}.0%}"
 
 
-SUMMARY_COLUMNS = (  # (header, width, cell of a policy's aggregate)
-    ("episodes", 8, lambda s, w: f"{s['episodes']:>{w}d}"),
-    ("success", 8, lambda s, w: f"{s['success_rate']:>{w}.0%}"),
-    ("collision", 9, lambda s, w: f"{s['collision_rate']:>{w}.0%}"),
-    ("timeout", 8, lambda s, w: f"{s['timeout_rate']:>{w}.0%}"),
-    ("loop", 5, lambda s, w: f"{s['loop_rate']:>{w}.0%}"),
-    ("steps", 7, lambda s, w: f"{s['mean_steps']:>{w}.1f}"),
-    ("route m", 8, lambda s, w: number(s["mean_path_length"], w)),
-    ("avoid m", 8, lambda s, w: number(s["mean_avoidance_path"], w)),
-    ("SPL", 5, lambda s, w: f"{s['spl']:>{w}.2f}"),
-    ("return", 7, lambda s, w: f"{s['mean_return']:>{w}.1f}"),
-)
-ROUNDS_COLUMNS = (
-    ("rounds", 7, lambda s, w: f"{s['rounds']['rounds']:>{w}d}"),
-    ("goals", 6, lambda s, w: f"{s['rounds']['goals']:>{w}d}"),
-)
+SUMMARY_COLUMNS = ("success_rate", "collision_rate", "timeout_rate", "loop_rate", "steps", "route_length",
+                   "avoidance_path", "spl", "return")
+"""The eval table's metrics (`qrkit.eval.metrics`), after the episodes; rounds and goals follow with a budget."""
 
 
-def summary_table(report: dict) -> str:
+def summary_table(report: EvalReport) -> str:
     """One row per policy; route and avoidance path are over successful episodes."""
-    names = [p["name"] for p in report["policies"]]
-    budget = report["step_budget"] is not None
-    columns = SUMMARY_COLUMNS + (ROUNDS_COLUMNS if budget else ())
-    width = max(10, *(len(name) for name in names))
-    header = f"{'policy':<{width}} " + " ".join(f"{title:>{w}}" for title, w, _ in columns)
+    from qrkit.eval.metrics import BY_NAME
+
+    budget = report.step_budget is not None
+    metrics = [BY_NAME[name] for name in SUMMARY_COLUMNS + (("rounds", "goals") if budget else ())]
+    widths = [max(len(metric.heading), 7) for metric in metrics]
+    width = max(10, *(len(name) for name in report.names))
+    header = f"{'policy':<{width}} {'episodes':>8} " + " ".join(
+        f"{metric.heading:>{w}}" for metric, w in zip(metrics, widths))
     lines = [header, "-" * len(header)]
-    for name in names:
-        aggregate = report["aggregate"][name]
-        lines.append(f"{name:<{width}} " + " ".join(cell(aggregate, w) for _, w, cell in columns))
+    for name in report.names:
+        aggregate = report.aggregate[name]
+        lines.append(f"{name:<{width}} {aggregate.episodes:>8} " + " ".join(
+            f"{metric.format(metric.of(aggregate)):>{w}}" for metric, w in zip(metrics, widths)))
     lines.append("(loop: timeouts that ended standing still or turning in place on one action; trained agents "
-                 + (f"{report['epsilon']}-greedy)" if report["epsilon"] else "greedy)"))
+                 + (f"{report.epsilon}-greedy)" if report.epsilon else "greedy)"))
     if budget:
-        lines.append(f"(rounds and goals: within {report['step_budget']} steps driven back to back)")
+        lines.append(f"(rounds and goals: within {report.step_budget} steps driven back to back)")
     return "\n".join(lines)
 
 

@@ -11,7 +11,6 @@ import copy
 import dataclasses
 import json
 import math
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn, Self
@@ -19,6 +18,7 @@ from typing import Any, NoReturn, Self
 from qrkit.errors import ConfigError
 from qrkit.files import read_regular
 from qrkit.numbers import first_bad_number, loads
+from qrkit.typed import parse_dataclass, shown
 
 # Table I of the paper: (linear m/s, angular rad/s) for actions 1..11, here ids 0..10.
 PAPER_ACTIONS: tuple[tuple[float, float], ...] = (
@@ -227,28 +227,6 @@ SIM_LIMITS: dict[str, tuple[float, str]] = {
 MAX_ACTIONS = 256
 
 
-def shown(value: Any) -> str:
-    """A config value as an error message shows it: as the file writes it, and short (a value may be a
-    stranger's megabyte string, or a key with a newline)."""
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, (list, tuple)):
-        return f"a list of {len(value)} values" if len(value) > 4 else "[" + ", ".join(map(shown, value)) + "]"
-    if isinstance(value, dict):
-        return f"a mapping of {len(value)} keys"
-    if isinstance(value, str):
-        text = repr(value)
-        return text if len(text) <= 42 else f"{text[:40]}… ({len(value)} characters)"
-    if isinstance(value, int):
-        digits = len(str(abs(value))) if abs(value) < 10**4000 else None
-        return str(value) if digits is not None and digits <= 20 else "an integer of more than 20 digits"
-    if isinstance(value, float):
-        return repr(value)
-    return f"a {type(value).__name__} value"
-
-
 def check_numbers(config: Any, prefix: str = "") -> None:
     """Raise `ConfigError` for a number that `qrkit.numbers` would refuse to read back: a config goes into every
     report, checkpoint and run folder, which must load again."""
@@ -392,59 +370,6 @@ def _get(obj: Any, dotted: str) -> Any:
     for part in dotted.split("."):
         obj = getattr(obj, part)
     return obj
-
-
-def parse_dataclass(cls: type, data: Any, prefix: str = "") -> Any:
-    """Strictly build dataclass `cls` from nested data; `prefix` names the field path in errors."""
-    where = prefix.rstrip(".") or "config"
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping, got {shown(data)}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted((key for key in set(data) - names), key=str)
-    if unknown:
-        key = unknown[0]
-        plain = isinstance(key, str) and key.isprintable() and len(key) <= 40
-        raise ConfigError(f"{prefix}{key if plain else shown(key)}: unknown key (known: {', '.join(sorted(names))})")
-    values = {name: _parse_value(hints[name], value, f"{prefix}{name}") for name, value in data.items()}
-    return cls(**values)
-
-
-def _parse_value(hint: Any, value: Any, name: str) -> Any:
-    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
-        return parse_dataclass(hint, value, name + ".")
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{name}: expected a string, got {shown(value)}")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name}: expected true or false, got {shown(value)}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name}: expected an integer, got {shown(value)}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{name}: expected a finite number, got {shown(value)}")
-        try:
-            number = float(value)
-        except OverflowError:
-            number = math.inf
-        if not math.isfinite(number):
-            raise ConfigError(f"{name}: expected a finite number, got {str(value)[:20]}")
-        return number
-    if typing.get_origin(hint) is tuple:  # tuple[X, ...] or a fixed tuple[X, Y] (e.g. a [v, w] pair)
-        args = typing.get_args(hint)
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{name}: expected a list, got {shown(value)}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_parse_value(args[0], item, f"{name}[{i}]") for i, item in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(f"{name}: expected a list of {len(args)} values, got {shown(value)}")
-        return tuple(_parse_value(arg, item, name) for arg, item in zip(args, value))
-    raise TypeError(f"unsupported config type {hint!r} for {name}")  # a bug, not user input
 
 
 # Config fields that must match between a log and the agent: what the actions mean and what the

@@ -5,18 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qrkit.eval.compare import (
-    METRICS,
-    MIN_PAIRED,
-    _difference_of_means,
-    _relative_means,
-    compare,
-    paired_bootstrap,
-    verdict,
-)
+from qrkit.eval.compare import MIN_PAIRED, compare, paired_bootstrap, verdict
+from qrkit.eval.metrics import BY_NAME, _difference_of_means, _relative_means
 from qrkit.rollout.metrics import EpisodeResult
 
-ROUTE = next(m for m in METRICS if m.name == "route_length")
+ROUTE = BY_NAME["route_length"]
 
 
 def worlds(n: int, seed: int = 0) -> np.ndarray:
@@ -99,22 +92,22 @@ def test_compare_pairs_by_world_and_uses_successes_for_route_length():
     result = compare(baseline, policy, step_budget=400, baseline_rounds=baseline, policy_rounds=policy)
     assert list(result) == ["route_length", "avoidance_path", "success_rate", "spl", "rounds", "goals"]
     route = result["route_length"]
-    assert route["paired"] == 19
-    assert route["relative"] == pytest.approx(-0.1)
-    assert route["ci95"] == pytest.approx([-0.1, -0.1])
-    assert route["verdict"].startswith("route length shorter: -10.0%")
-    assert result["success_rate"]["difference"] == pytest.approx(-0.05)
+    assert route.paired == 19
+    assert route.relative == pytest.approx(-0.1)
+    assert route.ci95 == pytest.approx((-0.1, -0.1))
+    assert route.verdict.startswith("route length shorter: -10.0%")
+    assert result["success_rate"].difference == pytest.approx(-0.05)
     rounds = result["rounds"]
-    assert (rounds["baseline"], rounds["policy"], rounds["relative"]) == pytest.approx((10.0, 20.0, 1.0))
-    assert rounds["verdict"].startswith("rounds more: +100.0%")
-    assert result["goals"]["policy"] == pytest.approx(400 * 19 / 400)
+    assert (rounds.baseline, rounds.policy, rounds.relative) == pytest.approx((10.0, 20.0, 1.0))
+    assert rounds.verdict.startswith("rounds more: +100.0%")
+    assert result["goals"].policy == pytest.approx(400 * 19 / 400)
 
 
 def test_compare_without_common_successes_says_so():
     baseline = [episode(k, "collision", 3.0, 10) for k in range(6)]
     policy = [episode(k, "success", 12.0, 50) for k in range(6)]
     route = compare(baseline, policy)["route_length"]
-    assert route["paired"] == 0 and route["relative"] is None and route["ci95"] is None
-    assert "not comparable" in route["verdict"]
+    assert route.paired == 0 and route.relative is None and route.ci95 is None
+    assert "not comparable" in route.verdict
     with pytest.raises(ValueError, match="same episodes"):
         compare(baseline, policy[:5])

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from qrkit.eval.metrics import summarize
 from qrkit.rollout.episodes import drive
-from qrkit.rollout.metrics import EpisodeResult, avoidance_path, rounds_within, shortest_path_length, spl, summarize
+from qrkit.rollout.metrics import EpisodeResult, Rounds, avoidance_path, rounds_within, shortest_path_length, spl
 from qrkit.rollout.policies import BUILTIN_POLICIES
 
 
@@ -51,22 +52,21 @@ def test_summary_means_route_and_avoidance_over_successes_only():
     episodes = [result([(0, 0), (9, 0)]), result([(0, 0), (0, 4), (9, 4), (9, 0)]),
                 result([(0, 0), (1, 0)], outcome="collision")]
     summary = summarize(episodes)
-    assert summary["successes"] == 2
-    assert summary["success_rate"] == pytest.approx(2 / 3)
-    assert summary["mean_path_length"] == pytest.approx((9 + 17) / 2)
-    assert summary["mean_avoidance_path"] == pytest.approx(4.0)
-    assert summary["spl"] == pytest.approx((1 + 9 / 17 + 0) / 3)
+    assert summary.successes == 2
+    assert summary.success_rate == pytest.approx(2 / 3)
+    assert summary.mean_path_length == pytest.approx((9 + 17) / 2)
+    assert summary.mean_avoidance_path == pytest.approx(4.0)
+    assert summary.spl == pytest.approx((1 + 9 / 17 + 0) / 3)
     none = summarize([result([(0, 0), (1, 0)], outcome="timeout")])
-    assert none["mean_path_length"] is None and none["mean_avoidance_path"] is None
+    assert none.mean_path_length is None and none.mean_avoidance_path is None
 
 
 def test_rounds_count_the_episodes_that_end_within_the_budget():
     episodes = [result([(0, 0), (9, 0)], steps=s, outcome=o, episode=k)
                 for k, (s, o) in enumerate([(10, "success"), (20, "collision"), (30, "success")])]
-    assert rounds_within(episodes, 30) == {"step_budget": 30, "rounds": 2, "goals": 1, "collisions": 1,
-                                           "timeouts": 0, "steps": 30}
-    assert rounds_within(episodes, 29)["rounds"] == 1
-    assert rounds_within(episodes, 60)["goals"] == 2
+    assert rounds_within(episodes, 30) == Rounds(step_budget=30, rounds=2, goals=1, collisions=1, timeouts=0, steps=30)
+    assert rounds_within(episodes, 29).rounds == 1
+    assert rounds_within(episodes, 60).goals == 2
     with pytest.raises(ValueError, match="fewer than 61"):
         rounds_within(episodes, 61)
 

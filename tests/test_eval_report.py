@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 from qrkit.config import preset
 from qrkit.eval import evaluate
-from qrkit.eval.report import ReportError, build_report, read_report, write_report
+from qrkit.eval.report import EvalReport, ReportError, build_report, read_report, write_report
 from qrkit.log.dataset import read_rows
 from qrkit.log.reader import read_episode
 from qrkit.log.validate import inspect_dataset
@@ -24,6 +24,7 @@ from qrkit.sim import NavEnv
 from qrkit.sim.world import World, seeded_world
 from qrkit.train.config import train_preset
 from qrkit.train.loop import train
+from qrkit.typed import plain
 from qrkit_cli.main import cli
 
 
@@ -38,16 +39,22 @@ def agent(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def report(agent) -> dict:
+def typed_report(agent) -> EvalReport:
     evaluations = evaluate(preset("small"), ["random", "scripted", str(agent)], 4, 2, step_budget=150)
     return build_report(preset("small"), evaluations, seed=2, step_budget=150, resamples=500)
+
+
+@pytest.fixture(scope="module")
+def report(typed_report) -> dict:
+    """The report as its JSON file holds it."""
+    return plain(typed_report)
 
 
 def run(*args: str):
     return CliRunner().invoke(cli, list(args), catch_exceptions=False)
 
 
-def test_the_report_holds_what_docs_eval_report_md_lists(report, agent, tmp_path):
+def test_the_report_holds_what_docs_eval_report_md_lists(report, typed_report, agent, tmp_path):
     assert set(report) == {"format", "format_version", "provenance", "config", "seed", "episodes", "step_budget",
                            "epsilon", "bootstrap", "policies", "worlds", "per_episode", "aggregate", "comparison"}
     assert report["epsilon"] == 0.0
@@ -69,8 +76,9 @@ def test_the_report_holds_what_docs_eval_report_md_lists(report, agent, tmp_path
     assert set(report["comparison"][0]["metrics"]) == {"route_length", "avoidance_path", "success_rate", "spl",
                                                       "rounds", "goals"}
     path = tmp_path / "report.json"
-    write_report(path, report)
-    assert read_report(path) == json.loads(path.read_text())
+    write_report(path, typed_report)
+    assert plain(read_report(path)) == json.loads(path.read_text())
+    assert read_report(path) == typed_report
     assert "NaN" not in path.read_text()
 
 
@@ -95,7 +103,7 @@ def test_rounds_continue_past_the_evaluation_episodes_until_the_budget(agent):
     [scripted] = evaluate(preset("small"), ["scripted"], 1, 2, step_budget=300)
     assert len(scripted.evaluated) == 1
     assert scripted.steps_run >= 300 and len(scripted.results) > 1
-    assert sum(r.steps for r in scripted.results[:scripted.rounds["rounds"]]) == scripted.rounds["steps"]
+    assert sum(r.steps for r in scripted.results[:scripted.rounds.rounds]) == scripted.rounds.steps
 
 
 def test_two_workers_give_the_same_report_as_one(agent):
@@ -140,7 +148,7 @@ def test_eval_cli_prints_the_comparison_and_writes_report_and_plot(tmp_path):
     assert "scripted vs random (paired by world; 95% bootstrap CI):" in result.stdout
     assert "success rate" in result.stdout and "rounds" in result.stdout
     report = read_report(out)
-    assert report["aggregate"]["scripted"]["rounds"]["step_budget"] == 200
+    assert report.aggregate["scripted"].rounds.step_budget == 200
     image = cv2.imread(str(plot))
     assert image is not None and image.shape[0] > 400 and image.shape[1] > 400
     colours = {tuple(int(v) for v in c[::-1]) for c in image.reshape(-1, 3)}  # BGR → RGB
@@ -186,7 +194,7 @@ def test_without_a_task_option_a_checkpoint_is_evaluated_on_its_own_task(agent, 
     result = run("eval", str(agent), "random", "--episodes", "1", "--out", str(tmp_path / "r.json"))
     assert result.exit_code == 0, result.output
     assert f"task: the one {agent} was trained on" in result.stdout
-    assert read_report(tmp_path / "r.json")["config"] == train_preset("fast").sim.to_dict()
+    assert read_report(tmp_path / "r.json").config == train_preset("fast").sim.to_dict()
     assert "task:" not in run("eval", "random", "--episodes", "1").stdout  # built-ins only: the paper's
 
 
@@ -208,3 +216,41 @@ def test_a_damaged_checkpoint_and_a_foreign_report_are_refused(tmp_path):
     other.write_text('{"format": "something else"}')
     with pytest.raises(ReportError, match="not a qrkit eval report"):
         read_report(other)
+
+
+def test_reports_written_before_the_typed_schema_still_load():
+    """Every committed report (some from before the evaluation's ε and the loop count existed) reads into an
+    EvalReport, and writes back as the same JSON, plus only the fields that were added since, at their defaults."""
+    root = Path(__file__).resolve().parents[1] / "results"
+    older = root / "fast-comparison" / "cells" / "d3qn-seed0" / "eval.json"
+    data = json.loads(older.read_text())
+    assert "epsilon" not in data and "loop_rate" not in data["aggregate"]["d3qn"]  # the case this test keeps
+    report = read_report(older)
+    assert report.epsilon == 0.0 and report.aggregate["d3qn"].loop_rate is None
+    assert report.per_episode["d3qn"][0].loop is None
+    written = plain(report)
+    assert written.pop("epsilon") == 0.0
+    assert all(a.pop("loop_rate") is None for a in written["aggregate"].values())
+    assert all(e.pop("loop") is None for episodes in written["per_episode"].values() for e in episodes)
+    assert json.loads(json.dumps(written)) == data
+    reports = sorted(root.rglob("*.json"))
+    assert sum(1 for path in reports if '"qrkit-eval-report"' in path.read_text()[:50000] and read_report(path)) >= 50
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda d: d["aggregate"]["d3qn"].update(success_rate="high"), "aggregate.d3qn.success_rate: expected a finite"),
+    (lambda d: d["aggregate"]["d3qn"].update(spl=1.5), "aggregate.d3qn: spl 1.5 is outside [0, 1]"),
+    (lambda d: d["per_episode"]["d3qn"].pop(), "per_episode.d3qn: 199 episodes, not 200"),
+    (lambda d: d["per_episode"]["d3qn"][3].pop("steps"), "per_episode.d3qn[3].steps: missing"),
+    (lambda d: d.update(comparison=[{"baseline": "a"}]), "comparison[0].policy: missing"),
+    (lambda d: d.update(step_budget=None), "aggregate.d3qn.rounds: given without a step budget"),
+])
+def test_a_report_that_is_not_what_its_format_says_is_one_line(tmp_path, damage, message):
+    data = json.loads((Path(__file__).resolve().parents[1] / "results" / "fast-comparison" / "cells" / "d3qn-seed0"
+                       / "eval.json").read_text())
+    damage(data)
+    path = tmp_path / "report.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ReportError, match="not an eval report qrkit reads") as error:
+        read_report(path)
+    assert message in str(error.value) and "\n" not in str(error.value)

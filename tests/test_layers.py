@@ -1,6 +1,6 @@
 """Imports run one way: each part of qrkit imports only parts below it (docs/architecture.md).
 
-    registration → base (errors, palette, malloc, seeding, parallel, provenance, numbers) → files → config
+    registration → base (errors, palette, malloc, seeding, parallel, provenance, numbers) → files, typed → config
       → sim → log → agents, interop → rollout → train, eval → sweep → view
 
 The CLI (cli/) sits above them all and the library never imports it. Imports inside functions count
@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
     {"registration"},  # what `import qrkit` loads: the env's name for Gymnasium, nothing of qrkit's
     {"errors", "palette", "malloc", "seeding", "parallel", "provenance", "numbers", "schemas"},
-    {"files", "kernels"},
+    {"files", "kernels", "typed"},
     {"config"},
     {"sim"},
     {"log"},

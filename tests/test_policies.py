@@ -28,12 +28,12 @@ def test_evaluation_is_reproducible_and_paired():
 
 def test_scripted_policy_beats_random_on_the_small_world():
     scripted, random = summarize(_results("scripted", 12, 0)), summarize(_results("random", 12, 0))
-    assert scripted["success_rate"] >= 0.6
-    assert scripted["success_rate"] > random["success_rate"]
-    assert scripted["collision_rate"] <= 0.1
+    assert scripted.success_rate >= 0.6
+    assert scripted.success_rate > random.success_rate
+    assert scripted.collision_rate <= 0.1
 
 
 def test_summary_rates_add_up():
     summary = summarize(_results("random", 4, 1))
-    assert summary["success_rate"] + summary["collision_rate"] + summary["timeout_rate"] == 1.0
-    assert summary["episodes"] == 4
+    assert summary.success_rate + summary.collision_rate + summary.timeout_rate == 1.0
+    assert summary.episodes == 4

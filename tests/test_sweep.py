@@ -17,6 +17,7 @@ from killing import kill_when
 from qrkit.sweep.report import sweep_report
 from qrkit.sweep.runner import run_sweep
 from qrkit.sweep.spec import load_spec
+from qrkit.typed import plain
 from qrkit_cli.main import cli
 
 QRKIT = Path(sys.executable).parent / "qrkit"
@@ -44,7 +45,7 @@ def _outputs(root: Path) -> dict:
         curve = cell / "curve.json"
         cells[cell.name] = (report["per_episode"], report["aggregate"],
                             json.loads(curve.read_text()) if curve.exists() else None)
-    return {"report": sweep_report(root), "cells": cells}
+    return {"report": plain(sweep_report(root)), "cells": cells}
 
 
 def _one_line_error(result, message: str) -> None:
@@ -112,7 +113,7 @@ def test_a_committed_sweep_reports_without_its_checkpoints(uninterrupted_root, u
     for run in root.glob("cells/*/run"):
         shutil.rmtree(run / "checkpoints")
         (run / "last").unlink()
-    assert sweep_report(root) == uninterrupted["report"]
+    assert plain(sweep_report(root)) == uninterrupted["report"]
 
 
 def test_a_changed_spec_is_refused_naming_the_field_and_more_seeds_extend_it(tmp_path):
@@ -124,7 +125,7 @@ def test_a_changed_spec_is_refused_naming_the_field_and_more_seeds_extend_it(tmp
     result = CliRunner().invoke(cli, ["sweep", "run", str(more), "--out", str(root)])
     assert result.exit_code == 0, result.output
     assert "2 cells run" in result.output
-    assert sweep_report(root)["finished"] == {"d3qn": [0, 1], "qr-d3qn": [0, 1]}
+    assert sweep_report(root).finished == {"d3qn": [0, 1], "qr-d3qn": [0, 1]}
 
 
 @pytest.mark.parametrize("change, message", [
@@ -177,7 +178,7 @@ def test_a_damaged_cell_report_is_one_line(uninterrupted_root, tmp_path):
     ("spec.json", lambda d: {**d, "seeds": "all"}, "a damaged sweep spec"),
     ("cells/d3qn-seed0/eval.json", lambda d: {**d, "seed": 7}, "another evaluation's report"),
     ("cells/d3qn-seed0/eval.json", lambda d: {**d, "aggregate": {"d3qn": {"success_rate": "high"}}},
-     "not this sweep's eval report"),
+     "not an eval report qrkit reads"),
     ("cells/d3qn-seed0/curve.json", lambda d: {**d, "points": [{"step": 100, "success_rate": None}]},
      "a learning curve without a list of points"),
 ])

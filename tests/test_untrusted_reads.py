@@ -95,7 +95,8 @@ def test_view_of_a_report_whose_world_holds_more_cubes_than_any_task_is_one_line
     (lambda row: row.update(path=[]), "episode 0: not a path of 1 to 151 poses"),
     (lambda row: row.update(path=[[0.0, 0.0, 0.0]] * 152), "episode 0: not a path of 1 to 151 poses"),
     (lambda row: row.update(path=[[0.0, 0.0]]), "path poses are not (x, y, yaw)"),
-    (lambda row: row.update(outcome={"a": 1}), "is not one of success, collision, timeout"),
+    (lambda row: row.update(outcome={"a": 1}), "per_episode.scripted[0].outcome: expected a string"),
+    (lambda row: row.update(outcome="lost"), "outcome 'lost' is not one of success, collision, timeout"),
 ])
 def test_view_of_a_tampered_eval_report_is_one_line_naming_the_field(report, tmp_path, edit, message):
     one_line(invoke("view", str(tampered(report, tmp_path, edit)), "--save", str(tmp_path / "v.rrd")), message)
@@ -113,7 +114,7 @@ def sweep(tmp_path) -> Path:
     ("eval.json", '"path_length": ', '"path_length": ' + BIG + ', "x": ', "not a readable eval report"),
     ("eval.json", '"spl": ', '"spl": 1.7e308, "x": ', "beyond ±1e+15"),
     ("curve.json", '"step": ', '"step": ' + BIG + ', "x": ', "not a readable learning curve (points["),
-    ("eval.json", '"success_rate": ', '"success_rate": 1e14, "x": ', "a success rate or SPL outside [0, 1]"),
+    ("eval.json", '"success_rate": ', '"success_rate": 1e14, "loop_rate": ', "success_rate 1e+14 is outside [0, 1]"),
     ("curve.json", '"success_rate": ', '"success_rate": 1e14, "x": ', "a learning curve without a list of points"),
 ])
 def test_sweep_report_of_a_tampered_cell_is_one_line(sweep, name, old, new, message):

@@ -14,13 +14,16 @@ from rerun.chunk import RrdReader
 
 from qrkit.config import preset
 from qrkit.errors import QrkitError
+from qrkit.eval.metrics import summarize
 from qrkit.log.reader import read_episode
 from qrkit.log.recorder import EpisodeFile
 from qrkit.provenance import provenance
+from qrkit.rollout.metrics import EpisodeResult, shortest_path_length
 from qrkit.rollout.policies import ScriptedPolicy
 from qrkit.sim import NavEnv
 from qrkit.sim.geometry import distances_to_boxes
 from qrkit.sim.reward import TERMS
+from qrkit.typed import plain
 from qrkit.view import DEFAULT_SAVE, Outputs, choose_outputs, view
 
 SAMPLE = Path(__file__).resolve().parents[1] / "datasets" / "sample-small"
@@ -302,24 +305,24 @@ def synthetic_report(logs) -> dict:
     drove them as the sample did, `straight` heads at the goal and collides after three steps."""
     config = logs[0].config
     worlds = [{"episode": k, "seed": log.episode_seed, "world": log.world.to_dict()} for k, log in enumerate(logs)]
-    per_episode = {"logged": [], "straight": []}
+    results: dict[str, list[EpisodeResult]] = {"logged": [], "straight": []}
     for k, log in enumerate(logs):
-        poses = yaw_poses(log)
-        per_episode["logged"].append({
-            "episode": k, "seed": log.episode_seed, "outcome": log.outcomes[-1],
-            "success": log.outcomes[-1] == "success", "steps": int(log.steps[-1]), "return": float(log.rewards.sum()),
-            "path_length": float(log.path_lengths[-1]), "path": poses.tolist()})
         start, goal = log.world.start, log.world.goal
+        distance = math.hypot(goal[0] - start[0], goal[1] - start[1])
+        shortest = shortest_path_length(distance, config.reward.goal_distance)
+        results["logged"].append(EpisodeResult(
+            k, log.episode_seed, log.outcomes[-1], int(log.steps[-1]), float(log.rewards.sum()),
+            float(log.path_lengths[-1]), distance, shortest, yaw_poses(log)))
         heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
         line = [[start[0] + t * math.cos(heading), start[1] + t * math.sin(heading), heading] for t in (0, .5, 1, 1.5)]
-        per_episode["straight"].append({"episode": k, "seed": log.episode_seed, "outcome": "collision",
-                                        "success": False, "steps": 3, "return": -20.0, "path_length": 1.5,
-                                        "path": line})
+        results["straight"].append(EpisodeResult(k, log.episode_seed, "collision", 3, -20.0, 1.5, distance, shortest,
+                                                 np.array(line)))
     return {"format": "qrkit-eval-report", "format_version": 1, "provenance": {}, "config": config.to_dict(),
             "seed": 0, "episodes": len(logs), "step_budget": None,
             "bootstrap": {"resamples": 10, "seed": 0, "confidence": 0.95},
             "policies": [{"name": "logged", "kind": "builtin"}, {"name": "straight", "kind": "builtin"}],
-            "worlds": worlds, "per_episode": per_episode, "aggregate": {}, "comparison": []}
+            "worlds": worlds, "per_episode": {name: [r.to_dict() for r in rows] for name, rows in results.items()},
+            "aggregate": {name: plain(summarize(rows)) for name, rows in results.items()}, "comparison": []}
 
 
 @pytest.fixture

@@ -14,9 +14,10 @@ import torch
 
 import qrkit
 from qrkit.agents.config import AgentConfig
-from qrkit.config import SimConfig, parse_dataclass, stored_sim_config
+from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import ConfigError, QrkitError, check_format
 from qrkit.files import TEMP_SUFFIX, open_regular, output_file, read_regular, replacing
+from qrkit.typed import parse_dataclass
 
 CHECKPOINT_FORMAT = "qrkit-checkpoint"
 CHECKPOINT_VERSION = 1

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from qrkit.config import check_limits, check_numbers, shown
+from qrkit.config import check_limits, check_numbers
 from qrkit.errors import ConfigError
+from qrkit.typed import shown
 
 # Each algorithm is a combination of three switches (PER is a fourth, independent one).
 ALGORITHMS: dict[str, dict[str, bool]] = {

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from qrkit.eval.metrics import COMPARED, Metric
 from qrkit.rollout.metrics import EpisodeResult
 
 RESAMPLES = 10_000
@@ -23,60 +23,21 @@ _CHUNK = 1_000_000  # resampled values per batch, to bound memory for many world
 
 
 @dataclass(frozen=True)
-class Metric:
-    name: str
-    label: str
+class MetricComparison:
+    """One metric, policy against baseline, on their paired episodes (docs/eval-report.md)."""
+
     statistic: str
-    """"relative" (policy / baseline − 1) or "difference" (policy − baseline): what the CI bounds."""
-    lower: str
-    higher: str
-    """Words for a policy value below / above the baseline's."""
-    sample: str
-    """The paired episodes it is measured on: "successes" (the worlds both policies succeed on),
-    "episodes" (every world) or "rounds" (the step-budget runs, on the worlds both drove)."""
-    value: Callable[[EpisodeResult], Any]
-    """What each episode contributes: a number, or a row of numbers for `estimate`."""
-    estimate: Callable[[np.ndarray, np.ndarray], np.ndarray]
-    """The statistic of (baseline, policy) samples, over the last axis (resamples stack in front)."""
-    shown: Callable[[np.ndarray, int | None], float]
-    """Each policy's own value, from its sample and the step budget."""
-
-
-def _mean(x: np.ndarray, budget: int | None) -> float:
-    return float(x.mean())
-
-
-def _relative_means(b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p.mean(axis=-1) / b.mean(axis=-1) - 1
-
-
-def _difference_of_means(b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p.mean(axis=-1) - b.mean(axis=-1)
-
-
-def _relative_rounds(b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Rounds in a budget ∝ 1 / mean steps per round."""
-    return b.mean(axis=-1) / p.mean(axis=-1) - 1
-
-
-def _relative_goal_rate(b: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Goals in a budget ∝ successes / steps; columns are (steps, success)."""
-    return (p[..., 1].sum(-1) / p[..., 0].sum(-1)) / (b[..., 1].sum(-1) / b[..., 0].sum(-1)) - 1
-
-
-METRICS = (
-    Metric("route_length", "route length", "relative", "shorter", "longer", "successes",
-           lambda r: r.path_length, _relative_means, _mean),
-    Metric("avoidance_path", "obstacle-avoidance path", "relative", "shorter", "longer", "successes",
-           lambda r: r.avoidance_path, _relative_means, _mean),
-    Metric("success_rate", "success rate", "difference", "lower", "higher", "episodes",
-           lambda r: float(r.success), _difference_of_means, _mean),
-    Metric("spl", "SPL", "difference", "lower", "higher", "episodes", lambda r: r.spl, _difference_of_means, _mean),
-    Metric("rounds", "rounds", "relative", "fewer", "more", "rounds", lambda r: r.steps, _relative_rounds,
-           lambda x, budget: budget / x.mean()),
-    Metric("goals", "goals reached", "relative", "fewer", "more", "rounds", lambda r: (r.steps, float(r.success)),
-           _relative_goal_rate, lambda x, budget: budget * x[:, 1].sum() / x[:, 0].sum()),
-)
+    """What `ci95` bounds: "relative" (policy / baseline − 1) or "difference" (policy − baseline)."""
+    baseline: float | None
+    policy: float | None
+    """Each policy's value on the paired episodes (None with none)."""
+    difference: float | None
+    relative: float | None
+    ci95: tuple[float, float] | None
+    """The paired bootstrap's percentile interval of `statistic` (None with too few worlds)."""
+    paired: int
+    """The worlds both values come from."""
+    verdict: str
 
 
 def paired_bootstrap(
@@ -122,8 +83,8 @@ def paired_bootstrap(
 
 def compare(baseline: list[EpisodeResult], policy: list[EpisodeResult], *, step_budget: int | None = None,
             baseline_rounds: list[EpisodeResult] | None = None, policy_rounds: list[EpisodeResult] | None = None,
-            resamples: int = RESAMPLES, seed: int = 0) -> dict[str, dict]:
-    """Every metric of `METRICS` (rounds and goals only with a step budget), paired by episode index."""
+            resamples: int = RESAMPLES, seed: int = 0) -> dict[str, MetricComparison]:
+    """Every compared metric of the registry (rounds and goals only with a step budget), paired by episode index."""
     if [r.episode for r in baseline] != [r.episode for r in policy]:
         raise ValueError("compare needs both policies' results on the same episodes")
     pairs = {"successes": [(b, p) for b, p in zip(baseline, policy) if b.success and p.success],
@@ -132,34 +93,31 @@ def compare(baseline: list[EpisodeResult], policy: list[EpisodeResult], *, step_
         assert baseline_rounds is not None and policy_rounds is not None  # given with a step budget
         pairs["rounds"] = list(zip(baseline_rounds, policy_rounds))  # zip stops at the shorter: the shared worlds
     report = {}
-    for metric in METRICS:
-        if metric.sample in pairs:
-            b = np.array([metric.value(x) for x, _ in pairs[metric.sample]], dtype=np.float64)
-            p = np.array([metric.value(y) for _, y in pairs[metric.sample]], dtype=np.float64)
+    for metric in COMPARED:
+        if metric.over in pairs:
+            b = np.array([metric.value(x) for x, _ in pairs[metric.over]], dtype=np.float64)
+            p = np.array([metric.value(y) for _, y in pairs[metric.over]], dtype=np.float64)
             report[metric.name] = _entry(metric, b, p, step_budget, resamples, seed)
     return report
 
 
 def _entry(metric: Metric, b: np.ndarray, p: np.ndarray, step_budget: int | None, resamples: int,
-           seed: int) -> dict:
+           seed: int) -> MetricComparison:
+    assert metric.paired is not None  # a compared metric
     n = len(b)
     if n == 0:
-        return {"statistic": metric.statistic, "baseline": None, "policy": None, "difference": None,
-                "relative": None, "ci95": None, "paired": 0,
-                "verdict": f"{metric.label}: not comparable, no world where both policies qualify"}
+        return MetricComparison(metric.paired, None, None, None, None, None, 0,
+                                f"{metric.label}: not comparable, no world where both policies qualify")
     base, pol = (float(metric.shown(x, step_budget)) for x in (b, p))
     relative = pol / base - 1 if base != 0 else None
-    point, interval = paired_bootstrap(metric.estimate, b, p, resamples=resamples, seed=seed)
-    return {
-        "statistic": metric.statistic, "baseline": base, "policy": pol, "difference": pol - base,
-        "relative": relative, "ci95": None if interval is None else list(interval), "paired": n,
-        "verdict": verdict(metric, None if not np.isfinite(point) else point, interval),
-    }
+    point, interval = paired_bootstrap(metric.statistic, b, p, resamples=resamples, seed=seed)
+    return MetricComparison(metric.paired, base, pol, pol - base, relative, interval, n,
+                            verdict(metric, None if not np.isfinite(point) else point, interval))
 
 
 def verdict(metric: Metric, point: float | None, interval: tuple[float, float] | None) -> str:
     """A plain sentence: the direction when the interval excludes 0, else 'no clear difference'."""
-    show = (lambda x: f"{x:+.1%}") if metric.statistic == "relative" else (
+    show = (lambda x: f"{x:+.1%}") if metric.paired == "relative" else (
         (lambda x: f"{x * 100:+.1f} points") if metric.name == "success_rate" else (lambda x: f"{x:+.3f}"))
     if point is None:
         return f"{metric.label}: not comparable (the baseline's value is 0)"
@@ -168,6 +126,6 @@ def verdict(metric: Metric, point: float | None, interval: tuple[float, float] |
     low, high = interval
     ci = f"95% CI {show(low)} to {show(high)}"
     if low > 0 or high < 0:
-        word = metric.higher if low > 0 else metric.lower
+        word = metric.words[1] if low > 0 else metric.words[0]
         return f"{metric.label} {word}: {show(point)} ({ci})"
     return f"{metric.label}: no clear difference, {show(point)} ({ci})"

@@ -21,7 +21,7 @@ from qrkit.parallel import pool_map
 from qrkit.provenance import provenance
 from qrkit.rollout import worker
 from qrkit.rollout.episodes import open_recording
-from qrkit.rollout.metrics import EpisodeResult, rounds_within
+from qrkit.rollout.metrics import EpisodeResult, Rounds, rounds_within
 from qrkit.rollout.policies import make_policy, policy_labels
 
 
@@ -33,7 +33,7 @@ class PolicyEvaluation:
     episodes: int
     """How many of `results` are the evaluation episodes; the rest only extend the rounds run."""
     results: list[EpisodeResult] = field(default_factory=list)
-    rounds: dict[str, int] | None = None
+    rounds: Rounds | None = None
 
     @property
     def evaluated(self) -> list[EpisodeResult]:

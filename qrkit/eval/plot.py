@@ -21,12 +21,14 @@ if TYPE_CHECKING:  # matplotlib loads only when a plot is drawn
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from qrkit.eval.report import EpisodeRecord, EvalReport
+
 FORMATS = (".png", ".svg", ".pdf")
 _FLOOR, _WALL, _CUBE, _GOAL, _TEXT = "white", "0.25", "0.55", (0.31, 0.69, 0.30), "0.1"
 _END_MARKERS = {"collision": ("X", "collision"), "timeout": ("o", "timeout")}
 
 
-def write_path_plot(path: str | Path, report: dict[str, Any], episodes: list[int]) -> None:
+def write_path_plot(path: str | Path, report: EvalReport, episodes: list[int]) -> None:
     """One panel per episode's world with every policy's path on it; the format follows the suffix."""
     save_figure(path, path_figure(report, episodes))
 
@@ -47,15 +49,15 @@ def save_figure(path: str | Path, figure: Figure) -> None:
     write_atomically(path, buffer.getvalue())
 
 
-def path_figure(report: dict[str, Any], episodes: list[int]) -> Figure:
+def path_figure(report: EvalReport, episodes: list[int]) -> Figure:
     """The matplotlib Figure (not drawn on screen: no pyplot, no backend)."""
     from matplotlib.figure import Figure
 
-    names = [p["name"] for p in report["policies"]]
+    names = report.names
     if len(names) > len(RUN_COLOURS):
         raise QrkitError(f"a path plot shows at most {len(RUN_COLOURS)} policies, got {len(names)}")
-    worlds = {w["episode"]: w["world"] for w in report["worlds"]}
-    missing = [k for k in episodes if k not in worlds or k >= report["episodes"]]
+    worlds = {w.episode: w.world for w in report.worlds}
+    missing = [k for k in episodes if k not in worlds or k >= report.episodes]
     if missing:
         raise QrkitError(f"the report has no evaluation episode {missing[0]}")
     columns = min(len(episodes), 2)
@@ -64,7 +66,7 @@ def path_figure(report: dict[str, Any], episodes: list[int]) -> Figure:
     axes = figure.subplots(rows, columns, squeeze=False).ravel()
     labels = policy_labels(names)
     for ax, episode in zip(axes, episodes):
-        _panel(ax, worlds[episode], episode, [report["per_episode"][name][episode] for name in names], labels)
+        _panel(ax, worlds[episode], episode, [report.per_episode[name][episode] for name in names], labels)
     for ax in axes[len(episodes):]:
         ax.set_visible(False)
     from matplotlib.lines import Line2D
@@ -76,7 +78,7 @@ def path_figure(report: dict[str, Any], episodes: list[int]) -> Figure:
     return figure
 
 
-def _panel(ax: Axes, world: dict[str, Any], episode: int, rows: list[dict[str, Any]], labels: list[str]) -> None:
+def _panel(ax: Axes, world: dict[str, Any], episode: int, rows: list[EpisodeRecord], labels: list[str]) -> None:
     from matplotlib.patches import Circle, Rectangle
 
     half, wall = world["size"] / 2, world["wall_thickness"]
@@ -89,15 +91,15 @@ def _panel(ax: Axes, world: dict[str, Any], episode: int, rows: list[dict[str, A
     ax.plot(*world["start"][:2], marker="^", color=_TEXT, markersize=8, linestyle="none", zorder=4,
             label="start")
     for i, (row, label) in enumerate(zip(rows, labels)):
-        x, y = zip(*((p[0], p[1]) for p in row["path"]))
+        x, y = zip(*((p[0], p[1]) for p in row.path))
         colour = unit_rgb(i)
         ax.plot(x, y, color=colour, linewidth=1.8, zorder=3, label=label)
-        marker = _END_MARKERS.get(row["outcome"])
+        marker = _END_MARKERS.get(row.outcome)
         if marker is not None:
             ax.plot(x[-1], y[-1], marker=marker[0], markersize=9,
                     markerfacecolor="none" if marker[0] == "o" else colour,
                     markeredgecolor=colour, markeredgewidth=2, linestyle="none", zorder=5)
-    lines = "\n".join(f"{label}: {row['path_length']:.1f} m, {row['outcome']}" for row, label in zip(rows, labels))
+    lines = "\n".join(f"{label}: {row.path_length:.1f} m, {row.outcome}" for row, label in zip(rows, labels))
     ax.set_title(f"episode {episode}\n{lines}", fontsize=8, color=_TEXT)
     limit = half + wall
     ax.set(xlim=(-limit, limit), ylim=(-limit, limit), aspect="equal", xlabel="x (m)", ylabel="y (m)")

@@ -1,27 +1,31 @@
-"""The evaluation report: per-episode results, aggregates, comparisons and provenance as JSON.
+"""The evaluation report: per-episode results, aggregates, comparisons and provenance, typed and as JSON.
 
 docs/eval-report.md is the format's reference; `REPORT_FORMAT` marks the file so that `qrkit view`
-and other tools can tell it from other JSON.
+and other tools can tell it from other JSON. `EvalReport` is the report as the library hands it around;
+`read_report` parses a file into it with the strict typed parser, so a field that is not what the format says
+is one line naming it, and a report written before a field existed reads that field as its default.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from qrkit.config import SimConfig
-from qrkit.errors import QrkitError, check_format
-from qrkit.eval.compare import CONFIDENCE, RESAMPLES, compare
+from qrkit.errors import ConfigError, QrkitError, check_format
+from qrkit.eval.compare import CONFIDENCE, RESAMPLES, MetricComparison, compare
 from qrkit.eval.evaluation import PolicyEvaluation
+from qrkit.eval.metrics import Aggregate, summarize
 from qrkit.files import read_json, write_atomically
 from qrkit.kernels import machine
 from qrkit.provenance import provenance
-from qrkit.rollout.metrics import summarize
 from qrkit.seeding import episode_seed
 from qrkit.sim.world import seeded_world
+from qrkit.typed import KEY, parse_dataclass, plain
 
 REPORT_FORMAT = "qrkit-eval-report"
 REPORT_VERSION = 1
@@ -32,45 +36,142 @@ class ReportError(QrkitError):
     """An eval report cannot be read."""
 
 
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One episode of one policy (`EpisodeResult.to_dict()` as written)."""
+
+    episode: int
+    seed: int
+    outcome: str
+    success: bool
+    steps: int
+    episode_return: float = field(metadata={KEY: "return"})
+    path_length: float
+    straight_line_distance: float
+    shortest_path_length: float
+    avoidance_path: float
+    spl: float
+    path: Any
+    """Poses [x, y, yaw] after reset and after each step. Kept as read: a report may hold 2·10^6 of them, which
+    the parser would check number by number for seconds; `qrkit view` checks them as the array it draws."""
+    loop: bool | None = None
+    """None in a report from before loops were counted."""
+
+
+@dataclass(frozen=True)
+class ReportWorld:
+    episode: int
+    seed: int
+    world: dict[str, Any]
+    """`World.to_dict()`, read back by `World.from_dict` where it is drawn."""
+
+
+@dataclass(frozen=True)
+class Bootstrap:
+    resamples: int
+    seed: int
+    confidence: float
+
+
+@dataclass(frozen=True)
+class Comparison:
+    baseline: str
+    policy: str
+    metrics: dict[str, MetricComparison]
+    """By metric name (`qrkit.eval.metrics.COMPARED`; rounds and goals only with a step budget)."""
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    format: str
+    format_version: int
+    provenance: dict[str, Any]
+    config: dict[str, Any]
+    """The SimConfig every policy ran on, as `SimConfig.to_dict()` wrote it (`stored_sim_config` reads it)."""
+    seed: int
+    episodes: int
+    step_budget: int | None
+    bootstrap: Bootstrap
+    policies: list[dict[str, Any]]
+    """{"name": …, "kind": …, …}: what each policy is (a checkpoint adds its file, hash, step)."""
+    worlds: list[ReportWorld]
+    per_episode: dict[str, list[EpisodeRecord]]
+    aggregate: dict[str, Aggregate]
+    comparison: list[Comparison]
+    epsilon: float = 0.0
+    """The protocol: trained agents ε-greedy (0: greedy; a report from before it existed evaluated greedily)."""
+
+    @property
+    def names(self) -> list[str]:
+        """The policies' names in report order, the baseline first."""
+        return [str(policy["name"]) for policy in self.policies]
+
+    def check(self) -> None:
+        """Raise ValueError where the parts do not fit together."""
+        names = self.names
+        if sorted(names) != sorted(self.per_episode) or sorted(names) != sorted(self.aggregate):
+            raise ValueError("policies, per_episode and aggregate name different policies")
+        for name in names:
+            try:
+                self.aggregate[name].check()
+            except ValueError as exc:
+                raise ValueError(f"aggregate.{name}: {exc}") from None
+            if len(self.per_episode[name]) != self.episodes:
+                raise ValueError(f"per_episode.{name}: {len(self.per_episode[name])} episodes, not {self.episodes}")
+            if (self.aggregate[name].rounds is None) != (self.step_budget is None):
+                raise ValueError(f"aggregate.{name}.rounds: given without a step budget, or missing with one")
+
+
 def build_report(config: SimConfig, evaluations: list[PolicyEvaluation], *, seed: int,
-                 step_budget: int | None, epsilon: float = 0.0, resamples: int = RESAMPLES) -> dict[str, Any]:
+                 step_budget: int | None, epsilon: float = 0.0, resamples: int = RESAMPLES) -> EvalReport:
     baseline = evaluations[0]
     worlds = max(len(e.results) for e in evaluations)
-    return {
-        "format": REPORT_FORMAT,
-        "format_version": REPORT_VERSION,
+    return EvalReport(
+        format=REPORT_FORMAT,
+        format_version=REPORT_VERSION,
         # checkpoints run on torch, with the kernels the machine chose
-        "provenance": {**provenance(), "torch_version": metadata.version("torch"), "machine": machine()},
-        "config": config.to_dict(),
-        "seed": seed,
-        "episodes": baseline.episodes,
-        "step_budget": step_budget,
-        "epsilon": epsilon,  # the protocol: trained agents ε-greedy (0: greedy); built-in policies as they are
-        "bootstrap": {"resamples": resamples, "seed": seed, "confidence": CONFIDENCE},
-        "policies": [{"name": e.spec, **e.description} for e in evaluations],
-        "worlds": [{"episode": k, "seed": episode_seed(seed, k),
-                    "world": seeded_world(config.world, episode_seed(seed, k)).to_dict()} for k in range(worlds)],
-        "per_episode": {e.spec: [r.to_dict() for r in e.evaluated] for e in evaluations},
-        "aggregate": {e.spec: {**summarize(e.evaluated), "rounds": e.rounds} for e in evaluations},
-        "comparison": [
-            {"baseline": baseline.spec, "policy": other.spec, "metrics": compare(
+        provenance={**provenance(), "torch_version": metadata.version("torch"), "machine": machine()},
+        config=config.to_dict(),
+        seed=seed,
+        episodes=baseline.episodes,
+        step_budget=step_budget,
+        epsilon=epsilon,  # trained agents ε-greedy (0: greedy); built-in policies as they are
+        bootstrap=Bootstrap(resamples, seed, CONFIDENCE),
+        policies=[{"name": e.spec, **e.description} for e in evaluations],
+        worlds=[ReportWorld(k, episode_seed(seed, k), seeded_world(config.world, episode_seed(seed, k)).to_dict())
+                for k in range(worlds)],
+        # what to_dict writes, read as any report is: the writer and the reader cannot drift apart
+        per_episode={e.spec: [parse_dataclass(EpisodeRecord, r.to_dict()) for r in e.evaluated] for e in evaluations},
+        aggregate={e.spec: summarize(e.evaluated, e.rounds) for e in evaluations},
+        comparison=[
+            Comparison(baseline.spec, other.spec, compare(
                 baseline.evaluated, other.evaluated, step_budget=step_budget, baseline_rounds=baseline.results,
-                policy_rounds=other.results, resamples=resamples, seed=seed)}
+                policy_rounds=other.results, resamples=resamples, seed=seed))
             for other in evaluations[1:]
         ],
-    }
+    )
 
 
-def write_report(path: str | Path, report: dict[str, Any]) -> None:
+def write_report(path: str | Path, report: EvalReport) -> None:
     """Replaces `path` atomically: a reader (or a sweep deciding whether a cell is done) never sees half."""
-    text = json.dumps(_finite(report), indent=2, sort_keys=True, allow_nan=False)
+    text = json.dumps(_finite(plain(report)), indent=2, sort_keys=True, allow_nan=False)
     write_atomically(Path(path), (text + "\n").encode())
 
 
-def read_report(path: str | Path) -> dict[str, Any]:
+def read_report(path: str | Path, *, inside: Path | None = None) -> EvalReport:
+    """The report at `path` (within the folder `inside`, when given), checked field by field."""
     path = Path(path)
-    report = read_json(path, limit=MAX_REPORT_BYTES, what="eval report", error=ReportError)
-    check_format(report, path, "eval report", REPORT_FORMAT, REPORT_VERSION, ReportError)
+    data = read_json(path, limit=MAX_REPORT_BYTES, what="eval report", error=ReportError, inside=inside)
+    check_format(data, path, "eval report", REPORT_FORMAT, REPORT_VERSION, ReportError)
+    return parse_report(data, path)
+
+
+def parse_report(data: Any, source: Path) -> EvalReport:
+    try:
+        report: EvalReport = parse_dataclass(EvalReport, data)
+        report.check()
+    except (ConfigError, ValueError) as exc:
+        raise ReportError(f"{source}: not an eval report qrkit reads ({exc}; see docs/eval-report.md)") from None
     return report
 
 

@@ -1,9 +1,9 @@
-"""The paper's path metrics per episode, and their aggregates over a policy's episodes.
+"""The paper's path metrics per episode, and the rounds a policy drives within a step budget.
 
 Reference length ℓ: an episode succeeds once the robot is within `reward.goal_distance` of the goal
 centre, so the shortest drive is ℓ = max(straight line − goal_distance, 0). The obstacle-avoidance
-path is path − ℓ (0 for a straight drive), and SPL is S · ℓ / max(path, ℓ). docs/eval-report.md
-defines every field.
+path is path − ℓ (0 for a straight drive), and SPL is S · ℓ / max(path, ℓ). `qrkit.eval.metrics` aggregates
+them; docs/eval-report.md defines every field.
 """
 
 from __future__ import annotations
@@ -83,33 +83,21 @@ class EpisodeResult:
         }
 
 
-def _mean(values: list[float]) -> float | None:
-    return float(np.mean(values)) if values else None
+@dataclass(frozen=True)
+class Rounds:
+    """The paper's rounds metric for one policy (`rounds_within`)."""
+
+    step_budget: int
+    rounds: int
+    """Rounds (episodes 0, 1, …, driven back to back) that end within the budget."""
+    goals: int
+    collisions: int
+    timeouts: int
+    steps: int
+    """The steps those rounds took."""
 
 
-def summarize(results: list[EpisodeResult]) -> dict[str, float | int | None]:
-    """Rates, SPL and means over all episodes; route and avoidance path over successes (None without)."""
-    if not results:
-        raise ValueError("no episodes to summarise")
-    outcomes = [r.outcome for r in results]
-    successes = [r for r in results if r.success]
-    return {
-        "episodes": len(results),
-        "successes": len(successes),
-        "success_rate": outcomes.count("success") / len(results),
-        "collision_rate": outcomes.count("collision") / len(results),
-        "timeout_rate": outcomes.count("timeout") / len(results),
-        "loop_rate": sum(r.loop for r in results) / len(results),
-        "mean_steps": _mean([r.steps for r in results]),
-        "mean_return": _mean([r.episode_return for r in results]),
-        "spl": _mean([r.spl for r in results]),
-        "mean_straight_line_distance": _mean([r.straight_line_distance for r in results]),
-        "mean_path_length": _mean([r.path_length for r in successes]),
-        "mean_avoidance_path": _mean([r.avoidance_path for r in successes]),
-    }
-
-
-def rounds_within(results: list[EpisodeResult], step_budget: int) -> dict[str, int]:
+def rounds_within(results: list[EpisodeResult], step_budget: int) -> Rounds:
     """The paper's rounds metric: rounds (episodes 0, 1, …, driven back to back) that end within
     `step_budget` steps, and how they ended. `results` must reach the budget."""
     if sum(r.steps for r in results) < step_budget:
@@ -120,11 +108,5 @@ def rounds_within(results: list[EpisodeResult], step_budget: int) -> dict[str, i
             break
         counted.append(result.outcome)
         used += result.steps
-    return {
-        "step_budget": step_budget,
-        "rounds": len(counted),
-        "goals": counted.count("success"),
-        "collisions": counted.count("collision"),
-        "timeouts": counted.count("timeout"),
-        "steps": used,
-    }
+    return Rounds(step_budget, len(counted), counted.count("success"), counted.count("collision"),
+                  counted.count("timeout"), used)

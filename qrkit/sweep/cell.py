@@ -20,12 +20,17 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qrkit.errors import QrkitError, check_format
 from qrkit.files import open_appending, write_atomically
 from qrkit.files import read_json as read_json_file
-from qrkit.sweep.spec import Cell, curve_steps, train_config
+from qrkit.sweep.spec import Cell, SweepSpec, curve_steps, train_config
+from qrkit.typed import plain
+
+if TYPE_CHECKING:
+    from qrkit.eval.metrics import Aggregate
+    from qrkit.eval.report import EvalReport
 
 CELLS = "cells"
 EVAL = "eval.json"
@@ -44,7 +49,7 @@ def is_finished(root: str | Path, cell: Cell) -> bool:
     return (cell_dir(root, cell) / EVAL).is_file()
 
 
-def run_cell(root: str, spec: dict[str, Any], cell: Cell) -> dict[str, Any]:
+def run_cell(root: str, spec: SweepSpec, cell: Cell) -> dict[str, Any]:
     """Do what is left of `cell` (one torch thread); returns a summary for progress lines."""
     import torch
 
@@ -55,19 +60,19 @@ def run_cell(root: str, spec: dict[str, Any], cell: Cell) -> dict[str, Any]:
     log = _Log(folder / "cell.log")
     speed = None
     if cell.algorithm is None:
-        report = _evaluate(spec, spec["eval"]["baselines"], folder, names=spec["eval"]["baselines"])
-        log.write(f"baselines evaluated on {spec['eval']['episodes']} worlds")
+        report = _evaluate(spec, spec.eval.baselines, folder, names=spec.eval.baselines)
+        log.write(f"baselines evaluated on {spec.eval.episodes} worlds")
     else:
         run = folder / "run"
         speed = _train(spec, cell, run, log)
         _curve(spec, cell, run, folder, log)
         report = _evaluate(spec, [str(run)], folder, names=[cell.algorithm])
-        log.write(f"evaluated: {_brief(report['aggregate'][cell.algorithm])}")
+        log.write(f"evaluated: {_brief(report.aggregate[cell.algorithm])}")
     return {"cell": cell.name, "seconds": time.perf_counter() - started, "steps_per_s": speed,
-            "aggregate": report["aggregate"]}
+            "aggregate": report.aggregate}
 
 
-def _train(spec: dict[str, Any], cell: Cell, run: Path, log: _Log) -> float | None:
+def _train(spec: SweepSpec, cell: Cell, run: Path, log: _Log) -> float | None:
     """Train or resume to the spec's steps; the speed of the steps trained here (None if none were)."""
     from qrkit.train.config import resolve_device
     from qrkit.train.loop import train
@@ -75,7 +80,7 @@ def _train(spec: dict[str, Any], cell: Cell, run: Path, log: _Log) -> float | No
     assert cell.algorithm is not None and cell.seed is not None  # a training cell
     config = train_config(spec, cell.algorithm)
     resume = (run / "config.json").exists()
-    device = resolve_device(spec["device"], asked_by=f"{cell.name}: the spec")
+    device = resolve_device(spec.device, asked_by=f"{cell.name}: the spec")
     speeds: list[float] = []
 
     def progress(row: dict[str, Any]) -> None:
@@ -89,14 +94,15 @@ def _train(spec: dict[str, Any], cell: Cell, run: Path, log: _Log) -> float | No
     return speeds[-1] if speeds else None
 
 
-def _curve(spec: dict[str, Any], cell: Cell, run: Path, folder: Path, log: _Log) -> None:
+def _curve(spec: SweepSpec, cell: Cell, run: Path, folder: Path, log: _Log) -> None:
     from qrkit.eval import evaluate, summarize
 
     assert cell.algorithm is not None  # a training cell
     steps = curve_steps(spec, cell.algorithm)
     if not steps:
         return
-    curve = spec["curve"]
+    curve = spec.curve
+    assert curve is not None  # the cell has curve steps
     path = folder / CURVE
     points = read_curve(path, folder)["points"] if path.exists() else []
     done = {point["step"] for point in points}
@@ -105,28 +111,27 @@ def _curve(spec: dict[str, Any], cell: Cell, run: Path, folder: Path, log: _Log)
         if step in done:
             continue
         checkpoint = run / "checkpoints" / f"step_{step:09d}.pt"
-        [evaluation] = evaluate(sim, [str(checkpoint)], curve["episodes"], spec["eval"]["seed"],
-                                epsilon=spec["eval"]["epsilon"])
-        points.append({"step": step, **summarize(evaluation.evaluated)})
+        [evaluation] = evaluate(sim, [str(checkpoint)], curve.episodes, spec.eval.seed, epsilon=spec.eval.epsilon)
+        aggregate = summarize(evaluation.evaluated)
+        points.append({"step": step, **{k: v for k, v in plain(aggregate).items() if k != "rounds"}})
         write_atomically(path, _json({"format": CURVE_FORMAT, "format_version": CURVE_VERSION, "cell": cell.name,
-                                      "episodes": curve["episodes"], "seed": spec["eval"]["seed"],
-                                      "points": points}))
-        log.write(f"curve at step {step}: {_brief(points[-1])}")
+                                      "episodes": curve.episodes, "seed": spec.eval.seed, "points": points}))
+        log.write(f"curve at step {step}: {_brief(aggregate)}")
 
 
-def _evaluate(spec: dict[str, Any], policies: list[str], folder: Path, names: list[str]) -> dict[str, Any]:
+def _evaluate(spec: SweepSpec, policies: list[str], folder: Path, names: list[str]) -> EvalReport:
     """Evaluate `policies` (named `names` in the report), write eval.json, return the report."""
     from qrkit.eval import evaluate
     from qrkit.eval.report import build_report, write_report
 
-    evaluation = spec["eval"]
-    sim = train_config(spec, next(iter(spec["algorithms"]))).sim
-    results = evaluate(sim, policies, evaluation["episodes"], evaluation["seed"], step_budget=evaluation["step_budget"],
-                       epsilon=evaluation["epsilon"])
+    evaluation = spec.eval
+    sim = spec.task.sim
+    results = evaluate(sim, policies, evaluation.episodes, evaluation.seed, step_budget=evaluation.step_budget,
+                       epsilon=evaluation.epsilon)
     # Reports name the algorithm, not the run's path, so that they do not depend on where DIR is.
     results = [dataclasses.replace(result, spec=name) for result, name in zip(results, names)]
-    report = build_report(sim, results, seed=evaluation["seed"], step_budget=evaluation["step_budget"],
-                          epsilon=evaluation["epsilon"])
+    report = build_report(sim, results, seed=evaluation.seed, step_budget=evaluation.step_budget,
+                          epsilon=evaluation.epsilon)
     write_report(folder / EVAL, report)
     return report
 
@@ -155,10 +160,10 @@ def read_json(path: Path, kind: str, root: str | Path) -> Any:
     return read_json_file(path, limit=MAX_JSON_BYTES, what=kind, inside=Path(root))
 
 
-def _brief(summary: dict[str, Any]) -> str:
-    route = summary.get("mean_path_length")
-    return (f"success {summary['success_rate']:.0%}, route {'-' if route is None else f'{route:.2f} m'}, "
-            f"SPL {summary['spl']:.2f}")
+def _brief(summary: Aggregate) -> str:
+    route = summary.mean_path_length
+    shown = "-" if route is None else f"{route:.2f} m"
+    return f"success {summary.success_rate:.0%}, route {shown}, SPL {summary.spl:.2f}"
 
 
 def _json(data: Any) -> bytes:

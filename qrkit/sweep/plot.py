@@ -7,7 +7,7 @@ colours and formats (PNG, SVG or PDF by suffix); same report, same bytes.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from qrkit.errors import QrkitError
 from qrkit.eval.plot import save_figure
@@ -16,15 +16,17 @@ from qrkit.palette import RUN_COLOURS, unit_rgb
 if TYPE_CHECKING:  # matplotlib loads only when a plot is drawn
     from matplotlib.figure import Figure
 
+    from qrkit.sweep.report import SweepReport
+
 _PANELS = (("success_rate", "success rate (IQM over seeds, 95% CI)", (0.0, 1.0)),
            ("mean_path_length", "route length over successes (m)", None))
 
 
-def curve_figure(report: dict[str, Any]) -> Figure:
+def curve_figure(report: SweepReport) -> Figure:
     from matplotlib.figure import Figure
     from matplotlib.ticker import PercentFormatter
 
-    curves = report.get("curves")
+    curves = report.curves
     if not curves or not any(curves.values()):
         raise QrkitError("the sweep has no learning-curve points yet (the spec needs a curve section)")
     names = list(curves)
@@ -34,14 +36,14 @@ def curve_figure(report: dict[str, Any]) -> Figure:
     for ax, (key, title, bounds) in zip(figure.subplots(1, 2), _PANELS):
         for i, (name, points) in enumerate(curves.items()):
             colour = unit_rgb(i)
-            banded = [p for p in points if p[key]["iqm_ci95"] is not None]
-            if len(banded) >= 2:
-                ax.fill_between([p["step"] for p in banded], [p[key]["iqm_ci95"][0] for p in banded],
-                                [p[key]["iqm_ci95"][1] for p in banded], color=colour, alpha=0.2, linewidth=0)
-            line = [(p["step"], p[key]["iqm"]) for p in points if p[key]["iqm"] is not None]
+            bands = [(p.step, interval) for p in points if (interval := getattr(p, key).iqm_ci95) is not None]
+            if len(bands) >= 2:
+                ax.fill_between([step for step, _ in bands], [low for _, (low, _) in bands],
+                                [high for _, (_, high) in bands], color=colour, alpha=0.2, linewidth=0)
+            line = [(p.step, getattr(p, key).iqm) for p in points if getattr(p, key).iqm is not None]
             if line:
                 ax.plot(*zip(*line), color=colour, marker="o", markersize=3, linewidth=1.8,
-                        label=f"{name} ({len(report['finished'][name])} seeds)")
+                        label=f"{name} ({len(report.finished[name])} seeds)")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("training steps", fontsize=8)
         ax.grid(True, color="0.9")
@@ -54,5 +56,5 @@ def curve_figure(report: dict[str, Any]) -> Figure:
     return figure
 
 
-def write_curve_plot(path: str | Path, report: dict[str, Any]) -> None:
+def write_curve_plot(path: str | Path, report: SweepReport) -> None:
     save_figure(path, curve_figure(report))

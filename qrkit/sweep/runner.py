@@ -21,7 +21,8 @@ from qrkit.errors import ConfigError, QrkitError, check_format
 from qrkit.files import LOCK_FILE, exclusive, open_appending, write_atomically
 from qrkit.parallel import unordered_map
 from qrkit.sweep.cell import is_finished, read_json, run_cell
-from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, cells, check_resolved, spec_changes
+from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, SweepSpec, cells, check_resolved, spec_changes
+from qrkit.typed import plain
 
 SPEC_FILE = "spec.json"
 LOG_FILE = "sweep.log"
@@ -44,7 +45,7 @@ class Progress:
     eta: float | None
 
 
-def run_sweep(spec: dict[str, Any], root: str | Path, *, backend: str = "local", workers: int = 1,
+def run_sweep(spec: SweepSpec, root: str | Path, *, backend: str = "local", workers: int = 1,
               address: str | None = None, on_cell: Callable[[Progress], None] | None = None) -> list[dict[str, Any]]:
     """Run every unfinished cell of the resolved `spec` into `root`; returns the summaries of the cells run."""
     if backend not in BACKENDS:
@@ -75,7 +76,7 @@ def run_sweep(spec: dict[str, Any], root: str | Path, *, backend: str = "local",
     return summaries
 
 
-def read_spec(root: str | Path) -> dict[str, Any]:
+def read_spec(root: str | Path) -> SweepSpec:
     """The resolved spec a sweep folder was run with."""
     path = Path(root) / SPEC_FILE
     data = read_json(path, "sweep spec", root)
@@ -86,14 +87,14 @@ def read_spec(root: str | Path) -> dict[str, Any]:
         raise SweepError(f"{path}: a damaged sweep spec ({exc})") from None
 
 
-def _run_one(root: str, spec: dict[str, Any], cell: Cell) -> dict[str, Any]:
+def _run_one(root: str, spec: SweepSpec, cell: Cell) -> dict[str, Any]:
     try:
         return run_cell(root, spec, cell)
     except QrkitError as exc:  # name the cell; a plain message crosses process and Ray boundaries intact
         raise SweepError(f"cell {cell.name}: {exc}") from None
 
 
-def _store_spec(root: Path, spec: dict[str, Any]) -> None:
+def _store_spec(root: Path, spec: SweepSpec) -> None:
     path = root / SPEC_FILE
     if path.exists():
         changed = spec_changes(read_spec(root), spec)
@@ -103,7 +104,7 @@ def _store_spec(root: Path, spec: dict[str, Any]) -> None:
                              "it was run with (only seeds may change)")
     elif any(entry.name != LOCK_FILE for entry in root.iterdir()):
         raise SweepError(f"{root}: exists, is not empty and holds no sweep; choose another --out")
-    write_atomically(path, (json.dumps(spec, indent=1, sort_keys=True) + "\n").encode())
+    write_atomically(path, (json.dumps(plain(spec), indent=1, sort_keys=True) + "\n").encode())
 
 
 def _log(root: Path, line: str) -> None:
@@ -111,7 +112,7 @@ def _log(root: Path, line: str) -> None:
         stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n".encode())
 
 
-def _ray_map(root: str, spec: dict[str, Any], todo: list[Cell], *, workers: int,
+def _ray_map(root: str, spec: SweepSpec, todo: list[Cell], *, workers: int,
              address: str | None) -> Iterator[dict[str, Any]]:
     """Each cell a Ray task declaring one CPU (and one GPU on cuda), results as they finish.
 
@@ -134,7 +135,7 @@ def _ray_map(root: str, spec: dict[str, Any], todo: list[Cell], *, workers: int,
                  # niced it starves beside any other load (measured: 12x slower on this busy machine).
                  runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "RAY_worker_niceness": "0", **_kernel_caps(spec)}})
     try:
-        task = ray.remote(num_cpus=1, num_gpus=1 if spec["device"] == "cuda" else 0, max_retries=0)(_run_one)
+        task = ray.remote(num_cpus=1, num_gpus=1 if spec.device == "cuda" else 0, max_retries=0)(_run_one)
         shared = ray.put(spec)
         pending = [task.remote(root, shared, cell) for cell in todo]
         while pending:
@@ -152,9 +153,9 @@ def _ray_map(root: str, spec: dict[str, Any], todo: list[Cell], *, workers: int,
             ray.shutdown()
 
 
-def _kernel_caps(spec: dict[str, Any]) -> dict[str, str]:
+def _kernel_caps(spec: SweepSpec) -> dict[str, str]:
     """The reproducible mode's variables where a cell trains in it: Ray's workers start with the cluster's
     environment, not this process's, and torch must find them as it loads."""
     from qrkit.kernels import REPRODUCIBLE_ENV
 
-    return dict(REPRODUCIBLE_ENV) if any(c.get("reproducible") for c in spec["algorithms"].values()) else {}
+    return dict(REPRODUCIBLE_ENV) if any(c.get("reproducible") for c in spec.algorithms.values()) else {}

@@ -15,7 +15,7 @@ import rerun as rr
 
 from qrkit.config import SimConfig, stored_sim_config
 from qrkit.errors import ConfigError, QrkitError
-from qrkit.eval.report import read_report
+from qrkit.eval.report import EpisodeRecord, read_report
 from qrkit.numbers import is_count
 from qrkit.sim import OUTCOMES
 from qrkit.sim.world import World
@@ -39,39 +39,37 @@ def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
     """The report's config and each (policy, episode) with its world, policies in report order."""
     report = read_report(path)
     try:
-        config = stored_sim_config(report["config"])
-        worlds = {w["episode"]: w for w in report["worlds"]}
+        config = stored_sim_config(report.config)
+        worlds = {w.episode: w for w in report.worlds}
         episodes = []
-        for policy in report["policies"]:
-            for row in report["per_episode"][policy["name"]]:
-                entry = worlds[row["episode"]]
+        for name in report.names:
+            for row in report.per_episode[name]:
+                if row.episode not in worlds:
+                    raise ValueError(f"episode {row.episode} of {name} has no world")
+                entry = worlds[row.episode]
                 poses = _poses(row, config.episode.max_steps)
-                summary = (f"{row['outcome']} after {row['steps']} steps, return {row['return']:.2f}, "
-                           f"path {row['path_length']:.2f} m (eval episode {row['episode']})")
-                episodes.append(ReportEpisode(policy["name"], row["episode"], entry["seed"],
-                                              World.from_dict(entry["world"]), poses, summary,
-                                              row["outcome"], float(row["path_length"])))
+                summary = (f"{row.outcome} after {row.steps} steps, return {row.episode_return:.2f}, "
+                           f"path {row.path_length:.2f} m (eval episode {row.episode})")
+                episodes.append(ReportEpisode(name, row.episode, entry.seed, World.from_dict(entry.world), poses,
+                                              summary, row.outcome, row.path_length))
     except ConfigError as exc:
         raise QrkitError(f"{path}: {exc}") from None
-    except KeyError as exc:
-        raise QrkitError(f"{path}: eval report without {exc} (see docs/eval-report.md)") from None
     except (TypeError, ValueError) as exc:
         raise QrkitError(f"{path}: malformed eval report ({exc})") from None
     return config, episodes
 
 
-def _poses(row: dict, max_steps: int) -> np.ndarray:
+def _poses(row: EpisodeRecord, max_steps: int) -> np.ndarray:
     """An episode row's poses (steps + 1, 3), checked: its outcome is one an episode has, its path holds from
     1 to max_steps + 1 poses of three finite numbers (the report's numbers are bounded as they are read)."""
-    if not isinstance(row["outcome"], str) or row["outcome"] not in OUTCOMES:
-        raise ValueError(f"episode {row['episode']}: outcome {str(row['outcome'])[:40]!r} is not one of "
-                         f"{', '.join(OUTCOMES)}")
-    if not is_count(row["steps"]) or not isinstance(row["path"], list) or not 1 <= len(row["path"]) <= max_steps + 1:
-        raise ValueError(f"episode {row['episode']}: not a path of 1 to {max_steps + 1} poses "
+    if row.outcome not in OUTCOMES:
+        raise ValueError(f"episode {row.episode}: outcome {row.outcome[:40]!r} is not one of {', '.join(OUTCOMES)}")
+    if not is_count(row.steps) or not isinstance(row.path, list) or not 1 <= len(row.path) <= max_steps + 1:
+        raise ValueError(f"episode {row.episode}: not a path of 1 to {max_steps + 1} poses "
                          "(the task's episode.max_steps + 1)")
-    poses = np.asarray(row["path"], np.float64)
+    poses = np.asarray(row.path, np.float64)
     if poses.ndim != 2 or poses.shape[1] != 3:
-        raise ValueError(f"episode {row['episode']}: path poses are not (x, y, yaw)")
+        raise ValueError(f"episode {row.episode}: path poses are not (x, y, yaw)")
     return poses
 
 
