@@ -449,8 +449,9 @@ class NaiveUpdate:
         self.target = copy.deepcopy(agent.target)
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=self.config.learning_rate, foreach=False)
         self.tau = quantile_midpoints(self.online.quantiles)
+        self.bound = agent.bound
 
-    def loss(self, batch: Batch, gamma: float) -> tuple[torch.Tensor, torch.Tensor, float]:
+    def loss(self, batch: Batch, gamma: float) -> tuple[torch.Tensor, torch.Tensor, list[float]]:
         kappa = self.config.kappa
         observation, next_observation = ({key: torch.tensor(x) for key, x in arrays.items()}
                                          for arrays in (batch.observation, batch.next_observation))
@@ -470,15 +471,17 @@ class NaiveUpdate:
             weight = (self.tau[:, None] - (u.detach() < 0).float()).abs()
             per_sample.append((weight * huber / kappa).sum(dim=0).mean())  # sum over i, mean over j
         per_sample = torch.stack(per_sample)  # (B,)
-        return (torch.tensor(batch.weights) * per_sample).mean(), per_sample, float(np.mean(taken))
+        return (torch.tensor(batch.weights) * per_sample).mean(), per_sample, taken
 
     def update(self, batch: Batch, gamma: float) -> Update:
-        loss, per_sample, q_mean = self.loss(batch, gamma)
+        loss, per_sample, taken = self.loss(batch, gamma)
         self.optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm, foreach=False)
         self.optimizer.step()
-        return Update(float(loss.detach()), per_sample.detach().numpy(), q_mean)
+        above = 0 if self.bound is None else sum(
+            q > self.bound.at(torch.from_numpy(batch.observation["goal"][b:b + 1, 0])).item() for b, q in enumerate(taken))
+        return Update(float(loss.detach()), per_sample.detach().numpy(), float(np.mean(taken)), int(above))
 
 
 def agent_loss(agent: Agent, batch: Batch, gamma: float) -> torch.Tensor:

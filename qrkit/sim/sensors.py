@@ -5,6 +5,10 @@ What reads a sensor derives from here: the env's observation space (`qrkit.sim.e
 (`qrkit.agents.agent.build_replay`), the log columns a replay is prefilled from (`qrkit.train.prefill`) and the
 torch view's fields (`qrkit.log.torch_view`); the agent's extractors (`qrkit.agents.networks.EXTRACTORS`) are
 named by `name` and read `key` (tests/test_sensors.py checks them against this table).
+
+Each array has one name. `name` names the sensor, not an array. `key` is the observation: for the camera, the
+stack of its last `frame_stack` frames (image); `column` is the episode's sequence of one-step arrays (frames,
+scans, goals) that a log holds and a replay stores once, from which the observations are stacked.
 """
 
 from __future__ import annotations
