@@ -479,8 +479,8 @@ class NaiveUpdate:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm, foreach=False)
         self.optimizer.step()
-        above = 0 if self.bound is None else sum(
-            q > self.bound.at(torch.from_numpy(batch.observation["goal"][b:b + 1, 0])).item() for b, q in enumerate(taken))
+        goals = torch.from_numpy(batch.observation["goal"][:, 0])
+        above = 0 if self.bound is None else sum(q > self.bound.at(goals[b:b + 1]).item() for b, q in enumerate(taken))
         return Update(float(loss.detach()), per_sample.detach().numpy(), float(np.mean(taken)), int(above))
 
 
@@ -537,6 +537,35 @@ def bench_update(updates: int, repeats: int, transitions: int) -> None:
     print(f"  qrkit Agent.update: {1 / best['qrkit']:6.1f} updates/s   (goal >= 20: "
           f"{verdict(1 / best['qrkit'] >= 20)})")
     print(f"  ratio qrkit / naive: {best['naive'] / best['qrkit']:.2f}")
+    flops, peak = update_flops(agent, replays["qrkit"], agent_cfg.gamma), matmul_peak()
+    print(f"  work: {flops / 1e9:.2f} GFLOP per update (torch.utils.flop_counter: convolutions, their backward and the "
+          f"linear layers; the LSTM uncounted); float32 matmul peak here {peak / 1e9:.0f} GFLOP/s "
+          f"({torch.get_num_threads()} threads, 2048x2048, best of 10) → at most {peak / flops:.0f} updates/s; "
+          f"qrkit's update runs at {flops / best['qrkit'] / peak:.0%} of that peak")
+
+
+def update_flops(agent: Agent, replay: ReplayBuffer, gamma: float) -> float:
+    """Floating-point operations of one `Agent.update`, counted on a copy (the agent is left as it was)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    probe = copy.copy(agent)
+    probe.online, probe.target = copy.deepcopy(agent.online), copy.deepcopy(agent.target)
+    probe.optimizer = torch.optim.SGD(probe.online.parameters(), lr=0.0)
+    with FlopCounterMode(display=False) as counter:
+        probe.update(replay.sample(32, beta=0.4, rng=np.random.default_rng(2)), gamma)
+    return float(counter.get_total_flops())
+
+
+def matmul_peak(size: int = 2048, calls: int = 10) -> float:
+    """FLOP/s of this process's best float32 matmul: the ceiling any network's update runs under here."""
+    x = torch.randn(size, size)
+    x @ x  # warm-up
+    best = math.inf
+    for _ in range(calls):
+        start = time.perf_counter()
+        x @ x
+        best = min(best, time.perf_counter() - start)
+    return 2 * size**3 / best
 
 
 # =============================================================================================

@@ -17,7 +17,7 @@ from typing import Any, NoReturn, Self
 
 from qrkit.errors import ConfigError
 from qrkit.files import read_regular
-from qrkit.numbers import first_bad_number, loads
+from qrkit.numbers import first_bad_number, loads, why_unreadable
 from qrkit.typed import parse_dataclass, shown
 
 # Table I of the paper: (linear m/s, angular rad/s) for actions 1..11, here ids 0..10.
@@ -305,9 +305,7 @@ def read_config_data(path: str | Path) -> Any:
     try:
         data = _parse_text(text, suffix)
     except ValueError as exc:
-        # Python's own advice for a number of over 4300 digits names a function the user cannot call
-        reason = " ".join(str(exc).split()).split("; use sys.set_int_max_str_digits")[0]
-        raise ConfigError(f"{path}: not valid {suffix.lstrip('.').upper()}: {reason}") from None
+        raise ConfigError(f"{path}: not valid {suffix.lstrip('.').upper()}: {why_unreadable(exc)}") from None
     except RecursionError:
         raise ConfigError(f"{path}: nested too deeply to be a config") from None
     return {} if data is None else data
@@ -353,7 +351,10 @@ def _parse_text(text: str, suffix: str) -> Any:
             seen: set[Any] = set()
             for key_node, _ in node.value:
                 key = self.construct_object(key_node, deep=deep)
-                if isinstance(key, (str, int, float, bool)) and key in seen:
+                if not isinstance(key, (str, int, float, bool)) and key is not None:
+                    raise yaml.YAMLError(f"a mapping key that is a {type(key).__name__} (line "
+                                         f"{key_node.start_mark.line + 1}); keys are names")
+                if key in seen:
                     raise yaml.YAMLError(f"the key {key!r} is given twice in one mapping (again on line "
                                          f"{key_node.start_mark.line + 1})")
                 seen.add(key)

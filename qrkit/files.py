@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from qrkit.errors import QrkitError
-from qrkit.numbers import loads
+from qrkit.numbers import loads, why_unreadable
 
 
 def output_file(path: str | Path, *, overwrite: bool, option: str = "--out") -> Path:
@@ -153,7 +153,7 @@ def read_json(path: str | Path, *, limit: int, what: str, inside: Path | None = 
     try:
         return loads(data)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise error(f"{path}: not a readable {what} ({exc})") from None
+        raise error(f"{path}: not a readable {what} ({why_unreadable(exc)})") from None
 
 
 LOCK_FILE = ".lock"

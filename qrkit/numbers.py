@@ -107,3 +107,9 @@ def first_bad_number(value: Any, any_float: bool = False) -> str | None:
                 name = f"{where}[{key}]" if isinstance(key, int) else f"{where}.{key}" if where else key
                 return f"{name}: {problem}"
     return None
+
+
+def why_unreadable(exc: BaseException) -> str:
+    """A parser's error on one line, without Python's advice for a number of over 4300 digits (it names a
+    function the user cannot call)."""
+    return " ".join(str(exc).split()).split("; use sys.set_int_max_str_digits")[0]

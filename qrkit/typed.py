@@ -23,26 +23,36 @@ KEY = "key"
 """Field metadata: the field's key in the data, where it differs from the field's name."""
 
 
+_SHORT_INT = 10**20
+
+
 def shown(value: Any) -> str:
     """A value as an error message shows it: as the file writes it, and short (a value may be a
-    stranger's megabyte string, or a key with a newline)."""
+    stranger's megabyte string, a key with a newline, or lists nested a thousand deep). A list is written out
+    only when it holds at most 4 plain values."""
+    if isinstance(value, (list, tuple)):
+        if len(value) <= 4 and not any(isinstance(item, (list, tuple, dict)) for item in value):
+            return "[" + ", ".join(map(shown, value)) + "]"
+        return f"a list of {len(value)} values"
     if value is None:
         return "null"
     if isinstance(value, bool):
         return str(value).lower()
-    if isinstance(value, (list, tuple)):
-        return f"a list of {len(value)} values" if len(value) > 4 else "[" + ", ".join(map(shown, value)) + "]"
     if isinstance(value, dict):
         return f"a mapping of {len(value)} keys"
     if isinstance(value, str):
         text = repr(value)
         return text if len(text) <= 42 else f"{text[:40]}… ({len(value)} characters)"
     if isinstance(value, int):
-        digits = len(str(abs(value))) if abs(value) < 10**4000 else None
-        return str(value) if digits is not None and digits <= 20 else "an integer of more than 20 digits"
+        return str(value) if -_SHORT_INT < value < _SHORT_INT else "an integer of more than 20 digits"
     if isinstance(value, float):
         return repr(value)
     return f"a {type(value).__name__} value"
+
+
+def _key(key: str) -> str:
+    """A mapping's key in a field path: as it is when plain, else as `shown` writes it (one line, short)."""
+    return key if key.isprintable() and len(key) <= 40 else shown(key)
 
 
 def data_key(f: dataclasses.Field[Any]) -> str:
@@ -60,8 +70,7 @@ def parse_dataclass(cls: type, data: Any, prefix: str = "") -> Any:
     unknown = sorted((key for key in set(data) - set(fields)), key=str)
     if unknown:
         key = unknown[0]
-        plain_key = isinstance(key, str) and key.isprintable() and len(key) <= 40
-        raise ConfigError(f"{prefix}{key if plain_key else shown(key)}: unknown key "
+        raise ConfigError(f"{prefix}{_key(key) if isinstance(key, str) else shown(key)}: unknown key "
                           f"(known: {', '.join(sorted(fields))})")
     for key, f in fields.items():
         if key not in data and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
@@ -124,7 +133,7 @@ def _parse_value(hint: Any, value: Any, name: str) -> Any:
         for key, item in value.items():
             if not isinstance(key, str):
                 raise ConfigError(f"{name}: a key {shown(key)} that is not a string")
-            parsed[key] = _parse_value(item_type, item, f"{name}.{key}")
+            parsed[key] = _parse_value(item_type, item, f"{name}.{_key(key)}")
         return parsed
     raise TypeError(f"unsupported type {hint!r} for {name}")  # a bug, not user input
 

@@ -240,7 +240,7 @@ def test_reports_written_before_the_typed_schema_still_load():
 @pytest.mark.parametrize("damage, message", [
     (lambda d: d["aggregate"]["d3qn"].update(success_rate="high"), "aggregate.d3qn.success_rate: expected a finite"),
     (lambda d: d["aggregate"]["d3qn"].update(spl=1.5), "aggregate.d3qn: spl 1.5 is outside [0, 1]"),
-    (lambda d: d["per_episode"]["d3qn"].pop(), "per_episode.d3qn: 199 episodes, not 200"),
+    (lambda d: d["per_episode"]["d3qn"].pop(), "per_episode.d3qn: 199 episodes"),
     (lambda d: d["per_episode"]["d3qn"][3].pop("steps"), "per_episode.d3qn[3].steps: missing"),
     (lambda d: d.update(comparison=[{"baseline": "a"}]), "comparison[0].policy: missing"),
     (lambda d: d.update(step_budget=None), "aggregate.d3qn.rounds: given without a step budget"),

@@ -92,9 +92,9 @@ def test_view_of_a_report_whose_world_holds_more_cubes_than_any_task_is_one_line
 @pytest.mark.parametrize("edit, message", [
     (lambda row: row.update(path_length="BIG"), "per_episode.scripted[0].path_length: an integer of"),
     (lambda row: row["path"][0].__setitem__(0, 1e300), "per_episode.scripted[0].path[0][0]: 1e+300, beyond"),
-    (lambda row: row.update(path=[]), "episode 0: not a path of 1 to 151 poses"),
-    (lambda row: row.update(path=[[0.0, 0.0, 0.0]] * 152), "episode 0: not a path of 1 to 151 poses"),
-    (lambda row: row.update(path=[[0.0, 0.0]]), "path poses are not (x, y, yaw)"),
+    (lambda row: row.update(path=[]), "per_episode.scripted[0]: not a path of 1 to 151 poses"),
+    (lambda row: row.update(path=[[0.0, 0.0, 0.0]] * 152), "per_episode.scripted[0]: not a path of 1 to 151 poses"),
+    (lambda row: row.update(path=[[0.0, 0.0]] * len(row["path"])), "path: poses are not (x, y, yaw)"),
     (lambda row: row.update(outcome={"a": 1}), "per_episode.scripted[0].outcome: expected a string"),
     (lambda row: row.update(outcome="lost"), "outcome 'lost' is not one of success, collision, timeout"),
 ])

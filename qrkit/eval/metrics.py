@@ -153,13 +153,24 @@ class Aggregate:
     """The rounds run, with a step budget."""
 
     def check(self) -> None:
-        """Raise ValueError for a rate or SPL outside [0, 1] or counts that do not add up."""
+        """Raise ValueError for values no evaluation gives: a rate or SPL outside [0, 1], rates that do not add up,
+        a negative length or step count, counts that do not fit together."""
         for name in ("success_rate", "collision_rate", "timeout_rate", "loop_rate", "spl"):
             value = getattr(self, name)
             if value is not None and not 0 <= value <= 1:
                 raise ValueError(f"{name} {value:g} is outside [0, 1]")
+        if abs(self.success_rate + self.collision_rate + self.timeout_rate - 1) > 1e-9:
+            raise ValueError("success, collision and timeout rates do not add up to 1")
+        for name in ("mean_steps", "mean_straight_line_distance", "mean_path_length"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise ValueError(f"{name} {value:g} is negative")
         if not 0 <= self.successes <= self.episodes or self.episodes < 1:
             raise ValueError(f"{self.successes} successes of {self.episodes} episodes")
+        if abs(self.success_rate - self.successes / self.episodes) > 1e-9:
+            raise ValueError(f"success_rate {self.success_rate:g} is not {self.successes} of {self.episodes}")
+        if self.rounds is not None:
+            self.rounds.check()
 
 
 def summarize(results: list[EpisodeResult], rounds: Rounds | None = None) -> Aggregate:

@@ -103,23 +103,53 @@ class EvalReport:
 
     @property
     def names(self) -> list[str]:
-        """The policies' names in report order, the baseline first."""
-        return [str(policy["name"]) for policy in self.policies]
+        """The policies' names in report order, the baseline first (`check` makes each a string)."""
+        return [policy["name"] for policy in self.policies]
 
     def check(self) -> None:
-        """Raise ValueError where the parts do not fit together."""
+        """Raise ValueError where a value is one no evaluation writes, or the parts do not fit together."""
+        for i, policy in enumerate(self.policies):
+            if not isinstance(policy.get("name"), str):
+                raise ValueError(f"policies[{i}].name: missing, or not a string")
         names = self.names
+        if len(set(names)) != len(names) or not names:
+            raise ValueError("policies: none, or a name given twice")
         if sorted(names) != sorted(self.per_episode) or sorted(names) != sorted(self.aggregate):
             raise ValueError("policies, per_episode and aggregate name different policies")
+        if self.episodes < 1 or (self.step_budget is not None and self.step_budget < 1):
+            raise ValueError(f"episodes {self.episodes} or step_budget {self.step_budget}: must be at least 1")
+        if not 0 <= self.epsilon <= 1:
+            raise ValueError(f"epsilon {self.epsilon:g} is not a probability")
+        if self.bootstrap.resamples < 1 or not 0 < self.bootstrap.confidence < 1:
+            raise ValueError("bootstrap: resamples must be at least 1 and confidence in (0, 1)")
         for name in names:
-            try:
-                self.aggregate[name].check()
-            except ValueError as exc:
-                raise ValueError(f"aggregate.{name}: {exc}") from None
-            if len(self.per_episode[name]) != self.episodes:
-                raise ValueError(f"per_episode.{name}: {len(self.per_episode[name])} episodes, not {self.episodes}")
-            if (self.aggregate[name].rounds is None) != (self.step_budget is None):
-                raise ValueError(f"aggregate.{name}.rounds: given without a step budget, or missing with one")
+            self._check_policy(name)
+        for i, comparison in enumerate(self.comparison):
+            if comparison.baseline != names[0] or comparison.policy not in names[1:]:
+                raise ValueError(f"comparison[{i}]: not a policy of this report against its first")
+            for metric, entry in comparison.metrics.items():
+                if entry.statistic not in ("relative", "difference") or entry.paired < 0 or (
+                        entry.ci95 is not None and entry.ci95[0] > entry.ci95[1]):
+                    raise ValueError(f"comparison[{i}].metrics.{metric}: not a paired comparison qrkit writes")
+
+    def _check_policy(self, name: str) -> None:
+        aggregate, episodes = self.aggregate[name], self.per_episode[name]
+        try:
+            aggregate.check()
+        except ValueError as exc:
+            raise ValueError(f"aggregate.{name}: {exc}") from None
+        if len(episodes) != self.episodes or aggregate.episodes != self.episodes:
+            raise ValueError(f"per_episode.{name}: {len(episodes)} episodes, aggregate.{name}.episodes "
+                             f"{aggregate.episodes}, not the report's {self.episodes}")
+        if [e.episode for e in episodes] != list(range(self.episodes)):
+            raise ValueError(f"per_episode.{name}: not episodes 0 to {self.episodes - 1} in order")
+        if sum(e.success for e in episodes) != aggregate.successes:
+            raise ValueError(f"aggregate.{name}.successes: {aggregate.successes}, not the successes of per_episode")
+        if (aggregate.rounds is None) != (self.step_budget is None):
+            raise ValueError(f"aggregate.{name}.rounds: given without a step budget, or missing with one")
+        if aggregate.rounds is not None and aggregate.rounds.step_budget != self.step_budget:
+            raise ValueError(f"aggregate.{name}.rounds.step_budget: {aggregate.rounds.step_budget}, not the "
+                             f"report's {self.step_budget}")
 
 
 def build_report(config: SimConfig, evaluations: list[PolicyEvaluation], *, seed: int,

@@ -96,6 +96,19 @@ class Rounds:
     steps: int
     """The steps those rounds took."""
 
+    def check(self) -> None:
+        """Raise ValueError for counts no rounds run gives (for rounds read back from a stranger's report)."""
+        counts = {"rounds": self.rounds, "goals": self.goals, "collisions": self.collisions,
+                  "timeouts": self.timeouts, "steps": self.steps}
+        for name, count in counts.items():
+            if count < 0:
+                raise ValueError(f"rounds.{name} {count} is negative")
+        if self.step_budget < 1 or self.steps > self.step_budget:
+            raise ValueError(f"rounds.steps {self.steps} are not within a step budget of {self.step_budget}")
+        if self.goals + self.collisions + self.timeouts != self.rounds:
+            raise ValueError(f"rounds: {self.goals} goals, {self.collisions} collisions and {self.timeouts} timeouts "
+                             f"are not {self.rounds} rounds")
+
 
 def rounds_within(results: list[EpisodeResult], step_budget: int) -> Rounds:
     """The paper's rounds metric: rounds (episodes 0, 1, …, driven back to back) that end within

@@ -142,6 +142,9 @@ def read_curve(path: Path, root: str | Path) -> dict[str, Any]:
     points = data.get("points")
     if not isinstance(points, list) or not all(_is_point(p) for p in points):
         raise QrkitError(f"{path}: a learning curve without a list of points (step, success_rate, mean_path_length)")
+    steps = [point["step"] for point in points]
+    if steps != sorted(set(steps)) or (steps and steps[0] < 1):
+        raise QrkitError(f"{path}: a learning curve whose steps are not positive and increasing")
     return data
 
 
@@ -151,7 +154,8 @@ def _is_point(point: Any) -> bool:
 
     return (isinstance(point, dict) and isinstance(point.get("step"), int) and not isinstance(point["step"], bool)
             and number(point.get("success_rate")) and 0 <= point["success_rate"] <= 1
-            and (point.get("mean_path_length") is None or number(point["mean_path_length"])))
+            and (point.get("mean_path_length") is None
+                 or (number(point["mean_path_length"]) and point["mean_path_length"] >= 0)))
 
 
 def read_json(path: Path, kind: str, root: str | Path) -> Any:

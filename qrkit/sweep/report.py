@@ -190,13 +190,19 @@ def _paired(metric: Metric, report: EvalReport, name: str, base_report: EvalRepo
         if not pairs:
             return None
         b, p = np.array(pairs, dtype=np.float64).T
-        return float(p.mean() / b.mean() - 1) if b.mean() != 0 else None
+        with np.errstate(over="ignore"):
+            return _finite(p.mean() / b.mean() - 1) if b.mean() != 0 else None
     base, value = metric.of(base_report.aggregate[baseline]), metric.of(report.aggregate[name])
     if base is None or value is None:
         return None
     if metric.paired == "difference":
         return value - base
-    return value / base - 1 if base != 0 else None
+    return _finite(value / base - 1) if base != 0 else None
+
+
+def _finite(value: float) -> float | None:
+    """A ratio that overflowed (a baseline mean of 5e-324 m) has no value, as a mean over nothing has none."""
+    return float(value) if np.isfinite(value) else None
 
 
 def _curves(root: Path, spec: SweepSpec, finished: dict[str, list[int]], resamples: int,

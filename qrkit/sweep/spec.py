@@ -136,8 +136,8 @@ class SweepSpec:
                 raise ConfigError(f"algorithms: name {name!r} must be lowercase letters, digits, '.', '_' or '-'")
         if not self.seeds or len(self.seeds) > MAX_SEEDS:
             raise ConfigError(f"seeds: expected a non-empty list of at most {MAX_SEEDS} seeds")
-        for seed in self.seeds:
-            _integer(seed, "seeds", minimum=0, maximum=MAX_SEED)
+        for i, seed in enumerate(self.seeds):
+            _integer(seed, f"seeds[{i}]", minimum=0, maximum=MAX_SEED)
         if len(set(self.seeds)) != len(self.seeds):
             raise ConfigError("seeds: each seed may be given once")
         if self.curve is not None:
@@ -174,8 +174,9 @@ def load_spec(path: str | Path, *, reproducible: bool = False) -> SweepSpec:
     data = read_config_data(path)
     try:
         task = data.get("task") if isinstance(data, dict) else None
-        if reproducible and isinstance(task, dict) and isinstance(task.get("overrides") or {}, dict):
-            task["overrides"] = {**(task.get("overrides") or {}), "reproducible": True}
+        overrides = task.get("overrides") if isinstance(task, dict) else None
+        if reproducible and isinstance(task, dict) and (overrides is None or isinstance(overrides, dict)):
+            task["overrides"] = {**(overrides or {}), "reproducible": True}
         return resolve_spec(data, path.parent)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
@@ -199,8 +200,12 @@ def resolve_spec(data: Any, base: Path) -> SweepSpec:
             config["checkpoint_every"], config["keep_checkpoints"] = every, 0
     spec = SweepSpec(algorithms, seeds, curve, written.eval or EvalSpec(), written.device)
     spec.check()
+    try:
+        sim = spec.task.sim
+    except ConfigError as exc:  # a curve period the train config refuses
+        raise ConfigError(f"curve.every: {exc}") from None
     try:  # the task's episode length bounds what each cell's report holds
-        check_report_size(spec.task.sim, max(len(spec.eval.baselines), 1), spec.eval.episodes)
+        check_report_size(sim, max(len(spec.eval.baselines), 1), spec.eval.episodes)
     except QrkitError as exc:
         raise ConfigError(f"eval.episodes: {exc}") from None
     return spec
@@ -228,7 +233,17 @@ def check_resolved(data: Any) -> SweepSpec:
             spec.algorithms[name] = resolved
         except ConfigError as exc:
             raise ConfigError(f"algorithms.{name}.{exc}") from None
+    _same_task(spec.algorithms)
     return spec
+
+
+def _same_task(algorithms: dict[str, dict[str, Any]]) -> None:
+    """Every algorithm of a sweep runs the first one's task: the comparison is of agents, not of tasks."""
+    first = next(iter(algorithms))
+    for name, config in algorithms.items():
+        if config["sim"] != algorithms[first]["sim"]:
+            raise ConfigError(f"algorithms.{name}: changes the task (sim); every algorithm of a sweep must run the "
+                              f"same task as {first}")
 
 
 def cells(spec: SweepSpec) -> list[Cell]:
@@ -277,8 +292,10 @@ def _algorithms(data: list[str] | dict[str, dict[str, Any] | None], task: dict[s
     if isinstance(data, list):
         for name in data:
             if name not in ALGORITHMS:
-                raise ConfigError(f"algorithms: unknown algorithm {name!r} (choose from: {', '.join(ALGORITHMS)}; "
-                                  "or give name: overrides)")
+                raise ConfigError(f"algorithms: unknown algorithm {shown(name)} (choose from: "
+                                  f"{', '.join(ALGORITHMS)}; or give name: overrides)")
+        if len(set(data)) != len(data):
+            raise ConfigError("algorithms: each algorithm may be given once")
         data = dict.fromkeys(data)
     if not data:
         raise ConfigError("algorithms: expected a non-empty list of names or a mapping of name: overrides")
@@ -298,12 +315,7 @@ def _algorithms(data: list[str] | dict[str, dict[str, Any] | None], task: dict[s
         except ConfigError as exc:
             raise ConfigError(f"algorithms.{name}.{exc}") from None
         resolved[name] = config.to_dict()
-    tasks = {name: config["sim"] for name, config in resolved.items()}
-    first = next(iter(tasks))
-    for name, sim in tasks.items():
-        if sim != tasks[first]:
-            raise ConfigError(f"algorithms.{name}: changes the task (sim); every algorithm of a sweep must run the "
-                              f"same task as {first}")
+    _same_task(resolved)
     return resolved
 
 

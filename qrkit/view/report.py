@@ -47,11 +47,15 @@ def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
                 if row.episode not in worlds:
                     raise ValueError(f"episode {row.episode} of {name} has no world")
                 entry = worlds[row.episode]
-                poses = _poses(row, config.episode.max_steps)
+                poses = _poses(row, config.episode.max_steps, f"per_episode.{name}[{row.episode}]")
                 summary = (f"{row.outcome} after {row.steps} steps, return {row.episode_return:.2f}, "
                            f"path {row.path_length:.2f} m (eval episode {row.episode})")
-                episodes.append(ReportEpisode(name, row.episode, entry.seed, World.from_dict(entry.world), poses,
-                                              summary, row.outcome, row.path_length))
+                try:
+                    world = World.from_dict(entry.world)
+                except (ConfigError, TypeError, ValueError) as exc:
+                    raise ValueError(f"worlds[{row.episode}].world: {exc}") from None
+                episodes.append(ReportEpisode(name, row.episode, entry.seed, world, poses, summary, row.outcome,
+                                              row.path_length))
     except ConfigError as exc:
         raise QrkitError(f"{path}: {exc}") from None
     except (TypeError, ValueError) as exc:
@@ -59,18 +63,23 @@ def report_episodes(path: Path) -> tuple[SimConfig, list[ReportEpisode]]:
     return config, episodes
 
 
-def _poses(row: EpisodeRecord, max_steps: int) -> np.ndarray:
-    """An episode row's poses (steps + 1, 3), checked: its outcome is one an episode has, its path holds from
-    1 to max_steps + 1 poses of three finite numbers (the report's numbers are bounded as they are read)."""
+def _poses(row: EpisodeRecord, max_steps: int, where: str) -> np.ndarray:
+    """An episode row's poses (steps + 1, 3), checked: its outcome is one an episode has, its path holds
+    steps + 1 poses, from 1 to max_steps + 1, of three finite numbers."""
     if row.outcome not in OUTCOMES:
-        raise ValueError(f"episode {row.episode}: outcome {row.outcome[:40]!r} is not one of {', '.join(OUTCOMES)}")
+        raise ValueError(f"{where}: outcome {row.outcome[:40]!r} is not one of {', '.join(OUTCOMES)}")
     if not is_count(row.steps) or not isinstance(row.path, list) or not 1 <= len(row.path) <= max_steps + 1:
-        raise ValueError(f"episode {row.episode}: not a path of 1 to {max_steps + 1} poses "
-                         "(the task's episode.max_steps + 1)")
-    poses = np.asarray(row.path, np.float64)
-    if poses.ndim != 2 or poses.shape[1] != 3:
-        raise ValueError(f"episode {row.episode}: path poses are not (x, y, yaw)")
-    return poses
+        raise ValueError(f"{where}: not a path of 1 to {max_steps + 1} poses (the task's episode.max_steps + 1)")
+    if len(row.path) != row.steps + 1:
+        raise ValueError(f"{where}.path: {len(row.path)} poses for {row.steps} steps (one after reset and each step)")
+    try:
+        poses = np.asarray(row.path)  # the dtype numpy infers: strings, nulls and booleans are not poses
+    except ValueError:  # ragged
+        poses = np.empty(0, object)
+    if (poses.ndim != 2 or poses.shape[1] != 3 or poses.dtype.kind not in "iuf" or not np.isfinite(poses).all()
+            or any(type(x) is bool for pose in row.path for x in pose)):  # numpy turns true among floats into 1.0
+        raise ValueError(f"{where}.path: poses are not (x, y, yaw) of three finite numbers")
+    return poses.astype(np.float64)
 
 
 def draw_report_episode(rec: rr.RecordingStream, run: Run, episode: ReportEpisode, config: SimConfig) -> None:
