@@ -17,7 +17,9 @@ from qrkit.log.validate import inspect_dataset
 from qrkit.rollout.record import record_dataset
 
 QRKIT = Path(sys.executable).parent / "qrkit"
-EPISODES_TOTAL = 12
+EPISODES_TOTAL = 24
+"""Enough that the moment each case kills at (two episodes in flight after six are listed) comes many times over:
+with 12 it was once missed on a loaded machine, the recording finishing first."""
 
 
 def _rows_on_disk(root: Path) -> int:
