@@ -11,7 +11,6 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
     from qrkit.train.summary import RunSummary
 
 
-
 def run_summary(summary: RunSummary) -> str:
     checkpoint = summary.checkpoint or "none yet"
     if summary.checkpoint and not summary.checkpoint_present:

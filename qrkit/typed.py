@@ -1,11 +1,12 @@
 """The strict typed parser: nested JSON-like data → dataclasses, and dataclasses → that data again.
 
-Configs, eval reports, sweep specs and sweep reports are dataclasses read through `parse_dataclass`, so a
+Configs, eval reports and sweep specs are dataclasses read through `parse_dataclass`, so a
 file that does not hold what its type says is one `ConfigError` naming the field (``aggregate.random.spl:
 expected a finite number, got 'x'``), never a KeyError three modules later. The hints it understands: the
 dataclasses themselves, str, bool, int, float, `Any` (kept as it is), `tuple[X, ...]` and fixed tuples,
 `list[X]`, `dict[str, X]`, and unions such as `X | None` or `list[int] | SeedRange`, where the arm is chosen by
-the value's kind (null, list, mapping, string, number). A field whose JSON key is not a Python name (``return``)
+the value's kind (null, list, mapping, string, number): a union may hold one arm of each kind, int | float
+excepted (an integer stays one). A field whose JSON key is not a Python name (``return``)
 names it in its metadata: `field(metadata={KEY: "return"})`. `plain` writes a dataclass back under those keys.
 """
 
@@ -188,6 +189,8 @@ def _parse_union(arms: tuple[Any, ...], value: Any, name: str) -> Any:
     if not matching:
         kinds = " or ".join(dict.fromkeys("null" if arm is type(None) else _kind(arm) for arm in arms))
         raise ConfigError(f"{name}: expected a {kinds}, got {shown(value)}")
-    if len(matching) > 1:  # int | float: an integer stays one
-        matching = [arm for arm in matching if arm is int and not isinstance(value, float)] or [float]
+    if len(matching) > 1:
+        if set(matching) != {int, float}:
+            raise TypeError(f"the union for {name} has two arms of the kind {kind}")  # a bug, not user input
+        matching = [int] if isinstance(value, int) else [float]
     return None if value is None else _parse_value(matching[0], value, name)

@@ -4,9 +4,9 @@ Each `Metric` says what one episode contributes (`value`, read from an `EpisodeR
 `EpisodeRecord`, which share those attributes), which episodes it is taken over (all, the successes, or the
 rounds run within a step budget), how two policies are paired on it, which way is better, and its label and
 unit in tables. `summarize` builds a policy's `Aggregate` from it, `qrkit.eval.compare` the paired bootstrap,
-`qrkit.sweep.report` the statistics across seeds, and the CLI its columns. A new metric is its entry here
-(and its `Aggregate` field), plus what an episode measures in `qrkit.rollout.metrics`. docs/eval-report.md
-defines every field.
+`qrkit.sweep.report` the statistics across seeds, and the tables their labels and formats (the eval table
+shows the metrics `cli/tables.py` names). docs/architecture.md says what a new metric touches;
+docs/eval-report.md defines every field.
 """
 
 from __future__ import annotations
@@ -49,14 +49,15 @@ class Metric:
     label: str
     """Its name in sentences and tables."""
     unit: str
-    """"m", or "" for a rate, a count or a score."""
+    """Shown in brackets after the label in tables ("m"); "" for a rate, a count or a score."""
     over: str
     """The episodes it is taken over: "episodes" (all), "successes" (in a comparison: the worlds both policies
     succeed on), or "rounds" (the step-budget run; in a comparison: the worlds both drove)."""
     value: Callable[[Any], Any]
     """What one episode contributes: a number, or a row of numbers for `estimate`."""
     aggregate: str | None
-    """Its field of `Aggregate` (the report's key); None for a rounds metric, read from `Aggregate.rounds`."""
+    """Its field of `Aggregate` (the report's key); None for a rounds metric, read from the `Rounds` field of its
+    `name`."""
     paired: str | None = None
     """"relative" (policy / baseline − 1) or "difference" (policy − baseline): how two policies (or two
     algorithms on one seed) are compared; None: reported, not compared."""
@@ -64,7 +65,8 @@ class Metric:
     words: tuple[str, str] = ("lower", "higher")
     """Words for a policy value below / above the baseline's."""
     in_sweep: bool = False
-    """Whether a sweep reports it across seeds."""
+    """Whether a sweep reports it across seeds (it must be `paired`). Across seeds a metric over successes is
+    paired as relative means over the worlds both seeds' agents reached, whatever `estimate` says."""
     estimate: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
     """The statistic of (baseline, policy) samples over the last axis (resamples stack in front); by default the
     relative or difference of means, as `paired` says."""
@@ -72,6 +74,10 @@ class Metric:
     """Each policy's own value in a comparison, from its paired sample and the step budget."""
     digits: str = ".2f"
     """How tables show a value (a format spec; "%" for a rate in percent; ".0f" for a count)."""
+
+    def __post_init__(self) -> None:
+        if self.in_sweep and self.paired is None:
+            raise ValueError(f"metric {self.name}: a sweep compares what it reports, so in_sweep needs paired")
 
     @property
     def heading(self) -> str:

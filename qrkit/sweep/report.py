@@ -3,7 +3,7 @@
 Built from the sweep folder's files alone (spec.json, each cell's eval.json and curve.json), so a
 committed sweep without its checkpoints reports the same numbers. The same folder gives the same
 report, byte for byte: the bootstraps are seeded with the evaluation seed. docs/sweeps.md describes
-every field.
+the statistics and the JSON's fields.
 """
 
 from __future__ import annotations

@@ -258,10 +258,11 @@ def train_config(spec: SweepSpec, algorithm: str) -> TrainConfig:
 
 def curve_steps(spec: SweepSpec, algorithm: str) -> list[int]:
     """The training steps whose checkpoints the learning curve evaluates (the last one included)."""
-    if spec.curve is None or spec.curve.every is None:
+    if spec.curve is None:
         return []
     steps = spec.algorithms[algorithm]["steps"]
     every = spec.curve.every
+    assert every is not None  # a resolved spec's curve gives it (SweepSpec.check)
     return sorted({*range(every, steps + 1, every), steps})
 
 
