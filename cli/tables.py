@@ -130,10 +130,10 @@ def summary_table(report: EvalReport) -> str:
 
     budget = report.step_budget is not None
     metrics = [BY_NAME[name] for name in SUMMARY_COLUMNS + (("rounds", "goals") if budget else ())]
-    widths = [max(len(metric.heading), 7) for metric in metrics]
+    widths = [max(len(metric.column), 7) for metric in metrics]
     width = max(10, *(len(name) for name in report.names))
     header = f"{'policy':<{width}} {'episodes':>8} " + " ".join(
-        f"{metric.heading:>{w}}" for metric, w in zip(metrics, widths))
+        f"{metric.column:>{w}}" for metric, w in zip(metrics, widths))
     lines = [header, "-" * len(header)]
     for name in report.names:
         aggregate = report.aggregate[name]

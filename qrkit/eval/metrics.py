@@ -74,6 +74,8 @@ class Metric:
     """Each policy's own value in a comparison, from its paired sample and the step budget."""
     digits: str = ".2f"
     """How tables show a value (a format spec; "%" for a rate in percent; ".0f" for a count)."""
+    short: str = ""
+    """The label in a narrow column (the eval table's), where it differs: "route" for route length."""
 
     def __post_init__(self) -> None:
         if self.in_sweep and self.paired is None:
@@ -83,6 +85,12 @@ class Metric:
     def heading(self) -> str:
         """Its label in tables: with the unit, "route length (m)"."""
         return f"{self.label} ({self.unit})" if self.unit else self.label
+
+    @property
+    def column(self) -> str:
+        """Its heading in a narrow column: the short label, with the unit, "route (m)"."""
+        label = self.short or self.label
+        return f"{label} ({self.unit})" if self.unit else label
 
     @property
     def statistic(self) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
@@ -110,27 +118,28 @@ class Metric:
 
 METRICS = (
     Metric("route_length", "route length", "m", "successes", lambda r: r.path_length, "mean_path_length",
-           "relative", higher_is_better=False, words=("shorter", "longer"), in_sweep=True),
+           "relative", higher_is_better=False, words=("shorter", "longer"), in_sweep=True, short="route"),
     Metric("avoidance_path", "obstacle-avoidance path", "m", "successes", lambda r: r.avoidance_path,
-           "mean_avoidance_path", "relative", higher_is_better=False, words=("shorter", "longer"), in_sweep=True),
+           "mean_avoidance_path", "relative", higher_is_better=False, words=("shorter", "longer"), in_sweep=True,
+           short="avoidance"),
     Metric("success_rate", "success rate", "", "episodes", lambda r: float(r.success), "success_rate",
-           "difference", in_sweep=True, digits="%"),
+           "difference", in_sweep=True, digits="%", short="success"),
     Metric("spl", "SPL", "", "episodes", lambda r: r.spl, "spl", "difference", in_sweep=True),
     Metric("rounds", "rounds", "", "rounds", lambda r: r.steps, None, "relative", words=("fewer", "more"),
            in_sweep=True, estimate=_relative_rounds, shown=lambda x, budget: budget / x.mean(), digits=".0f"),
     Metric("goals", "goals reached", "", "rounds", lambda r: (r.steps, float(r.success)), None, "relative",
            words=("fewer", "more"), estimate=_relative_goal_rate,
-           shown=lambda x, budget: budget * x[:, 1].sum() / x[:, 0].sum(), digits=".0f"),
+           shown=lambda x, budget: budget * x[:, 1].sum() / x[:, 0].sum(), digits=".0f", short="goals"),
     Metric("collision_rate", "collision rate", "", "episodes", lambda r: float(r.outcome == "collision"),
-           "collision_rate", higher_is_better=False, digits="%"),
+           "collision_rate", higher_is_better=False, digits="%", short="collision"),
     Metric("timeout_rate", "timeout rate", "", "episodes", lambda r: float(r.outcome == "timeout"), "timeout_rate",
-           higher_is_better=False, digits="%"),
+           higher_is_better=False, digits="%", short="timeout"),
     Metric("loop_rate", "loop rate", "", "episodes", lambda r: float(r.loop), "loop_rate", higher_is_better=False,
-           digits="%"),
+           digits="%", short="loop"),
     Metric("steps", "steps", "", "episodes", lambda r: r.steps, "mean_steps", digits=".1f"),
     Metric("return", "return", "", "episodes", lambda r: r.episode_return, "mean_return", digits=".1f"),
     Metric("straight_line_distance", "straight-line distance", "m", "episodes", lambda r: r.straight_line_distance,
-           "mean_straight_line_distance"),
+           "mean_straight_line_distance", short="straight line"),
 )
 BY_NAME = {metric.name: metric for metric in METRICS}
 COMPARED = tuple(metric for metric in METRICS if metric.paired is not None)
