@@ -43,7 +43,7 @@ def curve_figure(report: SweepReport) -> Figure:
             line = [(p.step, getattr(p, key).iqm) for p in points if getattr(p, key).iqm is not None]
             if line:
                 ax.plot(*zip(*line), color=colour, marker="o", markersize=3, linewidth=1.8,
-                        label=f"{name} ({len(report.finished[name])} seeds)")
+                        label=_seeds(name, len(report.finished[name])))
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("training steps", fontsize=8)
         ax.grid(True, color="0.9")
@@ -54,6 +54,10 @@ def curve_figure(report: SweepReport) -> Figure:
     handles, labels = figure.axes[0].get_legend_handles_labels()
     figure.legend(handles, labels, loc="outside upper center", ncols=len(labels), frameon=False, fontsize=8)
     return figure
+
+
+def _seeds(name: str, count: int) -> str:
+    return f"{name} ({count} seed{'' if count == 1 else 's'})"
 
 
 def write_curve_plot(path: str | Path, report: SweepReport) -> None:
