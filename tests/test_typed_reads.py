@@ -9,22 +9,10 @@ import time
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
 
-from qrkit_cli.main import cli
+from test_untrusted_reads import COMPARISON, invoke, one_line  # fast-comparison: no loop counts, budget 6000
 
-ROOT = Path(__file__).resolve().parents[1]
-COMPARISON = ROOT / "results" / "fast-comparison"  # a committed sweep: no loop counts, 200 episodes, budget 6000
 CELL = Path("cells") / "d3qn-seed0" / "eval.json"
-
-
-def invoke(*args: str):
-    return CliRunner().invoke(cli, list(args))
-
-
-def one_line(result, *fragments: str) -> None:
-    assert result.exit_code == 2 and result.output.count("\n") == 1, result.output
-    assert all(fragment in result.output for fragment in fragments), result.output
 
 
 def nested(depth: int) -> str:
