@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import signal
 import subprocess
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 
 def kill_when(command: list[str], ready: Callable[[], bool], *, what: str, poll: float = 0.01,
@@ -24,3 +26,24 @@ def kill_when(command: list[str], ready: Callable[[], bool], *, what: str, poll:
     finally:
         process.wait()
     assert process.returncode == -signal.SIGKILL
+
+
+def wait_unlocked(root: Path, *, timeout: float = 60) -> None:
+    """Wait until no qrkit lock under `root` is held: a killed parent's children (the sweep's workers, told by
+    PR_SET_PDEATHSIG) die on their own time, and on a loaded box that can be seconds; the kernel frees their
+    flock the moment they are gone, so a free lock is the evidence, not a timer."""
+    deadline = time.monotonic() + timeout
+    for lock in root.rglob(".lock"):
+        while True:
+            try:
+                fd = os.open(lock, os.O_RDONLY)
+            except FileNotFoundError:
+                break  # its holder left cleanly
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                assert time.monotonic() < deadline, f"{lock} is still held {timeout} s after the kill"
+                time.sleep(0.05)
+            finally:
+                os.close(fd)

@@ -6,14 +6,13 @@ import json
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import yaml
 from click.testing import CliRunner
 
-from killing import kill_when
+from killing import kill_when, wait_unlocked
 from qrkit.sweep.report import sweep_report
 from qrkit.sweep.runner import run_sweep
 from qrkit.sweep.spec import load_spec
@@ -101,7 +100,7 @@ def test_a_killed_sweep_reruns_to_the_same_outputs(uninterrupted, tmp_path):
     # kill as soon as a cell has its first checkpoint: mid-training or mid-curve
     kill_when(command, lambda: bool(list(root.glob("cells/*/run/last"))), what="sweep")
     assert not (root / "cells" / "d3qn-seed1" / "eval.json").exists(), "killed too late to test anything"
-    time.sleep(1)  # the workers die with the sweep (PR_SET_PDEATHSIG)
+    wait_unlocked(root)
     rerun = subprocess.run(command, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr
     assert _outputs(root) == uninterrupted
