@@ -92,7 +92,7 @@ def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, se
     for comparison in report.comparison:
         click.echo(f"\n{comparison.policy} vs {comparison.baseline} (paired by world; 95% bootstrap CI):")
         for entry in comparison.metrics.values():
-            click.echo(f"  {entry.verdict}  [{entry.paired} worlds]")
+            click.echo(f"  {entry.verdict}  [{entry.paired} world{'' if entry.paired == 1 else 's'}]")
     if out is not None:
         write_report(out, report)
         click.echo(f"\nreport: {out}")

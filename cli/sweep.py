@@ -122,9 +122,11 @@ def report_text(report: SweepReport) -> str:
                          f"{_estimate(entry.iqm, entry.iqm_ci95, metric):>27}")
         for baseline, values in (report.baselines or {}).items():
             lines.append(f"{metric.heading:<30} {baseline:<12} {'-':>5} {metric.format(values[metric.name]):>27}")
+    labels = [metric.label for metric in metrics if metric.over == "successes"]
+    on_successes = " and ".join(filter(None, (", ".join(labels[:-1]), labels[-1])))
     for comparison in report.comparisons:
         lines += ["", f"{comparison.algorithm} vs {comparison.baseline}: P(improvement) over seeds, and the "
-                      "paired per-seed difference (route and avoidance path on the worlds both reached)"]
+                      f"paired per-seed difference ({on_successes} on the worlds both reached)"]
         header = (f"{'metric':<30} {'P(improvement) [95% CI]':>25} {'paired diff: IQM [95% CI]':>32} "
                   f"{'seeds better/worse':>19}")
         lines += [header, "-" * len(header)]

@@ -120,7 +120,7 @@ def percent(value: float, width: int) -> str:
 
 
 SUMMARY_COLUMNS = ("success_rate", "collision_rate", "timeout_rate", "loop_rate", "steps", "route_length",
-                   "avoidance_path", "spl", "return")
+                   "avoidance_path", "pace", "spl", "return")
 """The eval table's metrics (`qrkit.eval.metrics`), after the episodes; rounds and goals follow with a budget."""
 
 

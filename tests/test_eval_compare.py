@@ -90,7 +90,9 @@ def test_compare_pairs_by_world_and_uses_successes_for_route_length():
     # The policy: 10 % shorter, twice as fast per round, but fails on world 0.
     policy = [episode(k, "collision" if k == 0 else "success", lengths[k] * 0.9, 20) for k in range(20)]
     result = compare(baseline, policy, step_budget=400, baseline_rounds=baseline, policy_rounds=policy)
-    assert list(result) == ["route_length", "avoidance_path", "success_rate", "spl", "rounds", "goals"]
+    assert list(result) == ["route_length", "avoidance_path", "pace", "success_rate", "spl", "rounds", "goals"]
+    assert result["pace"].relative == pytest.approx(0.8)  # 0.9 of the metres in half the steps
+    assert result["pace"].verdict.startswith("pace faster: +80.0%")
     route = result["route_length"]
     assert route.paired == 19
     assert route.relative == pytest.approx(-0.1)

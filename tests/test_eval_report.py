@@ -73,8 +73,11 @@ def test_the_report_holds_what_docs_eval_report_md_lists(report, typed_report, a
         assert rounds["rounds"] == rounds["goals"] + rounds["collisions"] + rounds["timeouts"]
     assert [c["policy"] for c in report["comparison"]] == ["scripted", str(agent)]
     assert {c["baseline"] for c in report["comparison"]} == {"random"}
-    assert set(report["comparison"][0]["metrics"]) == {"route_length", "avoidance_path", "success_rate", "spl",
-                                                      "rounds", "goals"}
+    assert set(report["comparison"][0]["metrics"]) == {"route_length", "avoidance_path", "pace", "success_rate",
+                                                      "spl", "rounds", "goals"}
+    for name, episodes in report["per_episode"].items():
+        paces = [e["path_length"] / e["steps"] for e in episodes if e["success"]]
+        assert report["aggregate"][name]["mean_pace"] == (pytest.approx(np.mean(paces)) if paces else None)
     path = tmp_path / "report.json"
     write_report(path, typed_report)
     assert plain(read_report(path)) == json.loads(path.read_text())
@@ -220,7 +223,8 @@ def test_a_damaged_checkpoint_and_a_foreign_report_are_refused(tmp_path):
 
 def test_reports_written_before_the_typed_schema_still_load():
     """Every committed report (some from before the evaluation's ε and the loop count existed) reads into an
-    EvalReport, and writes back as the same JSON, plus only the fields that were added since, at their defaults."""
+    EvalReport, and writes back as the same JSON, plus only the fields that were added since, at their defaults
+    (the pace: taken from its episodes)."""
     root = Path(__file__).resolve().parents[1] / "results"
     older = root / "fast-comparison" / "cells" / "d3qn-seed0" / "eval.json"
     data = json.loads(older.read_text())
@@ -232,6 +236,9 @@ def test_reports_written_before_the_typed_schema_still_load():
     assert written.pop("epsilon") == 0.0
     assert all(a.pop("loop_rate") is None for a in written["aggregate"].values())
     assert all(e.pop("loop") is None for episodes in written["per_episode"].values() for e in episodes)
+    successes = [e for e in data["per_episode"]["d3qn"] if e["success"]]
+    assert written["aggregate"]["d3qn"].pop("mean_pace") == pytest.approx(
+        np.mean([e["path_length"] / e["steps"] for e in successes]))
     assert json.loads(json.dumps(written)) == data
     reports = sorted(root.rglob("*.json"))
     assert sum(1 for path in reports if '"qrkit-eval-report"' in path.read_text()[:50000] and read_report(path)) >= 50

@@ -71,7 +71,7 @@ def test_the_report_compares_every_metric(uninterrupted):
     assert report["finished"] == {"d3qn": [0, 1], "qr-d3qn": [0, 1]}
     [comparison] = report["comparisons"]
     assert comparison["algorithm"] == "qr-d3qn" and comparison["baseline"] == "d3qn"
-    assert set(comparison["metrics"]) == {"success_rate", "route_length", "avoidance_path", "spl", "rounds"}
+    assert set(comparison["metrics"]) == {"success_rate", "route_length", "avoidance_path", "pace", "spl", "rounds"}
     assert [point["step"] for point in report["curves"]["d3qn"]] == [100, 200]
     assert report["baselines"]["scripted"]["success_rate"] == pytest.approx(
         uninterrupted["cells"]["baselines"][1]["scripted"]["success_rate"])

@@ -122,6 +122,8 @@ METRICS = (
     Metric("avoidance_path", "obstacle-avoidance path", "m", "successes", lambda r: r.avoidance_path,
            "mean_avoidance_path", "relative", higher_is_better=False, words=("shorter", "longer"), in_sweep=True,
            short="avoidance"),
+    Metric("pace", "pace", "m/step", "successes", lambda r: r.pace, "mean_pace", "relative",
+           words=("slower", "faster"), in_sweep=True, digits=".3f"),
     Metric("success_rate", "success rate", "", "episodes", lambda r: float(r.success), "success_rate",
            "difference", in_sweep=True, digits="%", short="success"),
     Metric("spl", "SPL", "", "episodes", lambda r: r.spl, "spl", "difference", in_sweep=True),
@@ -166,6 +168,9 @@ class Aggregate:
     """None in a report from before loops were counted."""
     rounds: Rounds | None = None
     """The rounds run, with a step budget."""
+    mean_pace: float | None = None
+    """Metres per step over successful episodes: None without one, and in a report from before the pace was
+    kept (its comparisons, reading each episode's path and steps, still have it)."""
 
     def check(self) -> None:
         """Raise ValueError for values no evaluation gives: a rate or SPL outside [0, 1], rates that do not add up,
@@ -176,7 +181,7 @@ class Aggregate:
                 raise ValueError(f"{name} {value:g} is outside [0, 1]")
         if abs(self.success_rate + self.collision_rate + self.timeout_rate - 1) > 1e-9:
             raise ValueError("success, collision and timeout rates do not add up to 1")
-        for name in ("mean_steps", "mean_straight_line_distance", "mean_path_length"):
+        for name in ("mean_steps", "mean_straight_line_distance", "mean_path_length", "mean_pace"):
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ValueError(f"{name} {value:g} is negative")

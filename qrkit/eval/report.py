@@ -10,19 +10,22 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from qrkit.config import SimConfig
 from qrkit.errors import ConfigError, QrkitError, check_format
 from qrkit.eval.compare import CONFIDENCE, RESAMPLES, MetricComparison, compare
 from qrkit.eval.evaluation import PolicyEvaluation
-from qrkit.eval.metrics import Aggregate, summarize
+from qrkit.eval.metrics import BY_NAME, Aggregate, summarize
 from qrkit.files import read_json, write_atomically
 from qrkit.kernels import machine
 from qrkit.provenance import provenance
+from qrkit.rollout.metrics import pace
 from qrkit.seeding import episode_seed
 from qrkit.sim.world import seeded_world
 from qrkit.typed import KEY, parse_dataclass, plain
@@ -56,6 +59,11 @@ class EpisodeRecord:
     the parser would check number by number for seconds; `qrkit view` checks them as the array it draws."""
     loop: bool | None = None
     """None in a report from before loops were counted."""
+
+    @property
+    def pace(self) -> float:
+        """Metres per step, from what every report holds (no field: reports from before it have it too)."""
+        return pace(self.path_length, self.steps)
 
 
 @dataclass(frozen=True)
@@ -202,7 +210,20 @@ def parse_report(data: Any, source: Path) -> EvalReport:
         report.check()
     except (ConfigError, ValueError) as exc:
         raise ReportError(f"{source}: not an eval report qrkit reads ({exc}; see docs/eval-report.md)") from None
-    return report
+    return _with_pace(report)
+
+
+def _with_pace(report: EvalReport) -> EvalReport:
+    """A report from before the pace was aggregated, with it taken from its episodes as `summarize` takes it, so
+    that a sweep's older cells report it beside newer ones."""
+    aggregate = dict(report.aggregate)
+    for name, episodes in report.per_episode.items():
+        paces = [BY_NAME["pace"].value(e) for e in episodes if e.success]
+        if aggregate[name].mean_pace is None and paces:
+            with np.errstate(over="ignore"):  # a stranger's 1e308 m: no pace, as a mean over nothing has none
+                mean = float(np.mean(paces))
+            aggregate[name] = replace(aggregate[name], mean_pace=mean if math.isfinite(mean) else None)
+    return replace(report, aggregate=aggregate)
 
 
 def _finite(value: Any) -> Any:

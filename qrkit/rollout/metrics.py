@@ -2,8 +2,9 @@
 
 Reference length ℓ: an episode succeeds once the robot is within `reward.goal_distance` of the goal
 centre, so the shortest drive is ℓ = max(straight line − goal_distance, 0). The obstacle-avoidance
-path is path − ℓ (0 for a straight drive), and SPL is S · ℓ / max(path, ℓ). `qrkit.eval.metrics` aggregates
-them; docs/eval-report.md defines every field.
+path is path − ℓ (0 for a straight drive), SPL is S · ℓ / max(path, ℓ), and the pace is path / steps, the
+metres a step drives (rounds in a budget ≈ budget · pace / route: a shorter route and a faster pace are its two
+parts). `qrkit.eval.metrics` aggregates them; docs/eval-report.md defines every field.
 """
 
 from __future__ import annotations
@@ -36,6 +37,11 @@ def shortest_path_length(straight_line_distance: float, goal_distance: float) ->
 def avoidance_path(path_length: float, shortest: float) -> float:
     """The paper's obstacle-avoidance path: metres driven beyond the shortest drive."""
     return path_length - shortest
+
+
+def pace(path_length: float, steps: int) -> float:
+    """Metres driven per step (0 for an episode of no step, which a reset on the goal would give)."""
+    return path_length / steps if steps > 0 else 0.0
 
 
 def spl(success: bool, path_length: float, shortest: float) -> float:
@@ -72,6 +78,10 @@ class EpisodeResult:
     @property
     def spl(self) -> float:
         return spl(self.success, self.path_length, self.shortest_path_length)
+
+    @property
+    def pace(self) -> float:
+        return pace(self.path_length, self.steps)
 
     def to_dict(self) -> dict:
         return {
