@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -20,3 +22,12 @@ def test_the_agent_benchmarks_run_at_their_quick_sizes():
     assert result.returncode == 0, result.stderr[-2000:]
     for row in ("ratio qrkit / naive", "ratio prefill / mcap", "ratio replay / naive"):
         assert row in result.stdout, result.stdout
+
+
+@pytest.mark.slow
+def test_the_camera_run_benchmark_runs_a_short_training():
+    result = subprocess.run([sys.executable, str(ROOT / "bench" / "bench_camera_run.py"), "--steps", "1000",
+                             "--skip", "0", "--variants", "1:float32"], capture_output=True, text=True, timeout=300,
+                            cwd=ROOT)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "1 thread  float32" in result.stdout and "435000 steps in" in result.stdout, result.stdout

@@ -1,0 +1,77 @@
+"""What a 435000-step `paper-camera` run costs on this machine: env steps/s of the real training loop with one
+and two torch threads, float32 and bfloat16, each against one thread in float32 measured in the same run.
+
+Each variant is `qrkit train --preset paper-camera` for --steps steps in a fresh process (seed 0, so every
+variant drives the same episodes until their numbers part); its rate is the mean of the log's steps/s rows
+after --skip steps. The default skips the first 42000: while the replay fills to its 40000 rows an update is
+cheaper (in a small pool the target cache hits more often, docs/benchmarks.md), and the first 6000 steps ran 1.8x faster than steps 42000-46000 (results/bench/camera-run-first6000.txt).
+A 435000-step run is the full-pool rate extrapolated. Run it on an idle box: another training halves every row.
+
+    python bench/bench_camera_run.py [--steps 46000] [--skip 42000] [--variants 1:float32 2:float32 1:bfloat16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from qrkit.kernels import cpu
+
+RUN_STEPS = 435000
+"""Table III's training steps."""
+
+
+class Refused(Exception):
+    """qrkit train refused the variant (bfloat16 on a CPU without AVX512-BF16 or AMX); its one line."""
+
+
+def rate(out: Path, steps: int, skip: int, threads: int, precision: str) -> float:
+    """Mean env steps/s of the log's rows after `skip`, training in a fresh process."""
+    qrkit = Path(sys.executable).with_name("qrkit")
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads))
+    done = subprocess.run([str(qrkit), "train", "--out", str(out), "--preset", "paper-camera", "--seed", "0",
+                           "--steps", str(steps), "--threads", str(threads), "--precision", precision],
+                          env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise Refused(done.stderr.strip().splitlines()[-1] if done.stderr.strip() else f"exit {done.returncode}")
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    rates = [row["steps_per_s"] for row in rows if row.get("kind") == "train" and row["step"] > skip]
+    if not rates:
+        raise SystemExit(f"no log rows after step {skip} in {steps} steps: give more --steps")
+    return sum(rates) / len(rates)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=46000, help="env steps per variant")
+    parser.add_argument("--skip", type=int, default=42000, help="steps left out of the rate")
+    parser.add_argument("--variants", nargs="+", default=["1:float32", "2:float32", "1:bfloat16", "2:bfloat16"],
+                        help="THREADS:PRECISION, the first is the baseline")
+    args = parser.parse_args()
+    variants = [(int(threads), precision) for threads, precision in (v.split(":") for v in args.variants)]
+    load = os.getloadavg()[0]
+    print(f"paper-camera training loop: {args.steps} steps per variant, rate after step {args.skip}; {cpu()['model']}, "
+          f"load average {load:.1f} on {os.cpu_count()} cores at the start")
+    base = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, (threads, precision) in enumerate(variants):
+            name = f"  {threads} thread{'s' if threads > 1 else ' '} {precision:<9}"
+            try:
+                steps_per_s = rate(Path(tmp) / str(k), args.steps, args.skip, threads, precision)
+            except Refused as exc:
+                if base is None:
+                    raise SystemExit(f"the baseline ({threads} threads, {precision}) did not run: {exc}") from None
+                print(f"{name} not run: {exc}")
+                continue
+            base = base or steps_per_s
+            print(f"{name} {steps_per_s:6.1f} env steps/s   ratio {steps_per_s / base:4.2f}   "
+                  f"{RUN_STEPS} steps in {RUN_STEPS / steps_per_s / 3600:4.1f} h")
+
+
+if __name__ == "__main__":
+    main()
