@@ -3,9 +3,10 @@ and two torch threads, float32 and bfloat16, each against one thread in float32 
 
 Each variant is `qrkit train --preset paper-camera` for --steps steps in a fresh process (seed 0, so every
 variant drives the same episodes until their numbers part); its rate is the mean of the log's steps/s rows
-after --skip steps. The default skips the first 42000: while the replay fills to its 40000 rows an update is
-cheaper (in a small pool the target cache hits more often, docs/benchmarks.md), and the first 6000 steps ran 1.8x faster than steps 42000-46000 (results/bench/camera-run-first6000.txt).
-A 435000-step run is the full-pool rate extrapolated. Run it on an idle box: another training halves every row.
+after --skip steps. The default skips the first 42000: while the replay fills to its 40000 rows an update
+is cheaper (in a small pool the target cache hits more often, docs/benchmarks.md), and the first 6000 steps
+ran 1.8x faster than steps 42000-46000 (results/bench/camera-run-first6000.txt). A 435000-step run is the
+full-pool rate extrapolated. Run it on an idle box: another training halves every row.
 
     python bench/bench_camera_run.py [--steps 46000] [--skip 42000] [--variants 1:float32 2:float32 1:bfloat16]
 """
