@@ -43,9 +43,15 @@ def sweep() -> None:
                    "Ray instance.")
 @click.option("--address", default=None, metavar="ADDRESS",
               help="An existing Ray cluster (e.g. auto, or HEAD_IP:6379); its nodes must all see DIR.")
+@click.option("--reuse", "reuse", multiple=True, type=click.Path(file_okay=False), metavar="DIR2",
+              help="Another sweep folder: each cell not started in DIR that DIR2 finished with the same train "
+                   "config, seed, curve and evaluation is copied from there (its results, not its checkpoints) "
+                   "instead of trained. It holds what training would give where the training code and the "
+                   "CPU's kernels are the same (the same qrkit on the same kind of CPU, or --reproducible on "
+                   "both). Repeatable.")
 @reproducible_option
 def run_command(spec_path: str, out: str, backend: str, workers: int, address: str | None,
-                reproducible: bool) -> None:
+                reuse: tuple[str, ...], reproducible: bool) -> None:
     """Run the cells of SPEC that are not finished in DIR; the results do not depend on the backend or
     the number of workers. Progress: a line per finished cell on stderr and in DIR/sweep.log; each
     cell's training progress in its cell.log."""
@@ -64,7 +70,8 @@ def run_command(spec_path: str, out: str, backend: str, workers: int, address: s
         click.echo(f"[{p.finished}/{p.total}] {summary['cell']}: {duration(summary['seconds'])}{speed}; "
                    f"{rates}{eta}", err=True)
 
-    summaries = run_sweep(spec, out, backend=backend, workers=workers, address=address, on_cell=progress)
+    summaries = run_sweep(spec, out, backend=backend, workers=workers, address=address, on_cell=progress,
+                          reuse=reuse)
     click.echo(f"{out}: {len(summaries)} cells run, all {len(cells(spec))} finished; "
                f"report: qrkit sweep report {out}")
 

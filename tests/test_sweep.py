@@ -106,6 +106,47 @@ def test_a_killed_sweep_reruns_to_the_same_outputs(uninterrupted, tmp_path):
     assert _outputs(root) == uninterrupted
 
 
+def test_another_sweeps_finished_cells_of_the_same_config_are_copied_not_trained(uninterrupted_root, tmp_path):
+    algorithms = {"qr-d3qn": {"agent": {"algo": "qr-d3qn"}},
+                  "qr-lr": {"agent": {"algo": "qr-d3qn", "learning_rate": 2e-3}}}
+    ladder = _spec_file(tmp_path, seeds=[0], algorithms=algorithms)
+    root = tmp_path / "ladder"
+    result = CliRunner().invoke(cli, ["sweep", "run", str(ladder), "--out", str(root), "--reuse",
+                                      str(uninterrupted_root)], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "1 cells run, all 3 finished" in result.output  # qr-lr trained; qr-d3qn seed 0 and the baselines copied
+    for name in ("qr-d3qn-seed0", "baselines"):
+        here, there = root / "cells" / name, uninterrupted_root / "cells" / name
+        assert sorted(p.name for p in here.iterdir()) == sorted(p.name for p in there.iterdir() if p.name != "run")
+        for file in ("eval.json", "curve.json"):
+            assert (here / file).exists() == (there / file).exists()
+            assert not (here / file).exists() or (here / file).read_bytes() == (there / file).read_bytes()
+        assert "reused from" in (here / "cell.log").read_text().splitlines()[-1]
+    assert (root / "cells" / "qr-lr-seed0" / "run").is_dir()
+    assert sweep_report(root).finished == {"qr-d3qn": [0], "qr-lr": [0]}
+    # another evaluation is another cell: nothing is copied
+    other = _spec_file(tmp_path, seeds=[0], eval={**TINY["eval"], "episodes": 2})
+    result = CliRunner().invoke(cli, ["sweep", "run", str(other), "--out", str(tmp_path / "other"), "--reuse",
+                                      str(uninterrupted_root)], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "3 cells run" in result.output
+
+
+def test_a_reuse_folder_that_is_no_sweep_or_holds_a_damaged_cell_is_one_line(uninterrupted_root, tmp_path):
+    spec, root = _spec_file(tmp_path, seeds=[0]), tmp_path / "out"
+    (tmp_path / "empty").mkdir()
+    for source, message in ((tmp_path / "empty", "holds no sweep"), (root, "is the sweep folder itself")):
+        result = CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(root), "--reuse", str(source)])
+        _one_line_error(result, message)
+        assert not root.exists()
+    damaged = tmp_path / "damaged"
+    shutil.copytree(uninterrupted_root, damaged)
+    (damaged / "cells" / "baselines" / "eval.json").write_text('{"format": "qrkit-eval-report"}')
+    result = CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(root), "--reuse", str(damaged)])
+    _one_line_error(result, f"--reuse {damaged}: cell baselines: ")
+    assert not (root / "cells" / "baselines").exists()
+
+
 def test_a_committed_sweep_reports_without_its_checkpoints(uninterrupted_root, uninterrupted, tmp_path):
     root = tmp_path / "out"
     shutil.copytree(uninterrupted_root, root)
@@ -196,3 +237,9 @@ def test_the_committed_comparison_regenerates_the_tables_of_the_results_page(nam
     assert result.output == (root / "report.txt").read_text()
     page = (root.parent.parent / "docs" / "results.md").read_text()
     assert result.output.strip() in page
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "examples" / "sweeps").glob("*.yaml")),
+                         ids=lambda path: path.name)
+def test_every_example_spec_resolves(path):
+    assert load_spec(path).algorithms

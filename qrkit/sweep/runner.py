@@ -12,7 +12,7 @@ from __future__ import annotations
 import functools
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +21,7 @@ from qrkit.errors import ConfigError, QrkitError, check_format
 from qrkit.files import LOCK_FILE, exclusive, open_appending, write_atomically
 from qrkit.parallel import unordered_map
 from qrkit.sweep.cell import is_finished, read_json, run_cell
+from qrkit.sweep.reuse import copy_finished
 from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, SweepSpec, cells, check_resolved, spec_changes
 from qrkit.typed import plain
 
@@ -46,18 +47,22 @@ class Progress:
 
 
 def run_sweep(spec: SweepSpec, root: str | Path, *, backend: str = "local", workers: int = 1,
-              address: str | None = None, on_cell: Callable[[Progress], None] | None = None) -> list[dict[str, Any]]:
-    """Run every unfinished cell of the resolved `spec` into `root`; returns the summaries of the cells run."""
+              address: str | None = None, on_cell: Callable[[Progress], None] | None = None,
+              reuse: Sequence[str | Path] = ()) -> list[dict[str, Any]]:
+    """Run every unfinished cell of the resolved `spec` into `root`; returns the summaries of the cells run.
+    A cell not started here that a sweep folder of `reuse` finished with the same configuration is copied
+    from there instead (`qrkit.sweep.reuse`)."""
     if backend not in BACKENDS:
         raise SweepError(f"unknown backend {backend!r} (choose from: {', '.join(BACKENDS)})")
     if address is not None and backend != "ray":
         raise SweepError("--address names a Ray cluster: it needs --backend ray")
     root = Path(root)
+    sources = _sources(root, reuse)  # before DIR is made: a wrong --reuse leaves nothing behind
     root.mkdir(parents=True, exist_ok=True)
     with exclusive(root, "a qrkit sweep"):
         _store_spec(root, spec)
         every = cells(spec)
-        todo = [cell for cell in every if not is_finished(root, cell)]
+        todo = [cell for cell in every if not is_finished(root, cell) and not _reused(root, spec, cell, sources)]
         skipped = len(every) - len(todo)
         _log(root, f"{backend} backend, {workers} workers: {len(todo)} cells to run, {skipped} finished before")
         where = str(root.resolve())
@@ -85,6 +90,30 @@ def read_spec(root: str | Path) -> SweepSpec:
         return check_resolved(data)
     except ConfigError as exc:
         raise SweepError(f"{path}: a damaged sweep spec ({exc})") from None
+
+
+def _sources(root: Path, reuse: Sequence[str | Path]) -> list[tuple[Path, SweepSpec]]:
+    """Each sweep folder to reuse cells from, with its spec; checked before anything is written."""
+    sources = []
+    for folder in map(Path, reuse):
+        if folder.resolve() == root.resolve():
+            raise SweepError(f"{folder}: is the sweep folder itself; --reuse names another sweep's folder")
+        if not (folder / SPEC_FILE).is_file():
+            raise SweepError(f"{folder}: holds no sweep (no {SPEC_FILE}); --reuse names a sweep folder")
+        sources.append((folder, read_spec(folder)))
+    return sources
+
+
+def _reused(root: Path, spec: SweepSpec, cell: Cell, sources: list[tuple[Path, SweepSpec]]) -> bool:
+    for folder, source in sources:
+        try:
+            copied = copy_finished(root, folder, source, spec, cell)
+        except QrkitError as exc:
+            raise SweepError(f"--reuse {folder}: cell {cell.name}: {exc}") from None
+        if copied:
+            _log(root, f"{cell.name}: reused from {folder.resolve()}")
+            return True
+    return False
 
 
 def _run_one(root: str, spec: SweepSpec, cell: Cell) -> dict[str, Any]:

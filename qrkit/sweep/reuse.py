@@ -1,0 +1,61 @@
+"""Cells of another sweep that this one would compute again: copied instead of trained.
+
+A cell is a pure function of its algorithm's resolved train config, its seed, the curve and the evaluation
+(and, for the baselines, the task), so a finished cell of another sweep folder with all of those equal holds
+what this sweep's cell would: an ablation ladder can take its reference algorithm's cells from the comparison
+that trained them. The numbers are the same where the training code and the CPU's kernels are (the same
+qrkit on the same kind of CPU, or `--reproducible` on both); each reused cell's log says where it came from.
+
+Only a cell not started here is reused (one that was started resumes from its own checkpoints), and only its
+results: eval.json, curve.json and cell.log, each read as a stranger's file and checked, eval.json written
+last because it marks the cell finished. Its run folder (checkpoints, hundreds of MB each) stays where it is.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from qrkit.errors import QrkitError
+from qrkit.files import open_appending, read_regular, write_atomically
+from qrkit.sweep.cell import CURVE, EVAL, MAX_JSON_BYTES, cell_dir, is_finished, read_curve
+from qrkit.sweep.spec import Cell, SweepSpec
+
+LOG = "cell.log"
+
+
+def same_cell(source: SweepSpec, spec: SweepSpec, cell: Cell) -> bool:
+    """Whether `cell` of `source` computes what `cell` of `spec` does."""
+    if source.eval != spec.eval:
+        return False
+    if cell.algorithm is None:  # the baselines: the task and the evaluation
+        return source.task.sim.to_dict() == spec.task.sim.to_dict()
+    return (source.algorithms.get(cell.algorithm) == spec.algorithms[cell.algorithm] and source.curve == spec.curve
+            and source.device == spec.device)
+
+
+def copy_finished(root: Path, source_root: Path, source: SweepSpec, spec: SweepSpec, cell: Cell) -> bool:
+    """Copy `cell`'s results from the sweep folder `source_root` into `root` where it is finished there, the
+    same cell, and not started here; whether it was copied."""
+    from qrkit.eval.report import ReportError, read_report
+
+    folder, there = cell_dir(root, cell), cell_dir(source_root, cell)
+    if folder.exists() or not same_cell(source, spec, cell) or not is_finished(source_root, cell):
+        return False
+    try:
+        read_report(there / EVAL, inside=source_root)  # checked before anything is written here
+    except ReportError as exc:
+        raise QrkitError(str(exc)) from None
+    if (there / CURVE).exists():
+        read_curve(there / CURVE, source_root)
+    files = {name: read_regular(there / name, limit=MAX_JSON_BYTES, inside=source_root)
+             for name in (CURVE, LOG, EVAL) if (there / name).exists()}
+    folder.mkdir(parents=True)
+    for name in (CURVE, LOG):
+        if name in files:
+            write_atomically(folder / name, files[name])
+    with open_appending(folder / LOG) as stream:
+        stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} reused from {there.resolve()} (its results, not its "
+                     "run folder)\n".encode())
+    write_atomically(folder / EVAL, files[EVAL])
+    return True
