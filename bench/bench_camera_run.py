@@ -2,11 +2,11 @@
 and two torch threads, float32 and bfloat16, each against one thread in float32 measured in the same run.
 
 Each variant is `qrkit train --preset paper-camera` for --steps steps in a fresh process (seed 0, so every
-variant drives the same episodes until their numbers part); its rate is the mean of the log's steps/s rows
-after --skip steps. The default skips the first 42000: while the replay fills to its 40000 rows an update
-is cheaper (in a small pool the target cache hits more often, docs/benchmarks.md), and the first 6000 steps
-ran 1.8x faster than steps 42000-46000 (results/bench/camera-run-first6000.txt). A 435000-step run is the
-full-pool rate extrapolated. Run it on an idle box: another training halves every row.
+variant drives the same episodes until their numbers part); its rate is the steps from the first log row at or
+after --skip to the end over the time they took (a row's steps/s is its mean since the process started).
+The default times steps 42000-46000, with the replay full at its 40000 rows as it is for most of a run;
+`--steps 6000 --skip 2000` times the start. A 435000-step run is the full-pool rate extrapolated. Run it on an
+idle box: another training halves every row.
 
     python bench/bench_camera_run.py [--steps 46000] [--skip 42000] [--variants 1:float32 2:float32 1:bfloat16]
 """
@@ -41,10 +41,12 @@ def rate(out: Path, steps: int, skip: int, threads: int, precision: str) -> floa
     if done.returncode != 0:
         raise Refused(done.stderr.strip().splitlines()[-1] if done.stderr.strip() else f"exit {done.returncode}")
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    rates = [row["steps_per_s"] for row in rows if row.get("kind") == "train" and row["step"] > skip]
-    if not rates:
-        raise SystemExit(f"no log rows after step {skip} in {steps} steps: give more --steps")
-    return sum(rates) / len(rates)
+    # a row's steps_per_s is the mean since the process started, so a row's time is step / steps_per_s
+    times = {row["step"]: row["step"] / row["steps_per_s"] for row in rows if row.get("kind") == "train"}
+    first = min((step for step in times if step >= skip), default=None)
+    if first is None or first == steps:
+        raise SystemExit(f"no log row at or after step {skip} before step {steps}: give more --steps")
+    return (steps - first) / (times[steps] - times[first])
 
 
 def main() -> None:

@@ -149,7 +149,11 @@ def read_json(path: str | Path, *, limit: int, what: str, inside: Path | None = 
               error: type[QrkitError] = QrkitError) -> Any:
     """A JSON file read as `read_regular` reads it, its numbers checked (`qrkit.numbers.loads`); every failure
     is one `error` line naming `what` it should be (and the field, for a number out of range)."""
-    data = read_regular(path, limit=limit, inside=inside, error=error)
+    return parse_json(read_regular(path, limit=limit, inside=inside, error=error), path, what=what, error=error)
+
+
+def parse_json(data: bytes, path: str | Path, *, what: str, error: type[QrkitError] = QrkitError) -> Any:
+    """`data`, read from `path`, as `read_json` parses it: bytes checked once can be copied as they were."""
     try:
         return loads(data)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:

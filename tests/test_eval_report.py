@@ -249,6 +249,8 @@ def test_reports_written_before_the_typed_schema_still_load():
     (lambda d: d["aggregate"]["d3qn"].update(spl=1.5), "aggregate.d3qn: spl 1.5 is outside [0, 1]"),
     (lambda d: d["per_episode"]["d3qn"].pop(), "per_episode.d3qn: 199 episodes"),
     (lambda d: d["per_episode"]["d3qn"][3].pop("steps"), "per_episode.d3qn[3].steps: missing"),
+    (lambda d: d["per_episode"]["d3qn"][3].update(steps=-5), "per_episode.d3qn[3]: a negative step count"),
+    (lambda d: d["per_episode"]["d3qn"][3].update(path_length=-1.0), "per_episode.d3qn[3]: a negative step count"),
     (lambda d: d.update(comparison=[{"baseline": "a"}]), "comparison[0].policy: missing"),
     (lambda d: d.update(step_budget=None), "aggregate.d3qn.rounds: given without a step budget"),
 ])

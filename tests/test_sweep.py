@@ -132,19 +132,56 @@ def test_another_sweeps_finished_cells_of_the_same_config_are_copied_not_trained
     assert "3 cells run" in result.output
 
 
-def test_a_reuse_folder_that_is_no_sweep_or_holds_a_damaged_cell_is_one_line(uninterrupted_root, tmp_path):
+def _edit_json(path: Path, change) -> None:
+    path.write_text(json.dumps(change(json.loads(path.read_text()))))
+
+
+def _replace_by_link(path: Path, target: Path) -> None:
+    path.unlink()
+    path.symlink_to(target)
+
+
+def test_a_reuse_folder_that_is_no_sweep_or_a_loop_is_one_line_and_leaves_nothing(tmp_path):
     spec, root = _spec_file(tmp_path, seeds=[0]), tmp_path / "out"
     (tmp_path / "empty").mkdir()
-    for source, message in ((tmp_path / "empty", "holds no sweep"), (root, "is the sweep folder itself")):
+    (tmp_path / "loop1").symlink_to("loop2")
+    (tmp_path / "loop2").symlink_to("loop1")
+    for source, message in ((tmp_path / "empty", "holds no sweep"), (root, "is the sweep folder itself"),
+                            (tmp_path / "loop1", "a loop of links")):
         result = CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(root), "--reuse", str(source)])
         _one_line_error(result, message)
         assert not root.exists()
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda cell: _edit_json(cell / "eval.json", lambda d: {**d, "epsilon": 0.5}), "another evaluation's report"),
+    (lambda cell: shutil.copy(cell.parent / "qr-d3qn-seed0" / "eval.json", cell / "eval.json"), "no policy 'd3qn'"),
+    (lambda cell: (cell / "curve.json").unlink(), "curve.json"),
+    (lambda cell: _edit_json(cell / "curve.json", lambda d: {**d, "cell": "qr-d3qn-seed0"}),
+     "not this sweep's learning curve of d3qn-seed0"),
+    (lambda cell: _replace_by_link(cell / "cell.log", Path("/etc/passwd")), "outside"),
+], ids=["epsilon", "policy", "no-curve", "curve-of-another-cell", "log-outside"])
+def test_a_damaged_cell_to_reuse_is_one_line_naming_it(uninterrupted_root, tmp_path, damage, message):
     damaged = tmp_path / "damaged"
     shutil.copytree(uninterrupted_root, damaged)
-    (damaged / "cells" / "baselines" / "eval.json").write_text('{"format": "qrkit-eval-report"}')
+    damage(damaged / "cells" / "d3qn-seed0")
+    spec, root = _spec_file(tmp_path, seeds=[0]), tmp_path / "out"
     result = CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(root), "--reuse", str(damaged)])
-    _one_line_error(result, f"--reuse {damaged}: cell baselines: ")
-    assert not (root / "cells" / "baselines").exists()
+    _one_line_error(result, f"--reuse {damaged}: cell d3qn-seed0: ")
+    assert message in result.output
+    assert not (root / "cells" / "d3qn-seed0").exists()
+
+
+def test_a_sweep_does_not_write_its_cells_through_a_link(uninterrupted_root, tmp_path):
+    root, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    root.mkdir()
+    shutil.copy(uninterrupted_root / "spec.json", root / "spec.json")
+    (root / "cells").symlink_to(elsewhere)
+    result = CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path)), "--out", str(root), "--reuse",
+                                      str(uninterrupted_root)])
+    _one_line_error(result, "a link or not a folder")
+    assert not any(elsewhere.iterdir())
 
 
 def test_a_committed_sweep_reports_without_its_checkpoints(uninterrupted_root, uninterrupted, tmp_path):

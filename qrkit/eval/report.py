@@ -22,7 +22,7 @@ from qrkit.errors import ConfigError, QrkitError, check_format
 from qrkit.eval.compare import CONFIDENCE, RESAMPLES, MetricComparison, compare
 from qrkit.eval.evaluation import PolicyEvaluation
 from qrkit.eval.metrics import BY_NAME, Aggregate, summarize
-from qrkit.files import read_json, write_atomically
+from qrkit.files import parse_json, read_regular, write_atomically
 from qrkit.kernels import machine
 from qrkit.provenance import provenance
 from qrkit.rollout.metrics import pace
@@ -151,6 +151,9 @@ class EvalReport:
                              f"{aggregate.episodes}, not the report's {self.episodes}")
         if [e.episode for e in episodes] != list(range(self.episodes)):
             raise ValueError(f"per_episode.{name}: not episodes 0 to {self.episodes - 1} in order")
+        for e in episodes:  # what the pace and the lengths are taken from
+            if e.steps < 0 or e.path_length < 0 or e.straight_line_distance < 0:
+                raise ValueError(f"per_episode.{name}[{e.episode}]: a negative step count or length")
         if sum(e.success for e in episodes) != aggregate.successes:
             raise ValueError(f"aggregate.{name}.successes: {aggregate.successes}, not the successes of per_episode")
         if (aggregate.rounds is None) != (self.step_budget is None):
@@ -199,9 +202,14 @@ def write_report(path: str | Path, report: EvalReport) -> None:
 def read_report(path: str | Path, *, inside: Path | None = None) -> EvalReport:
     """The report at `path` (within the folder `inside`, when given), checked field by field."""
     path = Path(path)
-    data = read_json(path, limit=MAX_REPORT_BYTES, what="eval report", error=ReportError, inside=inside)
-    check_format(data, path, "eval report", REPORT_FORMAT, REPORT_VERSION, ReportError)
-    return parse_report(data, path)
+    return report_from_bytes(read_regular(path, limit=MAX_REPORT_BYTES, error=ReportError, inside=inside), path)
+
+
+def report_from_bytes(data: bytes, path: Path) -> EvalReport:
+    """The report in `data`, read from `path`, checked as `read_report` checks a file."""
+    parsed = parse_json(data, path, what="eval report", error=ReportError)
+    check_format(parsed, path, "eval report", REPORT_FORMAT, REPORT_VERSION, ReportError)
+    return parse_report(parsed, path)
 
 
 def parse_report(data: Any, source: Path) -> EvalReport:

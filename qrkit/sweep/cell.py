@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from qrkit.errors import QrkitError, check_format
-from qrkit.files import open_appending, write_atomically
+from qrkit.files import open_appending, parse_json, read_regular, write_atomically
 from qrkit.files import read_json as read_json_file
 from qrkit.sweep.spec import Cell, SweepSpec, curve_steps, train_config
 from qrkit.typed import plain
@@ -137,7 +137,12 @@ def _evaluate(spec: SweepSpec, policies: list[str], folder: Path, names: list[st
 
 
 def read_curve(path: Path, root: str | Path) -> dict[str, Any]:
-    data = read_json(path, "learning curve", root)
+    return curve_from_bytes(read_regular(path, limit=MAX_JSON_BYTES, inside=Path(root)), path)
+
+
+def curve_from_bytes(raw: bytes, path: Path) -> dict[str, Any]:
+    """The learning curve in `raw`, read from `path`, checked as `read_curve` checks a file."""
+    data = parse_json(raw, path, what="learning curve")
     check_format(data, path, "learning curve", CURVE_FORMAT, CURVE_VERSION, QrkitError)
     points = data.get("points")
     if not isinstance(points, list) or not all(_is_point(p) for p in points):
@@ -146,6 +151,29 @@ def read_curve(path: Path, root: str | Path) -> dict[str, Any]:
     if steps != sorted(set(steps)) or (steps and steps[0] < 1):
         raise QrkitError(f"{path}: a learning curve whose steps are not positive and increasing")
     return data
+
+
+def check_cell_report(report: EvalReport, spec: SweepSpec, cell: Cell, path: Path) -> None:
+    """Refuse, in one line, an eval report that does not hold what this sweep's evaluation of `cell` writes."""
+    evaluation = spec.eval
+    if (report.seed, report.episodes, report.step_budget, report.epsilon) != (
+            evaluation.seed, evaluation.episodes, evaluation.step_budget, evaluation.epsilon):
+        raise QrkitError(f"{path}: not this sweep's eval report (another evaluation's report: seed, episodes, step "
+                         "budget or epsilon differ)")
+    names = evaluation.baselines if cell.algorithm is None else [cell.algorithm]
+    missing = [name for name in names if name not in report.aggregate]
+    if missing:
+        raise QrkitError(f"{path}: not this sweep's eval report (it has no policy {missing[0]!r})")
+
+
+def check_cell_curve(curve: dict[str, Any], spec: SweepSpec, cell: Cell, path: Path) -> None:
+    """Refuse, in one line, a finished cell's learning curve that is not this sweep's curve of `cell`."""
+    assert cell.algorithm is not None and spec.curve is not None  # a training cell of a sweep with a curve
+    steps = [point["step"] for point in curve["points"]]
+    if (curve.get("cell"), curve.get("episodes"), curve.get("seed"), steps) != (
+            cell.name, spec.curve.episodes, spec.eval.seed, curve_steps(spec, cell.algorithm)):
+        raise QrkitError(f"{path}: not this sweep's learning curve of {cell.name} (its cell, episodes, seed or "
+                         "steps differ)")
 
 
 def _is_point(point: Any) -> bool:

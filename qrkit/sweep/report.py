@@ -18,7 +18,7 @@ from qrkit.errors import QrkitError
 from qrkit.eval.metrics import IN_SWEEP, Metric
 from qrkit.eval.report import Bootstrap, EvalReport, ReportError, read_report
 from qrkit.sweep import stats
-from qrkit.sweep.cell import CURVE, EVAL, cell_dir, read_curve
+from qrkit.sweep.cell import CURVE, EVAL, cell_dir, check_cell_report, read_curve
 from qrkit.sweep.runner import read_spec
 from qrkit.sweep.spec import Cell, EvalSpec, SweepSpec
 
@@ -132,15 +132,7 @@ def _eval_report(root: Path, cell: Cell, spec: SweepSpec) -> EvalReport | None:
         report = read_report(path, inside=root)
     except ReportError as exc:
         raise QrkitError(str(exc)) from None
-    evaluation = spec.eval
-    if (report.seed, report.episodes, report.step_budget) != (evaluation.seed, evaluation.episodes,
-                                                              evaluation.step_budget):
-        raise QrkitError(f"{path}: not this sweep's eval report (another evaluation's report: seed, episodes or step "
-                         "budget differ)")
-    names = evaluation.baselines if cell.algorithm is None else [cell.algorithm]
-    missing = [name for name in names if name not in report.aggregate]
-    if missing:
-        raise QrkitError(f"{path}: not this sweep's eval report (it has no policy {missing[0]!r})")
+    check_cell_report(report, spec, cell, path)
     return report
 
 

@@ -13,49 +13,63 @@ last because it marks the cell finished. Its run folder (checkpoints, hundreds o
 
 from __future__ import annotations
 
+import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from qrkit.errors import QrkitError
 from qrkit.files import open_appending, read_regular, write_atomically
-from qrkit.sweep.cell import CURVE, EVAL, MAX_JSON_BYTES, cell_dir, is_finished, read_curve
-from qrkit.sweep.spec import Cell, SweepSpec
+from qrkit.sweep.cell import (
+    CURVE,
+    EVAL,
+    MAX_JSON_BYTES,
+    cell_dir,
+    check_cell_curve,
+    check_cell_report,
+    curve_from_bytes,
+    is_finished,
+)
+from qrkit.sweep.spec import Cell, SweepSpec, curve_steps
 
 LOG = "cell.log"
 
 
 def same_cell(source: SweepSpec, spec: SweepSpec, cell: Cell) -> bool:
     """Whether `cell` of `source` computes what `cell` of `spec` does."""
-    if source.eval != spec.eval:
-        return False
     if cell.algorithm is None:  # the baselines: the task and the evaluation
-        return source.task.sim.to_dict() == spec.task.sim.to_dict()
-    return (source.algorithms.get(cell.algorithm) == spec.algorithms[cell.algorithm] and source.curve == spec.curve
-            and source.device == spec.device)
+        return source.eval == spec.eval and source.task.sim.to_dict() == spec.task.sim.to_dict()
+    # an algorithm's cell does not evaluate the baselines: another list of them leaves it the same
+    return (replace(source.eval, baselines=[]) == replace(spec.eval, baselines=[])
+            and source.algorithms.get(cell.algorithm) == spec.algorithms[cell.algorithm]
+            and source.curve == spec.curve and source.device == spec.device)
 
 
 def copy_finished(root: Path, source_root: Path, source: SweepSpec, spec: SweepSpec, cell: Cell) -> bool:
     """Copy `cell`'s results from the sweep folder `source_root` into `root` where it is finished there, the
-    same cell, and not started here; whether it was copied."""
-    from qrkit.eval.report import ReportError, read_report
+    same cell, and not started here; whether it was copied. Each file is read once, and the bytes checked are
+    the bytes written."""
+    from qrkit.eval.report import ReportError, report_from_bytes
 
     folder, there = cell_dir(root, cell), cell_dir(source_root, cell)
-    if folder.exists() or not same_cell(source, spec, cell) or not is_finished(source_root, cell):
+    if os.path.lexists(folder) or not same_cell(source, spec, cell) or not is_finished(source_root, cell):
         return False
+    files = {EVAL: read_regular(there / EVAL, limit=MAX_JSON_BYTES, inside=source_root)}
     try:
-        read_report(there / EVAL, inside=source_root)  # checked before anything is written here
+        check_cell_report(report_from_bytes(files[EVAL], there / EVAL), spec, cell, there / EVAL)
     except ReportError as exc:
         raise QrkitError(str(exc)) from None
-    if (there / CURVE).exists():
-        read_curve(there / CURVE, source_root)
-    files = {name: read_regular(there / name, limit=MAX_JSON_BYTES, inside=source_root)
-             for name in (CURVE, LOG, EVAL) if (there / name).exists()}
+    if cell.algorithm is not None and curve_steps(spec, cell.algorithm):  # a finished cell has its whole curve
+        files[CURVE] = read_regular(there / CURVE, limit=MAX_JSON_BYTES, inside=source_root)
+        check_cell_curve(curve_from_bytes(files[CURVE], there / CURVE), spec, cell, there / CURVE)
+    if os.path.lexists(there / LOG):  # a link, even a broken one, is read and refused, not passed over
+        files[LOG] = read_regular(there / LOG, limit=MAX_JSON_BYTES, inside=source_root)
     folder.mkdir(parents=True)
     for name in (CURVE, LOG):
         if name in files:
             write_atomically(folder / name, files[name])
     with open_appending(folder / LOG) as stream:
-        stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} reused from {there.resolve()} (its results, not its "
+        stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} reused from {there.absolute()} (its results, not its "
                      "run folder)\n".encode())
-    write_atomically(folder / EVAL, files[EVAL])
+    write_atomically(folder / EVAL, files[EVAL])  # last: it marks the cell finished
     return True

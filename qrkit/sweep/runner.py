@@ -20,7 +20,7 @@ from typing import Any
 from qrkit.errors import ConfigError, QrkitError, check_format
 from qrkit.files import LOCK_FILE, exclusive, open_appending, write_atomically
 from qrkit.parallel import unordered_map
-from qrkit.sweep.cell import is_finished, read_json, run_cell
+from qrkit.sweep.cell import CELLS, is_finished, read_json, run_cell
 from qrkit.sweep.reuse import copy_finished
 from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, SweepSpec, cells, check_resolved, spec_changes
 from qrkit.typed import plain
@@ -61,6 +61,8 @@ def run_sweep(spec: SweepSpec, root: str | Path, *, backend: str = "local", work
     root.mkdir(parents=True, exist_ok=True)
     with exclusive(root, "a qrkit sweep"):
         _store_spec(root, spec)
+        if (root / CELLS).is_symlink() or ((root / CELLS).exists() and not (root / CELLS).is_dir()):
+            raise SweepError(f"{root / CELLS}: a link or not a folder; a sweep writes its cells in a folder of its own")
         every = cells(spec)
         todo = [cell for cell in every if not is_finished(root, cell) and not _reused(root, spec, cell, sources)]
         skipped = len(every) - len(todo)
@@ -96,7 +98,13 @@ def _sources(root: Path, reuse: Sequence[str | Path]) -> list[tuple[Path, SweepS
     """Each sweep folder to reuse cells from, with its spec; checked before anything is written."""
     sources = []
     for folder in map(Path, reuse):
-        if folder.resolve() == root.resolve():
+        try:
+            itself = folder.resolve() == root.resolve()
+        except RuntimeError:
+            raise SweepError(f"{folder} or {root}: a loop of links") from None
+        except OSError as exc:
+            raise SweepError(f"{folder}: cannot be resolved ({exc.strerror or exc})") from None
+        if itself:
             raise SweepError(f"{folder}: is the sweep folder itself; --reuse names another sweep's folder")
         if not (folder / SPEC_FILE).is_file():
             raise SweepError(f"{folder}: holds no sweep (no {SPEC_FILE}); --reuse names a sweep folder")
