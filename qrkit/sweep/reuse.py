@@ -18,7 +18,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from qrkit.errors import QrkitError
 from qrkit.files import open_appending, read_regular, write_atomically
 from qrkit.sweep.cell import (
     CURVE,
@@ -49,16 +48,13 @@ def copy_finished(root: Path, source_root: Path, source: SweepSpec, spec: SweepS
     """Copy `cell`'s results from the sweep folder `source_root` into `root` where it is finished there, the
     same cell, and not started here; whether it was copied. Each file is read once, and the bytes checked are
     the bytes written."""
-    from qrkit.eval.report import ReportError, report_from_bytes
+    from qrkit.eval.report import report_from_bytes
 
     folder, there = cell_dir(root, cell), cell_dir(source_root, cell)
     if os.path.lexists(folder) or not same_cell(source, spec, cell) or not is_finished(source_root, cell):
         return False
     files = {EVAL: read_regular(there / EVAL, limit=MAX_JSON_BYTES, inside=source_root)}
-    try:
-        check_cell_report(report_from_bytes(files[EVAL], there / EVAL), spec, cell, there / EVAL)
-    except ReportError as exc:
-        raise QrkitError(str(exc)) from None
+    check_cell_report(report_from_bytes(files[EVAL], there / EVAL), spec, cell, there / EVAL)
     if cell.algorithm is not None and curve_steps(spec, cell.algorithm):  # a finished cell has its whole curve
         files[CURVE] = read_regular(there / CURVE, limit=MAX_JSON_BYTES, inside=source_root)
         check_cell_curve(curve_from_bytes(files[CURVE], there / CURVE), spec, cell, there / CURVE)
