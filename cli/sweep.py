@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
@@ -39,7 +40,8 @@ def sweep() -> None:
               help="local: worker processes on this machine; ray: one Ray task per cell (pip install "
                    "'qrkit[ray]').")
 @click.option("--workers", type=click.IntRange(min=1, max=MAX_WORKERS), default=1, show_default=True,
-              help="Cells at once (one core each). With --backend ray and no --address: the CPUs of the local "
+              help="Cells at once (each on the cores of its torch threads: the spec's `threads`, one by "
+                   "default). With --backend ray and no --address: the CPUs of the local "
                    "Ray instance.")
 @click.option("--address", default=None, metavar="ADDRESS",
               help="An existing Ray cluster (e.g. auto, or HEAD_IP:6379); its nodes must all see DIR.")
@@ -61,6 +63,11 @@ def run_command(spec_path: str, out: str, backend: str, workers: int, address: s
     spec = load_spec(spec_path, reproducible=reproducible)
     click.echo(f"sweep {spec_path}: {len(spec.algorithms)} algorithms x {len(spec.seeds)} seeds "
                f"({len(cells(spec))} cells) into {out}, {backend} backend, {workers} workers", err=True)
+    threads = max(spec.threads_for(cell) for cell in cells(spec))
+    cores = os.cpu_count() or 1
+    if backend == "local" and address is None and workers * threads > cores:
+        click.echo(f"note: {workers} workers with up to {threads} torch threads each is more than this machine's "
+                   f"{cores} cores; cells will slow each other (their numbers do not change)", err=True)
 
     def progress(p: SweepProgress) -> None:
         eta = "" if p.eta is None else f", about {duration(p.eta)} left"
@@ -118,7 +125,11 @@ def report_text(report: SweepReport) -> str:
     protocol = f"{evaluation.epsilon}-greedy" if evaluation.epsilon else "greedy"
     lines = [f"{len(report.algorithms)} algorithms x {len(report.seeds)} seeds; each evaluated {protocol} on "
              f"{evaluation.episodes} held-out worlds (seed {evaluation.seed}){budget}",
-             f"mean and IQM over seeds with 95% bootstrap intervals ({report.bootstrap.resamples} resamples)", ""]
+             f"mean and IQM over seeds with 95% bootstrap intervals ({report.bootstrap.resamples} resamples)"]
+    if report.threads:
+        lines.append("trained on more than one torch thread: " + ", ".join(
+            f"{name} ({threads})" for name, threads in sorted(report.threads.items())))
+    lines.append("")
     header = f"{'metric':<30} {'algorithm':<12} {'seeds':>5} {'mean [95% CI]':>27} {'IQM [95% CI]':>27}"
     lines += [header, "-" * len(header)]
     for metric in metrics:

@@ -132,6 +132,30 @@ def test_another_sweeps_finished_cells_of_the_same_config_are_copied_not_trained
     assert "3 cells run" in result.output
 
 
+def test_a_cell_trains_on_the_threads_its_spec_gives_it_and_resumes_only_on_them(uninterrupted_root, tmp_path,
+                                                                                 monkeypatch):
+    spec = _spec_file(tmp_path, seeds=[0], threads={"default": 1, "qr-d3qn-seed0": 2})
+    root = tmp_path / "out"
+    monkeypatch.setattr("os.cpu_count", lambda: 1)
+    result = CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(root), "--reuse",
+                                      str(uninterrupted_root)], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "more than this machine's 1 cores" in result.output
+    # d3qn seed 0 and the baselines are the other sweep's cells; qr-d3qn seed 0 on two threads is not
+    assert "1 cells run, all 3 finished" in result.output
+    assert "torch threads a training cell: 2 (1 cell)" in (root / "sweep.log").read_text()
+    cell = root / "cells" / "qr-d3qn-seed0"
+    assert json.loads((cell / "run" / "config.json").read_text())["machine"]["kernels"]["torch_threads"] == 2
+    assert "on 2 torch threads" in (cell / "cell.log").read_text().splitlines()[0]
+    report = CliRunner().invoke(cli, ["sweep", "report", str(root)], catch_exceptions=False).output
+    assert "trained on more than one torch thread: qr-d3qn-seed0 (2)" in report.splitlines()[2]
+    # the same cell on one thread would be another run: a spec giving it one refuses to resume it
+    _edit_json(root / "spec.json", lambda data: {**data, "cell_threads": {}})
+    (cell / "eval.json").unlink()
+    _one_line_error(CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path, seeds=[0])), "--out",
+                                             str(root)]), "started on 2 torch threads")
+
+
 def _edit_json(path: Path, change) -> None:
     path.write_text(json.dumps(change(json.loads(path.read_text()))))
 
@@ -213,6 +237,10 @@ def test_a_changed_spec_is_refused_naming_the_field_and_more_seeds_extend_it(tmp
     ({"algorithms": {"qr-d3qn": {"agent": {"learning_rate": -1}}}}, "algorithms.qr-d3qn.agent.learning_rate"),
     ({"eval": {"episodes": 0}}, "eval.episodes: must be in"),
     ({"evaluation": {}}, "evaluation: unknown key"),
+    ({"threads": 0}, "threads: must be in"),
+    ({"threads": {"qr-d3qn-seed0": 2}}, "threads: a mapping gives a default"),
+    ({"threads": {"default": 2, "qr-d3qn-seed7": 1}}, "threads.qr-d3qn-seed7: names no training cell"),
+    ({"threads": {"default": 2, "baselines": 1}}, "threads.baselines: names no training cell"),
 ])
 def test_a_bad_spec_is_one_line_and_exit_2(tmp_path, change, message):
     result = CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path, **change)), "--out",

@@ -6,8 +6,10 @@
 #             (about 4x the updates: about 4x slower)
 #   noproj    without the projection: the 2304 conv features spliced as they are
 # Its qr-d3qn cells are the comparison's (the same config, seeds, curve and evaluation): take them with
-# --reuse instead of training them again (docs/sweeps.md).
-#   qrkit sweep run examples/sweeps/paper-camera-ladder.yaml --out runs/paper-camera-ladder --workers 2 \
+# --reuse instead of training them again (docs/sweeps.md); `threads` gives them the comparison's threads,
+# and every other cell two, so that a noproj cell ends within a session (about 1.5 hours on this 2-core CPU;
+# a tf1 cell about 4x that).
+#   qrkit sweep run examples/sweeps/paper-camera-ladder.yaml --out runs/paper-camera-ladder --workers 1 \
 #     --reuse runs/paper-camera-comparison
 task: {preset: paper-camera}
 algorithms:
@@ -17,3 +19,4 @@ algorithms:
 seeds: [0, 1, 2]
 curve: {every: 25000, episodes: 30}
 eval: {episodes: 200, seed: 1000, step_budget: 6000, epsilon: 0.05, baselines: [scripted]}
+threads: {default: 2, qr-d3qn-seed0: 1}

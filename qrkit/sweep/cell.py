@@ -50,10 +50,10 @@ def is_finished(root: str | Path, cell: Cell) -> bool:
 
 
 def run_cell(root: str, spec: SweepSpec, cell: Cell) -> dict[str, Any]:
-    """Do what is left of `cell` (one torch thread); returns a summary for progress lines."""
+    """Do what is left of `cell` (training on the spec's threads for it); returns a summary for progress lines."""
     import torch
 
-    torch.set_num_threads(1)  # cells run side by side, one per core
+    torch.set_num_threads(spec.threads_for(cell))  # one by default: cells run side by side, one per core
     folder = cell_dir(root, cell)
     folder.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -76,10 +76,14 @@ def _train(spec: SweepSpec, cell: Cell, run: Path, log: _Log) -> float | None:
     """Train or resume to the spec's steps; the speed of the steps trained here (None if none were)."""
     from qrkit.train.config import resolve_device
     from qrkit.train.loop import train
+    from qrkit.train.run import RUN_CONFIG
 
     assert cell.algorithm is not None and cell.seed is not None  # a training cell
     config = train_config(spec, cell.algorithm)
-    resume = (run / "config.json").exists()
+    resume = (run / RUN_CONFIG).exists()
+    threads = spec.threads_for(cell)
+    if resume:
+        _check_threads(run, threads)
     device = resolve_device(spec.device, asked_by=f"{cell.name}: the spec")
     speeds: list[float] = []
 
@@ -89,9 +93,23 @@ def _train(spec: SweepSpec, cell: Cell, run: Path, log: _Log) -> float | None:
         log.write(f"train step {row['step']}/{config.steps}: {row['steps_per_s']:.0f} steps/s, "
                   f"success {success}, loss {row['loss']:.3g}, Q {row['q_mean']:.3g}")
 
-    log.write(("resuming" if resume else "training") + f" {cell.algorithm} seed {cell.seed} to {config.steps} steps")
+    log.write(("resuming" if resume else "training") + f" {cell.algorithm} seed {cell.seed} to {config.steps} steps "
+              f"on {threads} torch thread{'s' if threads > 1 else ''}")
     train(run, config, seed=cell.seed, resume=resume, device=device, on_progress=progress)
     return speeds[-1] if speeds else None
+
+
+def _check_threads(run: Path, threads: int) -> None:
+    """Refuse to resume a run started on other torch threads than the cell's: threads split sums differently,
+    so the cell would be neither the one its spec describes nor the one it started as."""
+    from qrkit.train.run import RUN_CONFIG, read_settings
+
+    machine = read_settings(run / RUN_CONFIG).get("machine")
+    kernels = machine.get("kernels") if isinstance(machine, dict) else None
+    started = kernels.get("torch_threads") if isinstance(kernels, dict) else None
+    if isinstance(started, int) and not isinstance(started, bool) and started != threads:
+        raise QrkitError(f"{run}: started on {started} torch threads, and the spec trains this cell on {threads}; "
+                         "threads change a run's numbers, so give the cell its threads in the spec's `threads`")
 
 
 def _curve(spec: SweepSpec, cell: Cell, run: Path, folder: Path, log: _Log) -> None:

@@ -8,7 +8,7 @@ the statistics and the JSON's fields.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +82,9 @@ class SweepReport:
     baselines: dict[str, dict[str, float | None]] | None
     """The spec's built-in baselines' own values, by metric name."""
     curves: dict[str, list[CurvePoint]] | None
+    threads: dict[str, int] = field(default_factory=dict)
+    """The finished cells that trained on more than one torch thread (name → threads): another run than the
+    same seed on one (`docs/sweeps.md`, "Threads")."""
     format: str = SWEEP_REPORT_FORMAT
     format_version: int = SWEEP_REPORT_VERSION
 
@@ -119,6 +122,8 @@ def sweep_report(root: str | Path) -> SweepReport:
         baselines=None if baselines is None else {b: {m.name: m.of(baselines.aggregate[b]) for m in metrics}
                                                    for b in spec.eval.baselines},
         curves=_curves(root, spec, finished, resamples, seed) if spec.curve is not None else None,
+        threads={cell.name: spec.threads_for(cell) for cell in (Cell(name, k) for name, k in reports)
+                 if spec.threads_for(cell) > 1},
     )
 
 

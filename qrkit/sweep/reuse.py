@@ -1,10 +1,11 @@
 """Cells of another sweep that this one would compute again: copied instead of trained.
 
-A cell is a pure function of its algorithm's resolved train config, its seed, the curve and the evaluation
-(and, for the baselines, the task), so a finished cell of another sweep folder with all of those equal holds
-what this sweep's cell would: an ablation ladder can take its reference algorithm's cells from the comparison
-that trained them. The numbers are the same where the training code and the CPU's kernels are (the same
-qrkit on the same kind of CPU, or `--reproducible` on both); each reused cell's log says where it came from.
+A cell is a pure function of its algorithm's resolved train config, its seed, its torch threads, the curve
+and the evaluation (and, for the baselines, the task), so a finished cell of another sweep folder with all
+of those equal holds what this sweep's cell would: an ablation ladder can take its reference algorithm's
+cells from the comparison that trained them. The numbers are the same where the training code and the CPU's
+kernels are (the same qrkit on the same kind of CPU, or `--reproducible` on both); each reused cell's log
+says where it came from.
 
 Only a cell not started here is reused (one that was started resumes from its own checkpoints), and only its
 results: eval.json, curve.json and cell.log, each read as a stranger's file and checked, eval.json written
@@ -41,6 +42,7 @@ def same_cell(source: SweepSpec, spec: SweepSpec, cell: Cell) -> bool:
     # an algorithm's cell does not evaluate the baselines: another list of them leaves it the same
     return (replace(source.eval, baselines=[]) == replace(spec.eval, baselines=[])
             and source.algorithms.get(cell.algorithm) == spec.algorithms[cell.algorithm]
+            and source.threads_for(cell) == spec.threads_for(cell)
             and source.curve == spec.curve and source.device == spec.device)
 
 

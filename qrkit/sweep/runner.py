@@ -3,8 +3,8 @@
 The sweep folder DIR holds the resolved spec (`spec.json`), `sweep.log` and one folder per cell
 (see `qrkit.sweep.cell`). A rerun skips finished cells and continues the others exactly; a spec that
 differs from the stored one in anything but its seeds is refused, naming the fields. Each cell is a
-pure function of the spec and its (algorithm, seed), run with one torch thread, so the results are
-the same on any backend and with any number of workers.
+pure function of the spec and its (algorithm, seed), trained on the torch threads the spec gives it (one by
+default) and evaluated on one, so the results are the same on any backend and with any number of workers.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import json
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,7 +67,8 @@ def run_sweep(spec: SweepSpec, root: str | Path, *, backend: str = "local", work
         every = cells(spec)
         todo = [cell for cell in every if not is_finished(root, cell) and not _reused(root, spec, cell, sources)]
         skipped = len(every) - len(todo)
-        _log(root, f"{backend} backend, {workers} workers: {len(todo)} cells to run, {skipped} finished before")
+        _log(root, f"{backend} backend, {workers} workers: {len(todo)} cells to run, {skipped} finished before"
+                   + _threads_note(spec, todo))
         where = str(root.resolve())
         results = (unordered_map(functools.partial(_run_one, where, spec), todo, workers=workers)
                    if backend == "local" else _ray_map(where, spec, todo, workers=workers, address=address))
@@ -81,6 +83,15 @@ def run_sweep(spec: SweepSpec, root: str | Path, *, backend: str = "local", work
             if on_cell is not None:
                 on_cell(progress)
     return summaries
+
+
+def _threads_note(spec: SweepSpec, todo: list[Cell]) -> str:
+    """What the cells to run train on, where that is not one torch thread each."""
+    counts = Counter(spec.threads_for(cell) for cell in todo if cell.algorithm is not None)
+    if set(counts) <= {1}:
+        return ""
+    return "; torch threads a training cell: " + ", ".join(
+        f"{threads} ({count} cell{'s' if count > 1 else ''})" for threads, count in sorted(counts.items()))
 
 
 def read_spec(root: str | Path) -> SweepSpec:
@@ -151,7 +162,7 @@ def _log(root: Path, line: str) -> None:
 
 def _ray_map(root: str, spec: SweepSpec, todo: list[Cell], *, workers: int,
              address: str | None) -> Iterator[dict[str, Any]]:
-    """Each cell a Ray task declaring one CPU (and one GPU on cuda), results as they finish.
+    """Each cell a Ray task declaring its torch threads as CPUs (and one GPU on cuda), results as they finish.
 
     Without `address` a local Ray instance with `workers` CPUs is started here and stopped at the
     end; with one, the tasks go to that cluster, whose nodes must all see DIR (a shared filesystem).
@@ -174,7 +185,7 @@ def _ray_map(root: str, spec: SweepSpec, todo: list[Cell], *, workers: int,
     try:
         task = ray.remote(num_cpus=1, num_gpus=1 if spec.device == "cuda" else 0, max_retries=0)(_run_one)
         shared = ray.put(spec)
-        pending = [task.remote(root, shared, cell) for cell in todo]
+        pending = [task.options(num_cpus=spec.threads_for(cell)).remote(root, shared, cell) for cell in todo]
         while pending:
             [done], pending = ray.wait(pending, num_returns=1)
             try:

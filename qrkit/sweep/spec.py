@@ -11,6 +11,8 @@ The spec is a YAML (or JSON) file, docs/sweeps.md its reference:
     seeds: {start: 0, count: 10}  # or a list
     curve: {every: 5000, episodes: 100}    # optional: checkpoint and evaluate every 5000 steps
     eval: {episodes: 200, seed: 1000, step_budget: 6000, baselines: [scripted]}
+    threads: 2                    # optional: torch threads each cell trains with (default 1), or
+                                  # {default: 2, d3qn-seed0: 1}: a default and cells by name
 
 The file is read into `SpecFile` by the strict typed parser; `resolve_spec` turns it into a `SweepSpec` with
 every algorithm's full train config, which the sweep folder keeps (spec.json) and a rerun must match
@@ -29,6 +31,7 @@ from qrkit.agents.config import ALGORITHMS
 from qrkit.config import changed_fields, read_config_data
 from qrkit.errors import ConfigError, QrkitError
 from qrkit.eval.evaluation import check_report_size
+from qrkit.parallel import MAX_THREADS
 from qrkit.rollout.metrics import MAX_STEP_BUDGET
 from qrkit.rollout.policies import BUILTIN_POLICIES
 from qrkit.seeding import MAX_SEED
@@ -103,6 +106,8 @@ class SpecFile:
     curve: CurveSpec | None = None
     eval: EvalSpec | None = None
     device: str = "cpu"
+    threads: int | dict[str, int] = 1
+    """torch threads a cell trains with, or a mapping of a `default` and cells by name (`qr-d3qn-seed0`)."""
 
 
 @dataclass(frozen=True)
@@ -116,12 +121,24 @@ class SweepSpec:
     """With `every` always given."""
     eval: EvalSpec
     device: str
+    threads: int = 1
+    """torch threads each training cell trains with: threads split a sum differently, so they are part of
+    what a cell computes. A spec resolved before they could be chosen trained on one."""
+    cell_threads: dict[str, int] = field(default_factory=dict)
+    """Cells (by name) that train with other threads than `threads`."""
     format: str = SPEC_FORMAT
     format_version: int = SPEC_VERSION
 
     @property
     def names(self) -> list[str]:
         return list(self.algorithms)
+
+    def threads_for(self, cell: Cell) -> int:
+        """The torch threads `cell` trains with; the baselines train nothing, and every evaluation runs on one
+        (`qrkit.rollout.worker`)."""
+        if cell.algorithm is None:
+            return 1
+        return self.cell_threads.get(cell.name, self.threads)
 
     @property
     def task(self) -> TrainConfig:
@@ -150,6 +167,13 @@ class SweepSpec:
             raise ConfigError(f"device: must be one of {', '.join(DEVICES)}, got {shown(self.device)}")
         if len(self.seeds) * (len(self.algorithms) + 1) > MAX_CELLS:
             raise ConfigError(f"more than {MAX_CELLS} cells")
+        _integer(self.threads, "threads", minimum=1, maximum=MAX_THREADS)
+        training = {cell.name for cell in cells(self) if cell.algorithm is not None}
+        for name, threads in self.cell_threads.items():
+            if name not in training:
+                raise ConfigError(f"threads.{name}: names no training cell of this spec (they are "
+                                  f"<algorithm>-seed<k>, e.g. {min(training)})")
+            _integer(threads, f"threads.{name}", minimum=1, maximum=MAX_THREADS)
 
 
 @dataclass(frozen=True)
@@ -198,7 +222,8 @@ def resolve_spec(data: Any, base: Path) -> SweepSpec:
         curve = CurveSpec(curve.episodes, every)
         for config in algorithms.values():
             config["checkpoint_every"], config["keep_checkpoints"] = every, 0
-    spec = SweepSpec(algorithms, seeds, curve, written.eval or EvalSpec(), written.device)
+    threads, cell_threads = _threads(written.threads)
+    spec = SweepSpec(algorithms, seeds, curve, written.eval or EvalSpec(), written.device, threads, cell_threads)
     spec.check()
     try:
         sim = spec.task.sim
@@ -328,6 +353,16 @@ def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
         else:
             merged[key] = copy.deepcopy(value)
     return merged
+
+
+def _threads(data: int | dict[str, int]) -> tuple[int, dict[str, int]]:
+    """The default threads and the cells that differ from it."""
+    if not isinstance(data, dict):
+        return data, {}
+    if "default" not in data:
+        raise ConfigError("threads: a mapping gives a default and cells by name, e.g. {default: 2, d3qn-seed0: 1}")
+    default = _integer(data["default"], "threads.default", minimum=1, maximum=MAX_THREADS)
+    return default, {name: threads for name, threads in data.items() if name != "default" and threads != default}
 
 
 def _seeds(data: list[int] | SeedRange) -> list[int]:
