@@ -42,7 +42,7 @@ def sweep() -> None:
 @click.option("--workers", type=click.IntRange(min=1, max=MAX_WORKERS), default=1, show_default=True,
               help="Cells at once (each on the cores of its torch threads: the spec's `threads`, one by "
                    "default). With --backend ray and no --address: the CPUs of the local "
-                   "Ray instance.")
+                   "Ray instance (at least a cell's threads).")
 @click.option("--address", default=None, metavar="ADDRESS",
               help="An existing Ray cluster (e.g. auto, or HEAD_IP:6379); its nodes must all see DIR.")
 @click.option("--reuse", "reuse", multiple=True, type=click.Path(file_okay=False), metavar="DIR2",
@@ -57,17 +57,18 @@ def run_command(spec_path: str, out: str, backend: str, workers: int, address: s
     """Run the cells of SPEC that are not finished in DIR; the results do not depend on the backend or
     the number of workers. Progress: a line per finished cell on stderr and in DIR/sweep.log; each
     cell's training progress in its cell.log."""
+    from qrkit.sweep.cell import is_finished
     from qrkit.sweep.runner import run_sweep
     from qrkit.sweep.spec import cells, load_spec
 
     spec = load_spec(spec_path, reproducible=reproducible)
     click.echo(f"sweep {spec_path}: {len(spec.algorithms)} algorithms x {len(spec.seeds)} seeds "
                f"({len(cells(spec))} cells) into {out}, {backend} backend, {workers} workers", err=True)
-    threads = max(spec.threads_for(cell) for cell in cells(spec))
-    cores = os.cpu_count() or 1
-    if backend == "local" and address is None and workers * threads > cores:
-        click.echo(f"note: {workers} workers with up to {threads} torch threads each is more than this machine's "
-                   f"{cores} cores; cells will slow each other (their numbers do not change)", err=True)
+    threads = max((spec.threads_for(cell) for cell in cells(spec) if not is_finished(out, cell)), default=1)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if backend == "local" and workers * threads > cores:
+        click.echo(f"note: {workers} workers with up to {threads} torch threads each is more than the {cores} cores "
+                   "this process may use; cells will slow each other (their numbers do not change)", err=True)
 
     def progress(p: SweepProgress) -> None:
         eta = "" if p.eta is None else f", about {duration(p.eta)} left"
@@ -116,6 +117,22 @@ def report_command(root: str, as_json: bool, plot: str | None) -> None:
         click.echo(f"learning curves: {plot_file}", err=True)  # stdout stays the report alone
 
 
+def _by_threads(report: SweepReport) -> dict[int, list[str]]:
+    """The finished cells trained on more than one torch thread, by their threads, in the spec's cell order."""
+    grouped: dict[int, list[str]] = {}
+    for seed in report.seeds:
+        for name in report.algorithms:
+            threads = report.threads.get(f"{name}-seed{seed}")
+            if threads is not None:
+                grouped.setdefault(threads, []).append(f"{name}-seed{seed}")
+    return dict(sorted(grouped.items()))
+
+
+def _threads_line(threads: int, names: list[str], shown: int = 6) -> str:
+    listed = ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
+    return f"trained on {threads} torch threads: {listed}"
+
+
 def report_text(report: SweepReport) -> str:
     from qrkit.sweep.report import sweep_metrics
 
@@ -126,9 +143,7 @@ def report_text(report: SweepReport) -> str:
     lines = [f"{len(report.algorithms)} algorithms x {len(report.seeds)} seeds; each evaluated {protocol} on "
              f"{evaluation.episodes} held-out worlds (seed {evaluation.seed}){budget}",
              f"mean and IQM over seeds with 95% bootstrap intervals ({report.bootstrap.resamples} resamples)"]
-    if report.threads:
-        lines.append("trained on more than one torch thread: " + ", ".join(
-            f"{name} ({threads})" for name, threads in sorted(report.threads.items())))
+    lines += [_threads_line(threads, names) for threads, names in _by_threads(report).items()]
     lines.append("")
     header = f"{'metric':<30} {'algorithm':<12} {'seeds':>5} {'mean [95% CI]':>27} {'IQM [95% CI]':>27}"
     lines += [header, "-" * len(header)]

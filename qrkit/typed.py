@@ -51,7 +51,7 @@ def shown(value: Any) -> str:
     return f"a {type(value).__name__} value"
 
 
-def _key(key: str) -> str:
+def key_shown(key: str) -> str:
     """A mapping's key in a field path: as it is when plain, else as `shown` writes it (one line, short)."""
     return key if key.isprintable() and len(key) <= 40 else shown(key)
 
@@ -71,7 +71,7 @@ def parse_dataclass(cls: type, data: Any, prefix: str = "") -> Any:
     unknown = sorted((key for key in set(data) - set(fields)), key=str)
     if unknown:
         key = unknown[0]
-        raise ConfigError(f"{prefix}{_key(key) if isinstance(key, str) else shown(key)}: unknown key "
+        raise ConfigError(f"{prefix}{key_shown(key) if isinstance(key, str) else shown(key)}: unknown key "
                           f"(known: {', '.join(sorted(fields))})")
     for key, f in fields.items():
         if key not in data and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
@@ -134,7 +134,7 @@ def _parse_value(hint: Any, value: Any, name: str) -> Any:
         for key, item in value.items():
             if not isinstance(key, str):
                 raise ConfigError(f"{name}: a key {shown(key)} that is not a string")
-            parsed[key] = _parse_value(item_type, item, f"{name}.{_key(key)}")
+            parsed[key] = _parse_value(item_type, item, f"{name}.{key_shown(key)}")
         return parsed
     raise TypeError(f"unsupported type {hint!r} for {name}")  # a bug, not user input
 

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from killing import kill_when, wait_unlocked
 from qrkit.sweep.report import sweep_report
-from qrkit.sweep.runner import run_sweep
+from qrkit.sweep.runner import SweepError, run_sweep
 from qrkit.sweep.spec import load_spec
 from qrkit.typed import plain
 from qrkit_cli.main import cli
@@ -94,6 +94,16 @@ def test_a_ray_backend_gives_the_same_outputs(uninterrupted, tmp_path):
     assert _outputs(root) == uninterrupted
 
 
+def test_a_cell_with_more_threads_than_the_ray_cluster_has_cpus_is_refused_not_left_waiting(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=1, include_dashboard=False, logging_level="error")
+    try:
+        with pytest.raises(SweepError, match="trains on 2 torch threads, and the Ray cluster has 1 CPUs"):
+            run_sweep(load_spec(_spec_file(tmp_path, seeds=[0], threads=2)), tmp_path / "out", backend="ray")
+    finally:
+        ray.shutdown()
+
+
 def test_a_killed_sweep_reruns_to_the_same_outputs(uninterrupted, tmp_path):
     spec, root = _spec_file(tmp_path), tmp_path / "out"
     command = [str(QRKIT), "sweep", "run", str(spec), "--out", str(root), "--workers", "2"]
@@ -136,11 +146,11 @@ def test_a_cell_trains_on_the_threads_its_spec_gives_it_and_resumes_only_on_them
                                                                                  monkeypatch):
     spec = _spec_file(tmp_path, seeds=[0], threads={"default": 1, "qr-d3qn-seed0": 2})
     root = tmp_path / "out"
-    monkeypatch.setattr("os.cpu_count", lambda: 1)
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0})
     result = CliRunner().invoke(cli, ["sweep", "run", str(spec), "--out", str(root), "--reuse",
                                       str(uninterrupted_root)], catch_exceptions=False)
     assert result.exit_code == 0, result.output
-    assert "more than this machine's 1 cores" in result.output
+    assert "more than the 1 cores" in result.output
     # d3qn seed 0 and the baselines are the other sweep's cells; qr-d3qn seed 0 on two threads is not
     assert "1 cells run, all 3 finished" in result.output
     assert "torch threads a training cell: 2 (1 cell)" in (root / "sweep.log").read_text()
@@ -148,12 +158,21 @@ def test_a_cell_trains_on_the_threads_its_spec_gives_it_and_resumes_only_on_them
     assert json.loads((cell / "run" / "config.json").read_text())["machine"]["kernels"]["torch_threads"] == 2
     assert "on 2 torch threads" in (cell / "cell.log").read_text().splitlines()[0]
     report = CliRunner().invoke(cli, ["sweep", "report", str(root)], catch_exceptions=False).output
-    assert "trained on more than one torch thread: qr-d3qn-seed0 (2)" in report.splitlines()[2]
-    # the same cell on one thread would be another run: a spec giving it one refuses to resume it
-    _edit_json(root / "spec.json", lambda data: {**data, "cell_threads": {}})
+    assert report.splitlines()[2] == "trained on 2 torch threads: qr-d3qn-seed0"
+    # the same cell on one thread would be another run: finished, it keeps its threads; started, it resumes on
+    # them only; a cell not started yet may take others, and a seed added later too
+    one = _spec_file(tmp_path, seeds=[0])
+    _one_line_error(CliRunner().invoke(cli, ["sweep", "run", str(one), "--out", str(root)]),
+                    "cell qr-d3qn-seed0 finished on 2 torch threads, and the spec gives it 1")
     (cell / "eval.json").unlink()
-    _one_line_error(CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path, seeds=[0])), "--out",
-                                             str(root)]), "started on 2 torch threads")
+    _one_line_error(CliRunner().invoke(cli, ["sweep", "run", str(one), "--out", str(root)]),
+                    "started on 2 torch threads")
+    more = _spec_file(tmp_path, seeds=[0, 1], threads={"default": 2, "d3qn-seed0": 1, "d3qn-seed1": 1})
+    result = CliRunner().invoke(cli, ["sweep", "run", str(more), "--out", str(root)], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    assert "3 cells run" in result.output  # qr-d3qn-seed0 resumed, both seed-1 cells trained
+    assert json.loads((root / "cells" / "qr-d3qn-seed1" / "run" / "config.json").read_text())[
+        "machine"]["kernels"]["torch_threads"] == 2
 
 
 def _edit_json(path: Path, change) -> None:
@@ -241,6 +260,8 @@ def test_a_changed_spec_is_refused_naming_the_field_and_more_seeds_extend_it(tmp
     ({"threads": {"qr-d3qn-seed0": 2}}, "threads: a mapping gives a default"),
     ({"threads": {"default": 2, "qr-d3qn-seed7": 1}}, "threads.qr-d3qn-seed7: names no training cell"),
     ({"threads": {"default": 2, "baselines": 1}}, "threads.baselines: names no training cell"),
+    ({"threads": {"default": 2, "bogus": 2}}, "threads.bogus: names no training cell"),
+    ({"threads": {"default": 2, "a\nb": 1}}, "threads.'a\\nb': names no training cell"),
 ])
 def test_a_bad_spec_is_one_line_and_exit_2(tmp_path, change, message):
     result = CliRunner().invoke(cli, ["sweep", "run", str(_spec_file(tmp_path, **change)), "--out",
@@ -286,6 +307,7 @@ def test_a_damaged_cell_report_is_one_line(uninterrupted_root, tmp_path):
      "not an eval report qrkit reads"),
     ("cells/d3qn-seed0/curve.json", lambda d: {**d, "points": [{"step": 100, "success_rate": None}]},
      "a learning curve without a list of points"),
+    ("spec.json", lambda d: {**d, "cell_threads": {"d3qn-seed0": 1}}, "the default's threads, given as a cell's"),
 ])
 def test_a_damaged_sweep_file_is_one_line(uninterrupted_root, tmp_path, file, damage, message):
     root = tmp_path / "out"

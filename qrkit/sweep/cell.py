@@ -106,8 +106,8 @@ def _check_threads(run: Path, threads: int) -> None:
 
     machine = read_settings(run / RUN_CONFIG).get("machine")
     kernels = machine.get("kernels") if isinstance(machine, dict) else None
-    started = kernels.get("torch_threads") if isinstance(kernels, dict) else None
-    if isinstance(started, int) and not isinstance(started, bool) and started != threads:
+    started = kernels.get("torch_threads", 1) if isinstance(kernels, dict) else 1  # a cell's before they were logged
+    if started != threads:
         raise QrkitError(f"{run}: started on {started} torch threads, and the spec trains this cell on {threads}; "
                          "threads change a run's numbers, so give the cell its threads in the spec's `threads`")
 

@@ -23,7 +23,16 @@ from qrkit.files import LOCK_FILE, exclusive, open_appending, write_atomically
 from qrkit.parallel import unordered_map
 from qrkit.sweep.cell import CELLS, is_finished, read_json, run_cell
 from qrkit.sweep.reuse import copy_finished
-from qrkit.sweep.spec import SPEC_FORMAT, SPEC_VERSION, Cell, SweepSpec, cells, check_resolved, spec_changes
+from qrkit.sweep.spec import (
+    SPEC_FORMAT,
+    SPEC_VERSION,
+    Cell,
+    SweepSpec,
+    cells,
+    check_resolved,
+    spec_changes,
+    threads_changed,
+)
 from qrkit.typed import plain
 
 SPEC_FILE = "spec.json"
@@ -145,11 +154,17 @@ def _run_one(root: str, spec: SweepSpec, cell: Cell) -> dict[str, Any]:
 def _store_spec(root: Path, spec: SweepSpec) -> None:
     path = root / SPEC_FILE
     if path.exists():
-        changed = spec_changes(read_spec(root), spec)
+        stored = read_spec(root)
+        changed = spec_changes(stored, spec)
         if changed:
             shown = ", ".join(changed[:5]) + (f" and {len(changed) - 5} more" if len(changed) > 5 else "")
             raise SweepError(f"{root}: was run with a different spec ({shown}); use another --out, or the spec "
-                             "it was run with (only seeds may change)")
+                             "it was run with (only seeds, and the threads of cells not finished, may change)")
+        rethreaded = threads_changed(stored, spec, [cell for cell in cells(spec) if is_finished(root, cell)])
+        if rethreaded:
+            name, then, now = rethreaded[0]
+            raise SweepError(f"{root}: cell {name} finished on {then} torch threads, and the spec gives it {now}; a "
+                             "finished cell keeps the threads it trained on (give them in the spec's `threads`)")
     elif any(entry.name != LOCK_FILE for entry in root.iterdir()):
         raise SweepError(f"{root}: exists, is not empty and holds no sweep; choose another --out")
     write_atomically(path, (json.dumps(plain(spec), indent=1, sort_keys=True) + "\n").encode())
@@ -175,14 +190,19 @@ def _ray_map(root: str, spec: SweepSpec, todo: list[Cell], *, workers: int,
         return
     pending: list = []
     started_here = not ray.is_initialized()
-    if started_here:
-        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+    most = max(spec.threads_for(cell) for cell in todo)
+    if started_here:  # a local instance holds at least the largest cell, or that cell would never start
+        ray.init(address=address, num_cpus=None if address else max(workers, most), include_dashboard=False,
                  logging_level="error",  # type: ignore[arg-type]  # ray's stub says int; it takes a name too
                  configure_logging=True, log_to_driver=False,
                  # Ray nices its workers (15) to keep a driver responsive; a cell is the work itself, and
                  # niced it starves beside any other load (measured: 12x slower on this busy machine).
                  runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "RAY_worker_niceness": "0", **_kernel_caps(spec)}})
     try:
+        cpus = ray.cluster_resources().get("CPU", 0)
+        if most > cpus:
+            raise SweepError(f"a cell trains on {most} torch threads, and the Ray cluster has {cpus:g} CPUs: it would "
+                             "never start; give it fewer in the spec's `threads`")
         task = ray.remote(num_cpus=1, num_gpus=1 if spec.device == "cuda" else 0, max_retries=0)(_run_one)
         shared = ray.put(spec)
         pending = [task.options(num_cpus=spec.threads_for(cell)).remote(root, shared, cell) for cell in todo]

@@ -16,7 +16,8 @@ The spec is a YAML (or JSON) file, docs/sweeps.md its reference:
 
 The file is read into `SpecFile` by the strict typed parser; `resolve_spec` turns it into a `SweepSpec` with
 every algorithm's full train config, which the sweep folder keeps (spec.json) and a rerun must match
-(`spec_changes`); only `seeds` may change between runs, so finished cells accumulate.
+(`spec_changes`); only `seeds` and, for cells not finished, `threads` may change between runs, so finished
+cells accumulate.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from qrkit.rollout.metrics import MAX_STEP_BUDGET
 from qrkit.rollout.policies import BUILTIN_POLICIES
 from qrkit.seeding import MAX_SEED
 from qrkit.train.config import MAX_STEP_COUNT, TrainConfig, load_train_config, train_preset
-from qrkit.typed import parse_dataclass, plain, shown
+from qrkit.typed import key_shown, parse_dataclass, plain, shown
 
 SPEC_FORMAT = "qrkit-sweep-spec"
 SPEC_VERSION = 1
@@ -168,12 +169,10 @@ class SweepSpec:
         if len(self.seeds) * (len(self.algorithms) + 1) > MAX_CELLS:
             raise ConfigError(f"more than {MAX_CELLS} cells")
         _integer(self.threads, "threads", minimum=1, maximum=MAX_THREADS)
-        training = {cell.name for cell in cells(self) if cell.algorithm is not None}
+        check_cell_threads(self, self.cell_threads)
         for name, threads in self.cell_threads.items():
-            if name not in training:
-                raise ConfigError(f"threads.{name}: names no training cell of this spec (they are "
-                                  f"<algorithm>-seed<k>, e.g. {min(training)})")
-            _integer(threads, f"threads.{name}", minimum=1, maximum=MAX_THREADS)
+            if threads == self.threads:  # one spec, one resolved form: such a cell is the default's
+                raise ConfigError(f"threads.{key_shown(name)}: the default's threads, given as a cell's")
 
 
 @dataclass(frozen=True)
@@ -222,8 +221,10 @@ def resolve_spec(data: Any, base: Path) -> SweepSpec:
         curve = CurveSpec(curve.episodes, every)
         for config in algorithms.values():
             config["checkpoint_every"], config["keep_checkpoints"] = every, 0
-    threads, cell_threads = _threads(written.threads)
-    spec = SweepSpec(algorithms, seeds, curve, written.eval or EvalSpec(), written.device, threads, cell_threads)
+    threads, given = _threads(written.threads)
+    spec = SweepSpec(algorithms, seeds, curve, written.eval or EvalSpec(), written.device, threads)
+    check_cell_threads(spec, given)  # every name checked, then those that only repeat the default dropped
+    spec.cell_threads.update({name: n for name, n in given.items() if n != threads})
     spec.check()
     try:
         sim = spec.task.sim
@@ -291,10 +292,22 @@ def curve_steps(spec: SweepSpec, algorithm: str) -> list[int]:
     return sorted({*range(every, steps + 1, every), steps})
 
 
+RERUN_MAY_CHANGE = ("seeds", "threads", "cell_threads")
+"""What a rerun's spec may change: seeds add or drop cells, and threads are checked cell by cell (a finished
+cell keeps its own, `threads_changed`; a started one resumes only on its own, `qrkit.sweep.cell`)."""
+
+
 def spec_changes(stored: SweepSpec, spec: SweepSpec) -> list[str]:
-    """The fields (dotted paths) where two resolved specs differ, leaving out `seeds`."""
-    return changed_fields({k: v for k, v in plain(stored).items() if k != "seeds"},
-                          {k: v for k, v in plain(spec).items() if k != "seeds"})
+    """The fields (dotted paths) where two resolved specs differ, leaving out what a rerun may change."""
+    return changed_fields({k: v for k, v in plain(stored).items() if k not in RERUN_MAY_CHANGE},
+                          {k: v for k, v in plain(spec).items() if k not in RERUN_MAY_CHANGE})
+
+
+def threads_changed(stored: SweepSpec, spec: SweepSpec, finished: list[Cell]) -> list[tuple[str, int, int]]:
+    """Of the `finished` cells, those to which `spec` gives other threads than `stored` trained them on: each
+    cell's name, its threads then and now."""
+    return [(cell.name, stored.threads_for(cell), spec.threads_for(cell)) for cell in finished
+            if stored.threads_for(cell) != spec.threads_for(cell)]
 
 
 def _task(task: TaskSpec, base: Path) -> dict[str, Any]:
@@ -355,14 +368,24 @@ def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     return merged
 
 
+def check_cell_threads(spec: SweepSpec, given: dict[str, int]) -> None:
+    """Refuse, in one line, threads given for a name that is no training cell of `spec`, or out of range."""
+    training = {cell.name for cell in cells(spec) if cell.algorithm is not None}
+    for name, threads in given.items():
+        if name not in training:
+            raise ConfigError(f"threads.{key_shown(name)}: names no training cell of this spec (they are "
+                              f"<algorithm>-seed<k>, e.g. {min(training)})")
+        _integer(threads, f"threads.{key_shown(name)}", minimum=1, maximum=MAX_THREADS)
+
+
 def _threads(data: int | dict[str, int]) -> tuple[int, dict[str, int]]:
-    """The default threads and the cells that differ from it."""
+    """The default threads and every cell given by name (`_cell_threads` keeps those that differ)."""
     if not isinstance(data, dict):
         return data, {}
     if "default" not in data:
         raise ConfigError("threads: a mapping gives a default and cells by name, e.g. {default: 2, d3qn-seed0: 1}")
     default = _integer(data["default"], "threads.default", minimum=1, maximum=MAX_THREADS)
-    return default, {name: threads for name, threads in data.items() if name != "default" and threads != default}
+    return default, {name: threads for name, threads in data.items() if name != "default"}
 
 
 def _seeds(data: list[int] | SeedRange) -> list[int]:
