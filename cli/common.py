@@ -64,11 +64,12 @@ def os_error_line(exc: OSError) -> str:
     return line
 
 
-def config_options(command: Callable[..., Any]) -> Callable[..., Any]:
-    """--preset / --config, resolved into one validated `config` argument."""
+def config_options(command: Callable[..., Any], default: str = DEFAULT_PRESET) -> Callable[..., Any]:
+    """--preset / --config, resolved into one validated `config` argument; `default` says, for --help, which
+    task neither gives."""
 
     @click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
-                  help=f"The task (default: {DEFAULT_PRESET}). A training preset means the task it trains on: "
+                  help=f"The task (default: {default}). A training preset means the task it trains on: "
                        "fast is small, paper-lidar is paper.")
     @click.option("--config", "config_path", metavar="FILE", default=None, type=click.Path(dir_okay=False),
                   help="YAML or JSON config file; keys left out keep the defaults.")

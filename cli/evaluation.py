@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -12,6 +13,7 @@ from qrkit.parallel import MAX_WORKERS
 from qrkit.rollout.metrics import MAX_STEP_BUDGET
 from qrkit.rollout.policies import trained_task
 from qrkit.seeding import MAX_SEED
+from qrkit.train.config import DEFAULT_PRESET
 
 from .common import config_options, reproducible_option
 from .progress import Progress
@@ -23,7 +25,7 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
 
 @click.command("eval")
 @click.argument("policies", nargs=-1, required=True, metavar="POLICY...")
-@config_options
+@functools.partial(config_options, default=f"the first checkpoint's, else {DEFAULT_PRESET}")
 @click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True,
               help="Episodes per policy.")
 @click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), default=0, show_default=True,
