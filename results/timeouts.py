@@ -20,19 +20,19 @@ def main(paths: list[str]) -> None:
     for path in paths:
         report = read_report(path)
         print(path)
-        for policy in report["policies"]:
-            episodes = report["per_episode"][policy["name"]]
+        for name in report.names:
+            episodes = report.per_episode[name]
             counts = {"still": 0, "turning in place": 0, "driving": 0}
             for episode in episodes:
-                if episode["outcome"] != "timeout":
+                if episode.outcome != "timeout":
                     continue
-                tail = np.asarray(episode["path"])[-TAIL:]
+                tail = np.asarray(episode.path)[-TAIL:]
                 moved = np.hypot(*np.diff(tail[:, :2], axis=0).T).sum()
                 turned = np.abs(np.diff(np.unwrap(tail[:, 2]))).sum()
                 counts["driving" if moved > 1e-9 else "turning in place" if turned > 1e-9 else "still"] += 1
             timeouts = sum(counts.values())
             detail = ", ".join(f"{name} {count}" for name, count in counts.items())
-            print(f"  {policy['name']}: {timeouts} timeouts of {len(episodes)} episodes; last {TAIL} steps: {detail}")
+            print(f"  {name}: {timeouts} timeouts of {len(episodes)} episodes; last {TAIL} steps: {detail}")
 
 
 if __name__ == "__main__":

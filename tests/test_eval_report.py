@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -263,3 +265,15 @@ def test_a_report_that_is_not_what_its_format_says_is_one_line(tmp_path, damage,
     with pytest.raises(ReportError, match="not an eval report qrkit reads") as error:
         read_report(path)
     assert message in str(error.value) and "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize("script, reports, committed", [
+    ("timeouts.py", ["paper/eval-seed0-step435000.json"], "paper/timeouts-seed0-step435000.txt"),
+    ("steps.py", ["paper-camera/eval-seed0-step375000-eps0.05.json", "paper-camera/eval-seed0-step435000-eps0.05.json"],
+     "paper-camera/steps-seed0.txt")])
+def test_the_committed_report_scripts_print_what_is_committed(script, reports, committed):
+    root = Path(__file__).parents[1]
+    command = [sys.executable, f"results/{script}", *(f"results/{report}" for report in reports)]
+    result = subprocess.run(command, capture_output=True, text=True, cwd=root)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == (root / "results" / committed).read_text()
