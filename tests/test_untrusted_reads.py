@@ -136,15 +136,24 @@ def test_sweep_report_never_follows_a_link_out_of_the_folder(sweep, tmp_path, na
 # -- checkpoints ---------------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def run(tmp_path) -> Path:
-    """A 60-step fast run that updates from step 32, with checkpoints at 30 and 60; `RESUME` continues it."""
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """A 60-step fast run that updates from step 32, with checkpoints at 30 and 60, beside its train.yaml."""
+    folder = tmp_path_factory.mktemp("trained")
     config = train_preset("fast")
     config.steps, config.checkpoint_every = 60, 30
     config.agent.learning_starts = config.agent.batch_size
-    (tmp_path / "train.yaml").write_text(dump_config(config.validate()))
-    result = invoke("train", "--config", str(tmp_path / "train.yaml"), "--out", str(tmp_path / "run"))
+    (folder / "train.yaml").write_text(dump_config(config.validate()))
+    result = invoke("train", "--config", str(folder / "train.yaml"), "--out", str(folder / "run"))
     assert result.exit_code == 0, result.output
+    return folder
+
+
+@pytest.fixture
+def run(trained, tmp_path) -> Path:
+    """A copy of the `trained` run for one test to tamper with; `resume` continues it."""
+    shutil.copy(trained / "train.yaml", tmp_path / "train.yaml")
+    shutil.copytree(trained / "run", tmp_path / "run", symlinks=True)
     return tmp_path / "run"
 
 
