@@ -1,4 +1,5 @@
-"""One config for a training run: the task, the agent and the budget; presets `paper`, `paper-lidar`, `paper-camera`, `fast`."""
+"""One config for a training run: the task, the agent and the budget; presets `paper`, `paper-lidar`,
+`paper-camera`, `fast`."""
 
 from __future__ import annotations
 
