@@ -317,13 +317,16 @@ def test_a_damaged_sweep_file_is_one_line(uninterrupted_root, tmp_path, file, da
     _one_line_error(CliRunner().invoke(cli, ["sweep", "report", str(root)]), message)
 
 
-@pytest.mark.parametrize("name", ["fast-comparison", "paper-lidar-comparison", "camera-ladder-small"])
-def test_the_committed_comparison_regenerates_the_tables_of_the_results_page(name):
+@pytest.mark.parametrize("name, on_the_page", [("fast-comparison", True), ("paper-lidar-comparison", True),
+                                               ("camera-ladder-small", True), ("camera-ladder-small-adam", False),
+                                               ("paper-camera-comparison", False)])
+def test_the_committed_sweeps_regenerate_their_reports(name, on_the_page):
+    """Each committed sweep folder's report.txt, and where the results page quotes it whole, the page's table."""
     root = Path(__file__).resolve().parent.parent / "results" / name
     result = CliRunner().invoke(cli, ["sweep", "report", str(root)], catch_exceptions=False)
     assert result.output == (root / "report.txt").read_text()
-    page = (root.parent.parent / "docs" / "results.md").read_text()
-    assert result.output.strip() in page
+    if on_the_page:
+        assert result.output.strip() in (root.parent.parent / "docs" / "results.md").read_text()
 
 
 @pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "examples" / "sweeps").glob("*.yaml")),
