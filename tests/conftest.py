@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import os
 
 import numpy as np
 import pytest
 
 from qrkit.config import SimConfig, preset
 from qrkit.sim import NavEnv, World
+
+# Off a terminal a command writes a status line every 30 s; on a loaded machine a test's command can take that
+# long and its one-line error checks would count the status line. Tests of status lines set their own.
+os.environ.setdefault("QRKIT_PROGRESS_SECONDS", "86400")
 
 
 def pytest_configure(config):
