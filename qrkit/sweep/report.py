@@ -122,8 +122,7 @@ def sweep_report(root: str | Path) -> SweepReport:
         baselines=None if baselines is None else {b: {m.name: m.of(baselines.aggregate[b]) for m in metrics}
                                                    for b in spec.eval.baselines},
         curves=_curves(root, spec, finished, resamples, seed) if spec.curve is not None else None,
-        threads={cell.name: spec.threads_for(cell) for cell in (Cell(name, k) for name, k in reports)
-                 if spec.threads_for(cell) > 1},
+        threads={cell.name: n for cell in (Cell(name, k) for name, k in reports) if (n := spec.threads_for(cell)) > 1},
     )
 
 

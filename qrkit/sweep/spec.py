@@ -379,7 +379,7 @@ def check_cell_threads(spec: SweepSpec, given: dict[str, int]) -> None:
 
 
 def _threads(data: int | dict[str, int]) -> tuple[int, dict[str, int]]:
-    """The default threads and every cell given by name (`_cell_threads` keeps those that differ)."""
+    """The default threads and every cell given by name (`resolve_spec` keeps those that differ)."""
     if not isinstance(data, dict):
         return data, {}
     if "default" not in data:
