@@ -45,8 +45,8 @@ demo: $(STAMP)
 	rm -rf runs/demo-offline-successes
 	$(BIN)/qrkit train --out runs/demo-offline-successes --preset fast --dataset runs/demo-split/train --offline \
 		--steps 300
-	$(BIN)/qrkit eval results/paper-lidar/weights-seed0.pt scripted --preset paper --episodes 10 --seed 1000 \
-		--workers 2 --out runs/demo-paper-eval.json --overwrite
+	$(BIN)/qrkit eval results/paper-camera/weights-seed1-step435000.pt results/paper-lidar/weights-seed0.pt scripted \
+		--preset paper --episodes 10 --seed 1000 --epsilon 0.05 --workers 2 --out runs/demo-paper-eval.json --overwrite
 	rm -rf runs/demo-sweep
 	$(BIN)/qrkit sweep run examples/sweeps/smoke.yaml --out runs/demo-sweep --workers 2
 	$(BIN)/qrkit sweep report runs/demo-sweep --plot runs/demo-sweep-curves.png
@@ -63,7 +63,8 @@ demo: $(STAMP)
 	@echo "  runs/demo.rrd         the Rerun recording: open with  .venv/bin/rerun runs/demo.rrd"
 	@echo "  runs/demo-split/      the scripted successes (merged, filtered) as train and val datasets;"
 	@echo "                        runs/demo-offline-successes trained offline from train"
-	@echo "  runs/demo-paper-eval.json  the committed paper-lidar agent against scripted on 10 paper worlds"
+	@echo "  runs/demo-paper-eval.json  the committed paper (camera + lidar) and paper-lidar agents against scripted"
+	@echo "                        on 10 paper worlds, 0.05-greedy"
 	@echo "  runs/demo-sweep       a 2 algorithms x 2 seeds smoke sweep; its report: qrkit sweep report runs/demo-sweep"
 	@echo "  runs/demo-sweep-curves.png  its learning curves (IQM over seeds, 95% bands)"
 

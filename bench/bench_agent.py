@@ -14,7 +14,7 @@
   (agent.precision), the paper's camera+lidar net, glibc's malloc left as it comes, and the
   reproducible mode (`qrkit.kernels`: MKL, oneDNN and ATen capped at AVX2, its cost against the
   default kernels' "uniform replay" row); then each part's median cost.
-- update: updates/s (sample + update + priorities) of the paper agent (qr-d3qn, camera + lidar,
+- update: updates/s (sample + update + priorities) of the `paper-literal` agent (qr-d3qn, camera + lidar,
   30 quantiles, dueling, double, batch 32, PER) from a filled replay, against a naive update of
   the same network and loss (see `NaiveUpdate`), both with a target pass over every s′ (no target
   cache); goal >= 20 updates/s.
@@ -505,7 +505,9 @@ def time_updates(learner, replay: ReplayBuffer, updates: int, gamma: float) -> f
 def bench_update(updates: int, repeats: int, transitions: int) -> None:
     from qrkit.train.config import train_preset
 
-    config = train_preset("paper")
+    # The network of docs/benchmarks.md's committed rows: the 2304 conv features spliced unprojected (the
+    # `paper` preset's projection to 64 makes the head's first layer 18x narrower, the conv's cost the same).
+    config = train_preset("paper-literal")
     sim, agent_cfg = config.sim, config.agent  # qr-d3qn, camera+lidar, 30 quantiles, PER, batch 32
     agent_cfg.replay_size = transitions
     agent = Agent(agent_cfg, sim, seed=0)
@@ -526,7 +528,7 @@ def bench_update(updates: int, repeats: int, transitions: int) -> None:
     for _ in range(repeats):
         best["naive"] = min(best["naive"], time_updates(naive, replays["naive"], updates, agent_cfg.gamma))
         best["qrkit"] = min(best["qrkit"], time_updates(agent, replays["qrkit"], updates, agent_cfg.gamma))
-    print(f"update: paper agent ({agent_cfg.algo}, {agent_cfg.observation}, {agent_cfg.quantiles} quantiles, "
+    print(f"update: paper-literal agent ({agent_cfg.algo}, {agent_cfg.observation}, {agent_cfg.quantiles} quantiles, "
           f"dueling, double, PER, batch {agent_cfg.batch_size}) from a replay of {len(replays['qrkit'])} synthetic "
           f"transitions; {updates} updates (sample + update + priorities) per round, best of {repeats} rounds; "
           f"{torch.get_num_threads()} torch threads; {machine_load(load, os.getloadavg()[0])}")

@@ -1,7 +1,7 @@
-"""What a 435000-step `paper-camera` run costs on this machine: env steps/s of the real training loop with one
+"""What a 435000-step `paper` run costs on this machine: env steps/s of the real training loop with one
 and two torch threads, float32 and bfloat16, each against one thread in float32 measured in the same run.
 
-Each variant is `qrkit train --preset paper-camera` for --steps steps in a fresh process (seed 0, so every
+Each variant is `qrkit train --preset paper` for --steps steps in a fresh process (seed 0, so every
 variant drives the same episodes until their numbers part); its rate is the steps from the first log row at or
 after --skip to the end over the time they took (a row's steps/s is its mean since the process started).
 The default times steps 42000-46000, with the replay full at its 40000 rows as it is for most of a run;
@@ -35,7 +35,7 @@ def rate(out: Path, steps: int, skip: int, threads: int, precision: str) -> floa
     """Mean env steps/s of the log's rows after `skip`, training in a fresh process."""
     qrkit = Path(sys.executable).with_name("qrkit")
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
-    done = subprocess.run([str(qrkit), "train", "--out", str(out), "--preset", "paper-camera", "--seed", "0",
+    done = subprocess.run([str(qrkit), "train", "--out", str(out), "--preset", "paper", "--seed", "0",
                            "--steps", str(steps), "--threads", str(threads), "--precision", precision],
                           env=env, capture_output=True, text=True)
     if done.returncode != 0:
@@ -58,7 +58,7 @@ def main() -> None:
     args = parser.parse_args()
     variants = [(int(threads), precision) for threads, precision in (v.split(":") for v in args.variants)]
     load = os.getloadavg()[0]
-    print(f"paper-camera training loop: {args.steps} steps per variant, rate after step {args.skip}; {cpu()['model']}, "
+    print(f"paper training loop: {args.steps} steps per variant, rate after step {args.skip}; {cpu()['model']}, "
           f"load average {load:.1f} on {os.cpu_count()} cores at the start")
     base = None
     with tempfile.TemporaryDirectory() as tmp:

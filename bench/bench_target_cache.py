@@ -1,6 +1,6 @@
 """What the target cache (qrkit.agents.target_cache) serves and saves once the paper's pool is full.
 
-The paper agent (qr-d3qn, camera + lidar, 30 quantiles, batch 32, target sync every 800 updates) on a
+The `paper-literal` agent (qr-d3qn, camera + lidar, 30 quantiles, batch 32, target sync every 800 updates) on a
 replay filled to Table III's 40000 transitions of synthetic data, for one whole target period of
 updates (sample + update + priorities, as the training loop does them) from a fresh sync: the
 fraction of s′ rows the cache served and the updates/s against the same period with the cache off
@@ -30,7 +30,7 @@ from qrkit.train.config import train_preset
 
 def period(per: bool, cached: bool, transitions: int, updates: int) -> tuple[float, float]:
     """Seconds per update over `updates` updates after a sync, and the cache's hit fraction."""
-    config = train_preset("paper")
+    config = train_preset("paper-literal")  # its target period is 800 updates, as the `paper` preset's
     config.agent.per, config.agent.replay_size = per, transitions
     agent = Agent(config.agent, config.sim, seed=0)
     if not cached:

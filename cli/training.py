@@ -27,7 +27,10 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
               help=" ".join(f"{name}: {PRESET_HELP[name]}." for name in PRESET_NAMES)
               + f" Default: {DEFAULT_PRESET}.")
 @click.option("--config", "config_path", type=click.Path(dir_okay=False), metavar="FILE", default=None,
-              help="YAML or JSON training config (sim, agent, steps, …); keys left out keep the paper values.")
+              help="YAML or JSON training config (sim, agent, steps, …), as `qrkit config --training` prints it; "
+                   "keys left out keep the defaults: the paper's task and Table III, its agent read as "
+                   "paper-literal reads it (start from `qrkit config --training --preset paper` for the one "
+                   "that learns).")
 @click.option("--algo", type=click.Choice(list(ALGORITHMS)), default=None,
               help="Override the algorithm (d3qn is the paper's comparison).")
 @click.option("--per/--no-per", default=None, help="Override prioritized replay.")

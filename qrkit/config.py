@@ -85,8 +85,10 @@ class CameraConfig:
     """Camera height above the floor in metres; it looks straight ahead from the car's nose."""
     near: float = 0.05
     """Near clipping plane in metres."""
-    far: float = 15.0
-    """Far clipping plane in metres; farther geometry shows as background."""
+    far: float = 45.0
+    """Far clipping plane in metres; farther geometry shows as background. 45 m covers the paper's 30 m world
+    (a 42 m diagonal), as its image "can distinguish the target point": at 15 m, as first read, the goal (at
+    least 20 m away) was out of sight at every reset (docs/paper-mapping.md, "The camera + lidar network")."""
 
 
 @dataclass
@@ -248,10 +250,13 @@ def check_limits(config: Any, limits: dict[str, tuple[float, str]], prefix: str 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's task (Sec. IV): 30 m square, 1 m cubes, 0.5 m goal at >= 20 m.
     "paper": {},
-    # A quick task for learning experiments on a CPU: same robot, sensors and reward.
+    # A quick task for learning experiments on a CPU: same robot, sensors and reward. Its camera's far
+    # plane stays at the 15 m it was first read with: the world's 14.1 m diagonal lies inside it, so a
+    # farther plane draws the same pixels, and the runs committed at 15 m keep their configs.
     "small": {
         "world": {"size": 10.0, "num_obstacles": 5, "min_start_goal_distance": 5.0},
         "episode": {"max_steps": 150},
+        "camera": {"far": 15.0},
     },
 }
 

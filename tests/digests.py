@@ -32,7 +32,8 @@ ALGOS = ("dqn", "double-dqn", "dueling-dqn", "d3qn", "qr-dqn", "qr-d3qn")
 UPDATE_CASES = (
     [f"fast/{observation}/{algo}/per/float32" for observation in OBSERVATIONS for algo in ALGOS]
     + [f"fast/lidar/{algo}/uniform/float32" for algo in ALGOS]
-    + ["paper/camera+lidar/qr-d3qn/per/float32", "paper-lidar/lidar/qr-d3qn/per/float32"]
+    + ["paper-literal/camera+lidar/qr-d3qn/per/float32", "paper/camera+lidar/qr-d3qn/per/float32",
+       "paper-lidar/lidar/qr-d3qn/per/float32"]
 )
 """preset/observation/algorithm/replay/precision of each three-update case."""
 FAST_RUN = "fast-run"

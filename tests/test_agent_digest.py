@@ -112,7 +112,7 @@ def test_a_change_of_the_numerics_is_caught_by_the_tolerance(change, monkeypatch
 def test_the_tolerance_holds_under_kernels_capped_otherwise():
     """`make test` under a kernel setting other than this machine's default: the tolerance tests pass."""
     capped = {"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41", "MKL_CBWR": "COMPATIBLE"}
-    cases = ["fast/camera+lidar/qr-d3qn/per/float32", "paper/camera+lidar/qr-d3qn/per/float32",
+    cases = ["fast/camera+lidar/qr-d3qn/per/float32", "paper-literal/camera+lidar/qr-d3qn/per/float32",
              "fast/lidar/qr-d3qn/uniform/float32", digests.FAST_RUN, digests.COMMITTED_AGENT]
     test = f"{__file__}::{test_this_machines_kernels_give_the_recorded_numbers_within_the_tolerance.__name__}"
     result = run_in_mode(capped, "-m", "pytest", "-q", "-p", "no:cacheprovider", *(f"{test}[{c}]" for c in cases))

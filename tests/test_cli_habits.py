@@ -34,7 +34,7 @@ def test_no_command_prints_the_pybullet_banner(args):
 
 @pytest.mark.parametrize(("args", "message"), [
     (["train", "--preset", "nope"], "Error: Invalid value for '--preset': 'nope' is not one of 'paper', 'small', "
-                                    "'paper-lidar', 'paper-camera', 'fast'; see 'qrkit train --help'"),
+                                    "'paper-literal', 'paper-lidar', 'fast'; see 'qrkit train --help'"),
     (["nope"], "Error: No such command 'nope'; see 'qrkit --help'"),
     (["--bogus"], "Error: No such option '--bogus'; see 'qrkit --help'"),
     (["sweep", "run", "--what"], "Error: No such option '--what'; see 'qrkit sweep run --help'"),
@@ -84,7 +84,7 @@ def test_one_preset_vocabulary_for_every_command(tmp_path):
     errors = [CliRunner().invoke(cli, [*command, "--preset", "tiny"]).output.strip() for command in commands]
     assert [error.split("; see ")[1] for error in errors] == [f"'cli {command[0]} --help'" for command in commands]
     assert len({error.split("; see ")[0] for error in errors}) == 1
-    assert "'paper', 'small', 'paper-lidar', 'paper-camera', 'fast'" in errors[0]
+    assert "'paper', 'small', 'paper-literal', 'paper-lidar', 'fast'" in errors[0]
 
 
 def test_runs_name_what_changed_extend_and_overwrite(tmp_path):

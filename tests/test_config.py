@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 
 import pytest
 import yaml
@@ -26,9 +28,12 @@ def test_presets_load():
     assert paper.world.min_start_goal_distance == 20.0 and paper.world.goal_radius == 0.5
     assert small.world.size == 10.0 and small.world.num_obstacles == 5
     assert small.world.min_start_goal_distance == 5.0 and small.episode.max_steps == 150
-    # Same robot, sensors and reward.
-    for section in ("robot", "camera", "lidar", "reward"):
+    # Same robot, sensors and reward; each camera sees across its whole world (to the far corner).
+    for section in ("robot", "lidar", "reward"):
         assert getattr(small, section) == getattr(paper, section)
+    assert dataclasses.replace(small.camera, far=paper.camera.far) == paper.camera
+    for config in (paper, small):
+        assert config.camera.far >= config.world.size * math.sqrt(2)
 
 
 def test_preset_returns_a_fresh_copy():
@@ -164,7 +169,7 @@ def test_top_level_must_be_a_mapping():
     ({"lidar": {"mount_height": 1.5}}, "lidar.mount_height"),
     ({"camera": {"fov_deg": 200.0}}, "camera.fov_deg"),
     ({"camera": {"fov_deg": 0.0}}, "camera.fov_deg"),
-    ({"camera": {"near": 20.0}}, "camera.near"),
+    ({"camera": {"near": 50.0}}, "camera.near"),
     ({"camera": {"frame_stack": 0}}, "camera.frame_stack"),
     ({"camera": {"width": 0}}, "camera.width"),
     ({"robot": {"control_period": 0.0}}, "robot.control_period"),

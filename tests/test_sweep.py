@@ -14,8 +14,8 @@ from click.testing import CliRunner
 
 from killing import kill_when, wait_unlocked
 from qrkit.sweep.report import sweep_report
-from qrkit.sweep.runner import SweepError, run_sweep
-from qrkit.sweep.spec import load_spec
+from qrkit.sweep.runner import SweepError, read_spec, run_sweep
+from qrkit.sweep.spec import load_spec, spec_changes
 from qrkit.typed import plain
 from qrkit_cli.main import cli
 
@@ -327,6 +327,17 @@ def test_the_committed_sweeps_regenerate_their_reports(name, on_the_page):
     assert result.output == (root / "report.txt").read_text()
     if on_the_page:
         assert result.output.strip() in (root.parent.parent / "docs" / "results.md").read_text()
+
+
+@pytest.mark.parametrize("name", ["fast-comparison", "paper-lidar-comparison", "camera-ladder-small",
+                                  "camera-ladder-small-adam", "paper-camera-comparison"])
+def test_the_committed_sweeps_are_what_their_specs_resolve_to_today(name):
+    """A preset or default that moves under a committed sweep would make its rerun refuse the folder: the spec
+    it was run from (its own spec.yaml, else the example's) resolves to the configs its cells trained with."""
+    top = Path(__file__).resolve().parent.parent
+    root = top / "results" / name
+    source = root / "spec.yaml" if (root / "spec.yaml").exists() else top / "examples" / "sweeps" / f"{name}.yaml"
+    assert spec_changes(read_spec(root), load_spec(source)) == []
 
 
 @pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "examples" / "sweeps").glob("*.yaml")),

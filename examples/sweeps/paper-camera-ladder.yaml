@@ -1,4 +1,4 @@
-# Which of the `paper-camera` preset's changes the paper world needs (issue 23, part 3, confirmed on the
+# Which of the `paper` preset's changes the paper world needs (issue 23, part 3, confirmed on the
 # paper world): the preset with one of its changes taken back per row, against the preset itself. The
 # third change, the camera's far plane, is part of the task, so its row is paper-camera-far15.yaml.
 #   qr-d3qn   the preset: the projection, train_freq 4 with the target every 3200 env steps, far plane 45 m
@@ -11,7 +11,7 @@
 # a tf1 cell about 4x that).
 #   qrkit sweep run examples/sweeps/paper-camera-ladder.yaml --out runs/paper-camera-ladder --workers 1 \
 #     --reuse runs/paper-camera-comparison
-task: {preset: paper-camera}
+task: {preset: paper}
 algorithms:
   qr-d3qn: {agent: {algo: qr-d3qn}}
   tf1: {agent: {algo: qr-d3qn, train_freq: 1, target_update: 800}}

@@ -1,5 +1,5 @@
-"""One config for a training run: the task, the agent and the budget; presets `paper`, `paper-lidar`,
-`paper-camera`, `fast`."""
+"""One config for a training run: the task, the agent and the budget; presets `paper`, `paper-literal`,
+`paper-lidar`, `fast`."""
 
 from __future__ import annotations
 
@@ -68,8 +68,15 @@ class TrainConfig(ConfigData):
 
 
 TRAIN_PRESETS: dict[str, dict[str, Any]] = {
-    # Table III on the paper's task, camera + lidar: hours on a CPU.
-    "paper": {"sim": "paper", "train": {}},
+    # Table III on the paper's task with the paper's camera + lidar network, read where the paper is silent
+    # so that it learns (docs/paper-mapping.md, "The camera + lidar network"): one update every 4 env steps
+    # with the target copied every 800 updates, the conv features projected to 64 (Linear -> LayerNorm ->
+    # tanh). About 1.5 hours on two torch threads of a 2-core CPU.
+    "paper": {"sim": "paper", "train": {"agent": {"train_freq": 4, "target_update": 3200, "camera_projection": 64}}},
+    # The first reading of Table III, which does not learn (results/paper/): an update every env step, the
+    # target every 800 env steps, the 2304 conv features spliced as they are, and the camera's far plane at
+    # 15 m. Kept so that the failure stays reproducible; about 6 hours on two torch threads.
+    "paper-literal": {"sim": "paper", "sim_overrides": {"camera": {"far": 15.0}}, "train": {}},
     # The paper's world, reward and Table III, from lidar and goal alone with a small net: trains on a
     # CPU within the hour (docs/paper-mapping.md, "Presets").
     "paper-lidar": {
@@ -80,15 +87,6 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
             "keep_checkpoints": 0,
             "agent": {"observation": "lidar", "epsilon_decay_steps": 100000, "lstm_hidden": 32, "hidden": 128},
         },
-    },
-    # Table III on the paper's task with the paper's camera + lidar network, read so that it learns
-    # (docs/paper-mapping.md, "The camera + lidar network"): one update every 4 env steps with the target
-    # copied every 800 updates, the conv features projected to 64 (Linear -> LayerNorm -> tanh), and the
-    # camera's far plane over the whole world. About 2.5 hours on one core of a 2-core CPU.
-    "paper-camera": {
-        "sim": "paper",
-        "sim_overrides": {"camera": {"far": 45.0}},
-        "train": {"agent": {"train_freq": 4, "target_update": 3200, "camera_projection": 64}},
     },
     # The small world from lidar and goal alone with a small net: learns in minutes on 2 cores.
     "fast": {
@@ -136,10 +134,10 @@ def task_preset(name: str) -> SimConfig:
 
 DEFAULT_PRESET = "paper"
 PRESET_HELP = {
-    "paper": "Table III on the paper's task, camera + lidar (hours on a CPU)",
+    "paper": "the paper's task and Table III, camera + lidar, read so that it learns (hours on a CPU)",
+    "paper-literal": "the first reading of Table III, camera + lidar, which does not learn (hours on a CPU)",
     "small": "the small world with Table III's agent",
     "paper-lidar": "the paper's task and Table III from lidar + goal with a small net (under an hour on a CPU)",
-    "paper-camera": "the paper's task and Table III, camera + lidar, read so that it learns (hours on a CPU)",
     "fast": "the small world, lidar + goal, a small net (minutes)",
 }
 """What each of `PRESET_NAMES` trains, for --help."""

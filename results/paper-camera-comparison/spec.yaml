@@ -1,5 +1,5 @@
 # The paper's comparison on the paper's own configuration (issue 23, part 4): D3QN against QR-D3QN with the
-# camera + lidar network read so that it learns (the `paper-camera` preset), 5 training seeds each,
+# camera + lidar network read so that it learns (the `paper` preset), 5 training seeds each,
 # every 25000-step checkpoint on 30 held-out paper worlds for the curves, the final agents on 200 with the
 # paper's 6000-step rounds budget, evaluated 0.05-greedy (docs/paper-mapping.md, "Evaluation protocol").
 # The first three cells trained on one torch thread each, two side by side (about 2.5 hours a cell on this
@@ -8,7 +8,7 @@
 # on a machine that may not come back (docs/sweeps.md, "Threads"). Rerun the same command and finished
 # cells are kept.
 #   qrkit sweep run examples/sweeps/paper-camera-comparison.yaml --out runs/paper-camera-comparison --workers 1
-task: {preset: paper-camera}
+task: {preset: paper}
 algorithms: [d3qn, qr-d3qn]
 seeds: {start: 0, count: 5}
 curve: {every: 25000, episodes: 30}
