@@ -11,7 +11,7 @@
   (each tool as it is used: qrkit's loop tunes glibc malloc, `qrkit.malloc`, sb3 does not). Goal:
   qrkit with uniform replay (as sb3's QRDQN) in float32 >= 1.5x sb3, and >= 1.8x at a full pool
   (both at 40000, where the target cache serves few rows). Further rows: PER, bfloat16 autocast
-  (agent.precision), the paper's camera+lidar net, glibc's malloc left as it comes, and the
+  (agent.precision), the camera+lidar net (unprojected), glibc's malloc left as it comes, and the
   reproducible mode (`qrkit.kernels`: MKL, oneDNN and ATen capped at AVX2, its cost against the
   default kernels' "uniform replay" row); then each part's median cost.
 - update: updates/s (sample + update + priorities) of the `paper-literal` agent (qr-d3qn, camera + lidar,
@@ -405,7 +405,7 @@ def bench_train(steps: int, repeats: int, threads: int | None, variants: list[st
 
 
 # =============================================================================================
-# 2. updates/s of the paper network: qrkit's Agent.update vs a naive update
+# 2. updates/s of the paper-literal network: qrkit's Agent.update vs a naive update
 # =============================================================================================
 
 

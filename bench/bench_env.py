@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from qrkit.config import preset
 from qrkit.sim import NavEnv
 from qrkit.sim.bullet import pybullet as p
+from qrkit.train.config import task_preset
 
 
 def run_env(env: NavEnv, steps: int, seed: int):
@@ -90,7 +90,7 @@ def main() -> None:
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--repeats", type=int, default=3, help="alternating rounds; the best of each is kept")
     args = parser.parse_args()
-    config = preset(args.preset)
+    config = task_preset(args.preset)
     env = NavEnv(config)
     best_env, best_floor = math.inf, math.inf
     for round_ in range(args.repeats):

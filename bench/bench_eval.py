@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from qrkit.config import preset
 from qrkit.eval import evaluate
+from qrkit.train.config import task_preset
 
 
 def timed(config, policies, episodes, workers):
@@ -28,7 +28,7 @@ def main() -> None:
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--policies", nargs="+", default=["scripted", "random"])
     args = parser.parse_args()
-    config = preset(args.preset)
+    config = task_preset(args.preset)
     total = args.episodes * len(args.policies)
     one_s, one = timed(config, args.policies, args.episodes, 1)
     two_s, two = timed(config, args.policies, args.episodes, 2)

@@ -19,13 +19,13 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from qrkit.config import preset
 from qrkit.eval import run_episode
 from qrkit.log.reader import TRANSITION_TOPICS, read_episode
 from qrkit.rollout.policies import ScriptedPolicy
 from qrkit.rollout.record import record_dataset
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
+from qrkit.train.config import task_preset
 
 
 def time_plain(config, episodes: int, seed: int) -> tuple[float, int]:
@@ -66,7 +66,7 @@ def main() -> None:
     parser.add_argument("--preset", default="paper")
     parser.add_argument("--repeats", type=int, default=3, help="alternating rounds; the best of each is kept")
     args = parser.parse_args()
-    config = preset(args.preset)
+    config = task_preset(args.preset)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "dataset"
         best = {"plain": math.inf, "record": math.inf, "iterate": math.inf, "read": math.inf}

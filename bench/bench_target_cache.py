@@ -62,7 +62,7 @@ def main() -> None:
     sys.stdout.reconfigure(line_buffering=True)
     keep_freed_memory()  # as the training loop runs
     load = os.getloadavg()[0]
-    print(f"target cache: paper agent, replay of {args.transitions} synthetic transitions, {args.updates} "
+    print(f"target cache: paper-literal agent, replay of {args.transitions} synthetic transitions, {args.updates} "
           f"updates after a target sync, best of {args.repeats} rounds; {torch.get_num_threads()} torch threads; "
           f"{machine_load(load)}")
     for per in (False, True):

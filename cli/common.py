@@ -70,7 +70,8 @@ def config_options(command: Callable[..., Any], default: str = DEFAULT_PRESET) -
 
     @click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
                   help=f"The task (default: {default}). A training preset means the task it trains on: "
-                       "fast is small, paper-lidar is paper.")
+                       "fast is small, paper-lidar is paper, paper-literal is paper with the camera's far "
+                       "plane at 15 m.")
     @click.option("--config", "config_path", metavar="FILE", default=None, type=click.Path(dir_okay=False),
                   help="YAML or JSON config file; keys left out keep the defaults.")
     @functools.wraps(command)

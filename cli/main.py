@@ -38,7 +38,8 @@ def cli() -> None:
 @cli.command("config")
 @click.option("--preset", "preset_name", type=click.Choice(PRESET_NAMES), default=None,
               help=f"The task (default: {DEFAULT_PRESET}); a training preset means the task it trains on. With "
-                   "--training: the training preset, a task meaning Table III's agent on it.")
+                   "--training: the training preset, a task meaning Table III's agent on it as first read "
+                   "(paper-literal's agent).")
 @click.option("--config", "config_path", metavar="FILE", default=None, type=click.Path(dir_okay=False),
               help="A YAML or JSON config file to resolve (a task config; with --training, a training config).")
 @click.option("--training", is_flag=True,

@@ -11,6 +11,7 @@ import copy
 import dataclasses
 import json
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn, Self
@@ -386,16 +387,20 @@ _MUST_MATCH = [
     ("camera", "mount_height"), ("lidar", "beams"), ("lidar", "angle_min_deg"), ("lidar", "angle_max_deg"),
     ("lidar", "range_min"), ("lidar", "range_max"),
 ]
+_MUST_MATCH_SEEN = {"camera": [("camera", "near"), ("camera", "far")]}
+"""Fields that change what a sensor shows but not its arrays' shapes, by sensor: they must match only for an
+agent that reads that sensor (a lidar agent trained at one far plane drives the same at another)."""
 
 
 class DatasetMismatchError(ConfigError):
     """A dataset or checkpoint was made with actions or sensors other than the ones in use."""
 
 
-def check_compatible(source: Path, recorded: dict, sim: SimConfig) -> None:
-    """Refuse `source` (a dataset or checkpoint made with config `recorded`) unless it fits `sim`."""
+def check_compatible(source: Path, recorded: dict, sim: SimConfig, sensors: Collection[str]) -> None:
+    """Refuse `source` (a dataset or checkpoint made with config `recorded`) unless it fits `sim` for an agent
+    that reads `sensors` (`qrkit.sim.sensors.SENSORS` names)."""
     ours = sim.to_dict()
-    for section, key in _MUST_MATCH:
+    for section, key in _MUST_MATCH + [pair for sensor in sensors for pair in _MUST_MATCH_SEEN.get(sensor, [])]:
         part = recorded.get(section) if isinstance(recorded, dict) else None
         theirs = part.get(key) if isinstance(part, dict) else None
         if theirs != ours[section][key]:

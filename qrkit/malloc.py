@@ -5,7 +5,7 @@ glibc's malloc maps blocks above its mmap threshold straight from the system and
 adapt to the blocks freed so far, but with several large tensors alive at once (a 32 × 4 × 80 × 80
 float32 batch is 13 MB) a training step's memory still goes back to the system and is page-faulted in
 again the next step (tests/test_malloc.py counts the faults). On a CPU that costs an update of the
-paper network about 15–20 %. PyTorch recommends jemalloc or tcmalloc for the same reason; fixing glibc's
+`paper-literal` network about 15–20 %. PyTorch recommends jemalloc or tcmalloc for the same reason; fixing glibc's
 two thresholds needs neither.
 """
 

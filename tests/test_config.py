@@ -348,3 +348,24 @@ def test_a_training_configs_task_errors_name_the_sim_field(tmp_path):
         with pytest.raises(ConfigError) as info:
             load_train_config(path)
         assert one_line_error(info).startswith(f"{path}: {field}:"), str(info.value)
+
+
+@pytest.mark.parametrize(("change", "sensors", "refused"), [
+    ({"camera": {"far": 15.0}}, ("camera", "lidar", "goal"), "camera.far"),  # other images, same arrays
+    ({"camera": {"near": 0.1}}, ("camera", "goal"), "camera.near"),
+    ({"camera": {"far": 15.0}}, ("lidar", "goal"), None),  # a lidar agent does not see them
+    ({"camera": {"width": 64}}, ("lidar", "goal"), "camera.width"),  # the logs' arrays: always
+    ({"lidar": {"beams": 90}}, ("camera", "goal"), "lidar.beams"),
+    ({"reward": {"goal_reward": 10.0}}, ("camera", "lidar", "goal"), None),  # recorded rewards are the log's own
+])
+def test_a_checkpoint_or_log_fits_the_task_in_what_its_agent_reads(change, sensors, refused, tmp_path):
+    from qrkit.config import DatasetMismatchError, check_compatible
+
+    made = preset("paper").to_dict()
+    for section, values in change.items():
+        made[section].update(values)
+    if refused is None:
+        check_compatible(tmp_path / "run", made, preset("paper"), sensors)
+    else:
+        with pytest.raises(DatasetMismatchError, match=rf"run: made with {refused} = .*, but here it is"):
+            check_compatible(tmp_path / "run", made, preset("paper"), sensors)

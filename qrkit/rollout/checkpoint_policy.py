@@ -85,7 +85,7 @@ class CheckpointPolicy:
 
     def __init__(self, path: str | Path, config: SimConfig, epsilon: float = 0.0):
         trained = load_trained_network(path)
-        check_compatible(trained.path, trained.sim.to_dict(), config)
+        check_compatible(trained.path, trained.sim.to_dict(), config, trained.agent.sensors)
         self.name = str(trained.path)
         self.sha256 = _sha256(trained.path)
         self.algo = trained.agent.algo

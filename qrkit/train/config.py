@@ -106,7 +106,8 @@ TRAIN_PRESETS: dict[str, dict[str, Any]] = {
 
 PRESET_NAMES: tuple[str, ...] = tuple(dict.fromkeys([*SIM_PRESETS, *TRAIN_PRESETS]))
 """One vocabulary for every command's --preset: a task preset where a training run is meant is that task
-with Table III's agent, and a training preset where a task is meant is the task it trains on."""
+with Table III's agent as first read (`AgentConfig`'s defaults, `paper-literal`'s agent), and a training
+preset where a task is meant is the task it trains on."""
 
 
 def _check_name(name: str) -> None:
@@ -136,7 +137,7 @@ DEFAULT_PRESET = "paper"
 PRESET_HELP = {
     "paper": "the paper's task and Table III, camera + lidar, read so that it learns (hours on a CPU)",
     "paper-literal": "the first reading of Table III, camera + lidar, which does not learn (hours on a CPU)",
-    "small": "the small world with Table III's agent",
+    "small": "the small world with Table III's agent as first read (paper-literal's)",
     "paper-lidar": "the paper's task and Table III from lidar + goal with a small net (under an hour on a CPU)",
     "fast": "the small world, lidar + goal, a small net (minutes)",
 }
@@ -190,7 +191,8 @@ def resolve_device(device: str, asked_by: str = "--device") -> str:
 
 
 def load_train_config(path: str | Path) -> TrainConfig:
-    """A YAML or JSON file; keys left out keep the defaults (the `paper` preset)."""
+    """A YAML or JSON file; keys left out keep `TrainConfig`'s defaults: the paper task with Table III's agent
+    as first read (`paper-literal`'s agent; the `paper` preset changes three of its values)."""
     data = read_config_data(path)
     path = Path(path)
     try:

@@ -19,11 +19,13 @@ LOG_COLUMNS = {sensor.key: sensor.column for sensor in SENSORS.values()}
 def prefill(replay: ReplayBuffer, roots: Sequence[str | Path], sim: SimConfig) -> int:
     """Add every episode of every dataset to `replay`; returns the number of transitions added."""
     added = 0
+    sensors = [sensor.name for sensor in SENSORS.values() if sensor.key in replay.observations]
     for root in map(Path, roots):
         dataset = open_dataset(root)
-        check_compatible(root, dataset.info["config"], sim)
+        check_compatible(root, dataset.info["config"], sim, sensors)
         for log in dataset.episodes(TRANSITION_TOPICS):
-            check_compatible(log.path, log.config.to_dict(), sim)  # a stranger's file may not match its info.json
+            # a stranger's file may not match its info.json
+            check_compatible(log.path, log.config.to_dict(), sim, sensors)
             # read with TRANSITION_TOPICS: /camera/image, /scan and /qrkit/step are there
             assert log.actions is not None and log.rewards is not None and log.terminated is not None
             replay.add_episode(_observations(log, replay), log.actions[1:], log.rewards[1:], log.terminated[1:])
