@@ -9,7 +9,7 @@ set -e
 RUNS=${1:?"give the sweep folder's cells/"}
 shift
 here=$(dirname "$0")
-cells=${*:-qr-d3qn-seed0 d3qn-seed0 d3qn-seed1 qr-d3qn-seed1}
+cells=${*:-qr-d3qn-seed0 d3qn-seed0 d3qn-seed1 qr-d3qn-seed1 d3qn-seed2}
 for cell in $cells; do
   d=$RUNS/$cell/run/checkpoints
   qrkit eval $(ls $d/step_0002[5-9]*.pt $d/step_0003*.pt $d/step_0004*.pt) \
