@@ -27,8 +27,21 @@ def run_summary(summary: RunSummary) -> str:
             shares = "".join(f"{stretch.outcomes.get(name, 0) / stretch.episodes:>11.1%}" if stretch.episodes
                              else f"{'-':>11}" for name in names)
             lines.append(f"{f'{stretch.start}-{stretch.end}':<24}{stretch.episodes:>9}{shares}")
+    if summary.data is not None:
+        data = summary.data
+        more = f" and {data['more_datasets']} more" if data["more_datasets"] else ""
+        lines.append(f"data: {data['transitions']} transitions in {data['episodes']} episodes of "
+                     f"{', '.join(data['datasets'])}{more}; the replay kept {data['kept']}"
+                     + ("" if data["kept"] == data["transitions"] else " (the newest: the replay is a ring of "
+                        "agent.replay_size)"))
     if summary.latest:
         lines.append(f"latest (step {summary.latest['step']}): {train_status(summary.latest)}")
+    if summary.evaluations:
+        lines.append("held-out success by step: " + ", ".join(
+            f"{e['step']} {e['success_rate']:.0%}" for e in summary.evaluations[-12:]))
+        lines.append(f"latest evaluation: {eval_status(summary.evaluations[-1])}")
+    if summary.held_out:
+        lines.append(f"latest {held_out_status(summary.held_out)}")
     if summary.skipped:
         lines.append(f"note: {summary.skipped} rows of metrics.jsonl left out (not rows qrkit writes)")
     return "\n".join(lines)
@@ -82,6 +95,22 @@ def train_status(row: dict) -> str:
     if "epsilon" in row:  # offline runs have no ε
         parts.append(f"eps {shown('epsilon', '.2f')}")
     return ", ".join(parts)
+
+
+def eval_status(row: dict) -> str:
+    """A run's evaluation row (kind 'eval') in a few words."""
+    loops = row.get("loop_rate")
+    return (f"held-out success {row['success_rate']:.0%} at step {row['step']} ({row['episodes']} worlds, greedy; "
+            f"collisions {row['collision_rate']:.0%}, timeouts {row['timeout_rate']:.0%}"
+            + ("" if loops is None else f", loops {loops:.0%}") + ")")
+
+
+def held_out_status(row: dict) -> str:
+    """A run's row of signals on held-out logs (kind 'held_out') in a few words."""
+    value = row.get("initial_value")
+    return (f"on {row['transitions']} held-out logged transitions at step {row['step']}: TD error "
+            f"{row['td_error']:.3g}, logged action taken {row['action_agreement']:.0%}"
+            + ("" if value is None else f", initial-state value {value:.3g}"))
 
 
 def audit_table(result: AuditResult) -> str:

@@ -7,14 +7,14 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from qrkit.agents.config import ALGORITHMS, PRECISIONS
+from qrkit.agents.config import ALGORITHMS, OBJECTIVES, PRECISIONS
 from qrkit.parallel import MAX_THREADS
 from qrkit.seeding import MAX_SEED
 from qrkit.train.config import DEFAULT_PRESET, DEVICES, PRESET_HELP, PRESET_NAMES
 
 from .common import reproducible_option
 from .progress import Progress
-from .tables import train_status
+from .tables import eval_status, held_out_status, train_status
 
 if TYPE_CHECKING:  # the library loads only when a command runs, so that --help stays fast
     pass
@@ -34,6 +34,20 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
 @click.option("--algo", type=click.Choice(list(ALGORITHMS)), default=None,
               help="Override the algorithm (d3qn is the paper's comparison).")
 @click.option("--per/--no-per", default=None, help="Override prioritized replay.")
+@click.option("--objective", type=click.Choice(list(OBJECTIVES)), default=None,
+              help="What an update minimises: td, the algorithm's TD loss (the default); cql, the TD loss plus "
+                   "--cql-alpha times CQL(H)'s regulariser, which keeps actions the logs never took from being "
+                   "valued above theirs; bc, cross-entropy on the logged actions (behaviour cloning, --offline "
+                   "only). cql and bc are for --offline.")
+@click.option("--cql-alpha", type=float, default=None, help="CQL's weight on its regulariser (default 1.0).")
+@click.option("--eval-episodes", type=click.IntRange(min=0), default=None,
+              help="Evaluate the agent greedily on this many held-out worlds every --eval-every steps (offline: "
+                   "updates) and at the end: rows of kind 'eval' in metrics.jsonl, and the status line's held-out "
+                   "success. Default 0: none.")
+@click.option("--eval-every", type=click.IntRange(min=1), default=None,
+              help="Steps (offline: updates) between evaluations (default 5000).")
+@click.option("--eval-seed", type=click.IntRange(min=0, max=MAX_SEED), default=None,
+              help="Base seed of the evaluation's worlds (default 5000, apart from the seed 1000 of final reports).")
 @click.option("--precision", type=click.Choice(list(PRECISIONS)), default=None,
               help="Override the network's arithmetic: bfloat16 runs the training loop about 1.1x faster on "
                    "CPUs with AMX or AVX512-BF16 (bench/bench_agent.py; more on recent GPUs), with other "
@@ -47,6 +61,10 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
 @click.option("--dataset", "datasets", multiple=True, type=click.Path(exists=True, file_okay=False), metavar="DIR",
               help="Prefill the replay from a recorded dataset (repeatable).")
 @click.option("--offline", is_flag=True, help="Train from the --dataset logs alone; never step the sim.")
+@click.option("--validation", "validation", multiple=True, type=click.Path(exists=True, file_okay=False),
+              metavar="DIR", help="Held-out logs (e.g. `qrkit dataset split`'s val part; repeatable): every "
+              "--eval-every steps, the TD error, the share of logged actions the agent takes greedily and its value "
+              "of the episodes' first states on them, as rows of kind 'held_out' in metrics.jsonl.")
 @click.option("--record", "record_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Also write every live training episode to DIR as a dataset (qrkit record's format).")
 @click.option("--resume", is_flag=True, help="Continue the run in RUN_DIR from its last checkpoint, exactly; with a "
@@ -60,9 +78,11 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
                    "two cores); more only pay on an otherwise idle machine.")
 @reproducible_option
 def train_command(out: str, preset_name: str | None, config_path: str | None, algo: str | None, per: bool | None,
-                  precision: str | None, steps: int | None, checkpoint_every: int | None, seed: int,
-                  datasets: tuple[str, ...], offline: bool, record_dir: str | None, resume: bool, overwrite: bool,
-                  device: str, threads: int, reproducible: bool) -> None:
+                  objective: str | None, cql_alpha: float | None, eval_episodes: int | None, eval_every: int | None,
+                  eval_seed: int | None, precision: str | None, steps: int | None, checkpoint_every: int | None,
+                  seed: int, datasets: tuple[str, ...], offline: bool, validation: tuple[str, ...],
+                  record_dir: str | None, resume: bool, overwrite: bool, device: str, threads: int,
+                  reproducible: bool) -> None:
     """Train a QR-D3QN-family agent, live in the sim or from recorded logs.
 
     Live training is ε-greedy in the sim; --dataset prefills the replay from logs recorded with
@@ -75,21 +95,32 @@ def train_command(out: str, preset_name: str | None, config_path: str | None, al
     from qrkit.train.loop import train
 
     config = resolve_train_config(preset_name, config_path, {
-        "agent.algo": algo, "agent.per": per, "agent.precision": precision, "steps": steps,
+        "agent.algo": algo, "agent.per": per, "agent.objective": objective, "agent.cql_alpha": cql_alpha,
+        "eval_episodes": eval_episodes, "eval_every": eval_every, "eval_seed": eval_seed,
+        "agent.precision": precision, "steps": steps,
         "checkpoint_every": checkpoint_every, "reproducible": reproducible or None,
     })
     torch.set_num_threads(threads)
     device = resolve_device(device)
     last: dict = {}
+    evaluated: dict = {}
+    held: dict = {}
     with Progress("train", config.steps, "steps") as progress:
         def report(row: dict[str, Any]) -> None:
+            if row["kind"] != "train":
+                (evaluated if row["kind"] == "eval" else held).update(row)
+                return
             last.update(row)
-            progress.update(row["step"], train_status(row), rate=row["steps_per_s"])
+            status = train_status(row) + (f"; {eval_status(evaluated)}" if evaluated else "")
+            progress.update(row["step"], status, rate=row["steps_per_s"])
 
-        result = train(out, config, seed=seed, datasets=list(datasets), offline=offline, resume=resume,
+        result = train(out, config, seed=seed, datasets=list(datasets), offline=offline, validation=list(validation),
+                       resume=resume,
                        overwrite=overwrite, record_dir=record_dir, device=device, on_progress=report,
                        on_note=lambda note: click.echo(note, err=True))
     status = f"; {train_status(last)}, {last['steps_per_s']:.0f} steps/s" if last else ""
+    status += f"; {eval_status(evaluated)}" if evaluated else ""
+    status += f"; {held_out_status(held)}" if held else ""
     done = result.state
     click.echo(f"{out}: {done.step} steps, {done.updates} updates, {done.episodes} episodes{status}; "
                f"last checkpoint in {out}/last")

@@ -24,3 +24,4 @@ def test_every_python_block_of_the_api_page_runs(capsys):
     assert "4 episodes of a 10.0 m world" in printed and "[1, 2, 3]" in printed
     assert "torch.Size([32, 4, 80, 80]) torch.uint8" in printed
     assert "4 [2, 3, 0, 1]" in printed and "2 1" in printed  # merge, filter, split
+    assert "ahead 3 3" in printed  # a policy object beside a built-in one

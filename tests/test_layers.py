@@ -1,7 +1,7 @@
 """Imports run one way: each part of qrkit imports only parts below it (docs/architecture.md).
 
     registration → base (errors, palette, malloc, seeding, parallel, provenance, numbers) → files, typed → config
-      → sim → log → agents, interop → rollout → train, eval → sweep → view
+      → sim → log → agents, interop → rollout → eval → train → sweep → view
 
 The CLI (cli/) sits above them all and the library never imports it. Imports inside functions count
 too: a lazy import still ties the layers together.
@@ -22,7 +22,8 @@ LAYERS = [
     {"log"},
     {"agents", "interop"},
     {"rollout"},
-    {"train", "eval"},
+    {"eval"},
+    {"train"},  # a run evaluates itself while it trains (eval_episodes)
     {"sweep"},
     {"view"},
 ]

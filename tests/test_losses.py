@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -10,6 +12,7 @@ from qrkit.agents.losses import (
     distributional_target,
     huber,
     huber_td_loss,
+    logged_action_cross_entropy,
     quantile_huber_loss,
     quantile_midpoints,
     select_next_actions,
@@ -239,3 +242,32 @@ def test_target_is_detached():
     target_next = torch.randn(3, 4, 5, requires_grad=True)
     out = distributional_target(torch.zeros(3), torch.zeros(3), 0.9, target_next, torch.tensor([0, 1, 2]))
     assert out.shape == (3, 5) and not out.requires_grad
+
+
+# -- offline objectives: CQL's regulariser and behaviour cloning ------------------------------
+
+
+def test_logged_action_cross_entropy_by_hand():
+    # two equal actions: log 2 whichever was logged
+    torch.testing.assert_close(logged_action_cross_entropy(t([0.0, 0.0]), torch.tensor([1])), t(math.log(2)))
+    # Q = (1, 2, 3), action 2 logged: log(e^1 + e^2 + e^3) - 3 = log(e^-2 + e^-1 + 1)
+    expected = math.log(math.exp(-2) + math.exp(-1) + 1)
+    torch.testing.assert_close(logged_action_cross_entropy(t([1.0, 2.0, 3.0]), torch.tensor([2])), t(expected))
+    q = torch.randn(5, 11, generator=torch.Generator().manual_seed(0))
+    actions = torch.tensor([0, 3, 10, 3, 7])
+    torch.testing.assert_close(logged_action_cross_entropy(q, actions),
+                               torch.nn.functional.cross_entropy(q, actions, reduction="none"))
+
+
+def test_logged_action_cross_entropy_pushes_down_every_action_by_its_softmax_weight_and_up_the_logged():
+    q = t([0.5, -1.0, 2.0]).requires_grad_()
+    logged_action_cross_entropy(q, torch.tensor([0])).sum().backward()
+    softmax = torch.softmax(q.detach(), dim=1)
+    torch.testing.assert_close(q.grad, softmax - t([1.0, 0.0, 0.0]))
+
+
+def test_logged_action_cross_entropy_wants_one_action_per_row():
+    with pytest.raises(ValueError, match="expected q"):
+        logged_action_cross_entropy(t([0.0, 1.0]), torch.tensor([0, 1]))
+    with pytest.raises(ValueError, match="expected q"):
+        logged_action_cross_entropy(torch.zeros(2, 3, 4), torch.tensor([0, 1]))

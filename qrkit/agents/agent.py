@@ -10,17 +10,18 @@ import numpy as np
 import torch
 
 from qrkit.agents.checkpoint import CheckpointError, check_tensors
-from qrkit.agents.config import AgentConfig
+from qrkit.agents.config import AGENT_LIMITS, AgentConfig
 from qrkit.agents.diagnostics import ReturnBound, network_health
 from qrkit.agents.losses import (
     chosen,
     distributional_target,
     huber_td_loss,
+    logged_action_cross_entropy,
     quantile_huber_loss,
     quantile_midpoints,
     select_next_actions,
 )
-from qrkit.agents.networks import EXTRACTORS, QNetwork
+from qrkit.agents.networks import EXTRACTORS, QNetwork, q_values
 from qrkit.agents.replay import Batch, ObservationSpec, ReplayBuffer, storage_bytes
 from qrkit.agents.target_cache import TargetCache
 from qrkit.config import SimConfig
@@ -48,21 +49,29 @@ def replay_array(sensor: Sensor, sim: SimConfig) -> ObservationSpec:
     return ObservationSpec(sensor.step_shape(sim), sensor.dtype, stacked=sensor.stacked, state_name=sensor.column)
 
 
-def build_replay(agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
-    """The replay the agent learns from: an array for each of its sensors, Table III's size and PER.
+def build_replay(agent: AgentConfig, sim: SimConfig, seed: int, *, offline_observations: int | None = None
+                 ) -> ReplayBuffer:
+    """The replay the agent learns from: an array for each of its sensors, Table III's size and PER; offline, sized
+    to hold `offline_observations` (the datasets' episodes and transitions, `LoggedData.observations`) instead.
 
     Its memory is allocated lazily as it fills, so a replay larger than the machine's memory would only fail
     hours in (or take the machine down with it): one that needs more than is available now is refused here,
     with the figure.
     """
+    capacity = agent.replay_size if offline_observations is None else offline_observations
+    sized = (f"agent.replay_size: {capacity} transitions" if offline_observations is None
+             else f"the datasets' {capacity} observations")
+    fix = "lower agent.replay_size" if offline_observations is None else "train from fewer or smaller datasets"
+    most = AGENT_LIMITS["replay_size"][0]
+    if capacity > most:
+        raise ConfigError(f"{sized}: a replay holds at most {most} ({AGENT_LIMITS['replay_size'][1]}); {fix}")
     observations = {SENSORS[name].key: replay_array(SENSORS[name], sim) for name in agent.sensors}
-    needed, available = storage_bytes(agent.replay_size, observations, sim.camera.frame_stack), available_memory()
+    needed, available = storage_bytes(capacity, observations, sim.camera.frame_stack), available_memory()
     if available is not None and needed > available:
-        raise ConfigError(f"agent.replay_size: {agent.replay_size} transitions take {needed / 2**30:.1f} GiB once "
-                          f"the replay fills, and this machine has {available / 2**30:.1f} GiB available; "
-                          "lower agent.replay_size")
+        raise ConfigError(f"{sized} take {needed / 2**30:.1f} GiB once the replay fills, and this machine has "
+                          f"{available / 2**30:.1f} GiB available; {fix}")
     return ReplayBuffer(
-        agent.replay_size,
+        capacity,
         observations,
         frame_stack=sim.camera.frame_stack,
         prioritized=agent.per,
@@ -85,6 +94,18 @@ class Update(NamedTuple):
     q_above: int
     """Rows whose Q(s, a) exceeds the largest return the reward allows from s (`diagnostics.ReturnBound`);
     0 where the reward has no such bound."""
+
+
+class HeldOut(NamedTuple):
+    """The online network on held-out logged transitions (`Agent.held_out`)."""
+
+    td_error: float
+    """The mean TD loss (the algorithm's, whatever the objective) against the target network."""
+    action_agreement: float
+    """The share of transitions whose logged action is the greedy one."""
+    initial_value: float | None
+    """The mean max_a Q(s_0, a) over the episodes' first states among them (None where there is none): what the
+    agent expects to return from a start, against the returns the logs show."""
 
 
 class Agent:
@@ -126,25 +147,11 @@ class Agent:
 
     def update(self, batch: Batch, gamma: float) -> Update:
         """One gradient step on `batch`."""
-        observation, next_observation = self._tensors(batch.observation), self._tensors(batch.next_observation)
-        action = torch.from_numpy(batch.action).to(self.device)
-        reward = torch.from_numpy(batch.reward).to(self.device)
-        terminated = torch.from_numpy(batch.terminated).to(self.device)
-        weights = torch.from_numpy(batch.weights).to(self.device)
-        switches = self.config.switches
-        with torch.no_grad(), autocast(self.config.precision, self.device):
-            target_next = self._target_next(batch.next_serial, next_observation)  # (B, A, N)
-            online_next = self.online(next_observation, self.tau).float() if switches["double"] else target_next
-        next_action = select_next_actions(online_next, target_next, double=switches["double"])  # eq. 5
-        target = distributional_target(reward, terminated, gamma, target_next, next_action)  # (B, N)
-        with autocast(self.config.precision, self.device):
-            z = self.online(observation, self.tau)
-        current = chosen(z.float(), action)  # (B, N); the loss is always float32
-        if switches["distributional"]:
-            per_sample = quantile_huber_loss(current, target, self.tau, self.config.kappa)  # eq. 7-8, (B,)
-        else:
-            per_sample = huber_td_loss(current[:, 0], target[:, 0], self.config.kappa)
-        loss = (weights * per_sample).mean()  # eq. 9's importance weights
+        observation = self._tensors(batch.observation)
+        z = self._z(observation)  # (B, A, N)
+        current = chosen(z, torch.from_numpy(batch.action).to(self.device))  # (B, N)
+        per_sample = self._objective(batch, z, current, gamma)  # (B,)
+        loss = (torch.from_numpy(batch.weights).to(self.device) * per_sample).mean()  # eq. 9's importance weights
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
@@ -152,6 +159,55 @@ class Agent:
         q = current.detach().mean(1)  # (B,): Q(s, a), the mean of the quantiles
         above = 0 if self.bound is None else int((q > self.bound.at(observation["goal"][:, 0])).sum())
         return Update(float(loss.detach()), per_sample.detach().cpu().numpy(), float(current.detach().mean()), above)
+
+    @torch.no_grad()
+    def held_out(self, batch: Batch, gamma: float, chunk: int = 256) -> HeldOut:
+        """How the online network fits transitions it does not train on (a held-out split of the logs): the
+        signals of learning that need no sim. Read `chunk` rows at a time (a camera batch is large)."""
+        td, agree, starts = [], [], []
+        for begin in range(0, len(batch), chunk):
+            part = batch.rows(slice(begin, begin + chunk))
+            z = self._z(self._tensors(part.observation))  # (b, A, N)
+            action = torch.from_numpy(part.action).to(self.device)
+            td.append(self._td_loss(chosen(z, action), part, gamma, cached=False))  # (b,)
+            q = q_values(z)  # (b, A)
+            agree.append(q.argmax(1) == action)
+            starts.append(q[torch.from_numpy(part.first).to(self.device)].max(1).values)
+        initial = torch.cat(starts)
+        return HeldOut(float(torch.cat(td).mean()), float(torch.cat(agree).float().mean()),
+                       float(initial.mean()) if len(initial) else None)
+
+    def _z(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Z(s, ·) of the online network, (B, A, N) in float32 (the loss always is)."""
+        with autocast(self.config.precision, self.device):
+            return self.online(observation, self.tau).float()
+
+    def _objective(self, batch: Batch, z: torch.Tensor, current: torch.Tensor, gamma: float) -> torch.Tensor:
+        """The per-transition loss `agent.objective` names (B,), for Z(s, ·) `z` and `current` = Z(s, a)."""
+        if self.config.objective == "bc":
+            return logged_action_cross_entropy(q_values(z), torch.from_numpy(batch.action).to(self.device))
+        per_sample = self._td_loss(current, batch, gamma, cached=True)
+        if self.config.objective == "cql":  # CQL(H): the TD loss + α (logsumexp_a Q − Q(s, a_data))
+            actions = torch.from_numpy(batch.action).to(self.device)
+            per_sample = per_sample + self.config.cql_alpha * logged_action_cross_entropy(q_values(z), actions)
+        return per_sample
+
+    def _td_loss(self, current: torch.Tensor, batch: Batch, gamma: float, *, cached: bool) -> torch.Tensor:
+        """The algorithm's TD loss per transition (B,), for `current` (B, N) = Z(s, a) of the logged actions;
+        `cached` reads Z_target(s′) through the target cache (only for the replay's own transitions)."""
+        switches = self.config.switches
+        next_observation = self._tensors(batch.next_observation)
+        reward = torch.from_numpy(batch.reward).to(self.device)
+        terminated = torch.from_numpy(batch.terminated).to(self.device)
+        with torch.no_grad(), autocast(self.config.precision, self.device):
+            target_next = (self._target_next(batch.next_serial, next_observation) if cached
+                           else self.target(next_observation, self.tau).float())  # (B, A, N)
+            online_next = self.online(next_observation, self.tau).float() if switches["double"] else target_next
+        next_action = select_next_actions(online_next, target_next, double=switches["double"])  # eq. 5
+        target = distributional_target(reward, terminated, gamma, target_next, next_action)  # (B, N)
+        if switches["distributional"]:
+            return quantile_huber_loss(current, target, self.tau, self.config.kappa)  # eq. 7-8, (B,)
+        return huber_td_loss(current[:, 0], target[:, 0], self.config.kappa)
 
     def health(self, batch: Batch) -> dict[str, object]:
         """The online network's feature norms and dead hidden units on `batch`'s states

@@ -19,6 +19,10 @@ ALGORITHMS: dict[str, dict[str, bool]] = {
 }
 OBSERVATIONS = ("camera+lidar", "camera", "lidar")
 PRECISIONS = ("float32", "bfloat16")
+OBJECTIVES = ("td", "cql", "bc")
+"""What an update minimises: the algorithm's TD loss (QR's quantile Huber loss, or the Huber TD loss), the TD loss
+plus `cql_alpha` times CQL(H)'s regulariser (Kumar et al. 2020), or behaviour cloning's cross-entropy on the logged
+actions alone (`losses.logged_action_cross_entropy`). The last two are for learning from logs (`train --offline`)."""
 
 
 @dataclass
@@ -65,6 +69,13 @@ class AgentConfig:
     """Added to every priority so no transition is never sampled again."""
     kappa: float = 1.0
     """Huber threshold (eq. 8)."""
+    objective: str = "td"
+    """One of OBJECTIVES: 'td' (the paper's), 'cql' or 'bc' (offline)."""
+    cql_alpha: float = 1.0
+    """CQL's weight α on its regulariser beside the TD loss (objective 'cql'). Kumar et al. use 1.0 with 10 % of an
+    Atari replay and 4.0 with 1 %, d3rlpy's DiscreteCQL defaults to 1.0; qrkit's datasets are tens of thousands of
+    transitions from one or a few policies, the 10 % regime (docs/results.md, "Learning from logs", measures
+    others)."""
     max_grad_norm: float = 10.0
     """Gradient clipping by global norm."""
     conv_channels: tuple[int, int, int] = (32, 64, 64)
@@ -101,6 +112,8 @@ class AgentConfig:
                               f"(choose from: {', '.join(ALGORITHMS)})")
         if self.precision not in PRECISIONS:
             raise ConfigError(f"agent.precision: must be one of {', '.join(PRECISIONS)}, got {shown(self.precision)}")
+        if self.objective not in OBJECTIVES:
+            raise ConfigError(f"agent.objective: must be one of {', '.join(OBJECTIVES)}, got {shown(self.objective)}")
         if self.observation not in OBSERVATIONS:
             raise ConfigError(f"agent.observation: must be one of {', '.join(OBSERVATIONS)}, "
                               f"got {shown(self.observation)}")
@@ -121,6 +134,7 @@ class AgentConfig:
             ("agent.per_beta_start", 0 <= self.per_beta_start <= 1),
             ("agent.per_eps", self.per_eps > 0),
             ("agent.kappa", self.kappa > 0),
+            ("agent.cql_alpha", self.cql_alpha >= 0),
             ("agent.max_grad_norm", self.max_grad_norm > 0),
             ("agent.scan_chunk", self.scan_chunk >= 1),
         ]

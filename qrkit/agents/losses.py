@@ -111,3 +111,27 @@ def distributional_target(
     next_z = chosen(target_next_z.detach(), next_actions)  # (B, N)
     bootstrap = 1.0 - terminated.to(next_z.dtype)  # (B,)
     return reward.to(next_z.dtype)[:, None] + gamma * bootstrap[:, None] * next_z  # (B, N)
+
+
+
+# -- offline objectives ------------------------------------------------------------------------
+# Learning from logs alone, the TD target bootstraps from actions the data never took, whose estimates nothing
+# corrects: they climb, and the greedy policy follows them (Kumar et al. 2020). CQL adds the term below to the TD
+# loss, behaviour cloning trains on it alone; per transition, so PER's importance weights apply to it as to the
+# TD loss and the batch mean estimates it over the dataset.
+
+
+def logged_action_cross_entropy(q: Tensor, actions: Tensor) -> Tensor:
+    """logsumexp_a Q(s, a) − Q(s, a_data) per transition, shape (B,): the cross-entropy of the logged actions
+    under softmax(Q(s, ·)).
+
+    q: (B, A) the online network's Q(s, ·), the mean of the quantiles (`networks.q_values`); actions: (B,) the
+    logged actions. Two objectives in one: CQL(H)'s regulariser (Kumar et al. 2020, eq. 4 with the entropy
+    regulariser; α times it beside the TD loss), which pushes Q down on every action by its softmax weight and
+    up on the logged one, so that actions the data never took are not valued above the data's; and, alone,
+    behaviour cloning on the agent's own network, whose greedy action is then the most likely logged one.
+    It is > 0, and tends to 0 only as the logged action's Q rises above every other's without bound.
+    """
+    if q.dim() != 2 or actions.shape != q.shape[:1]:
+        raise ValueError(f"expected q (B, A) and actions (B,), got {tuple(q.shape)}, {tuple(actions.shape)}")
+    return torch.logsumexp(q, dim=1) - q.gather(1, actions.long()[:, None])[:, 0]  # (B,)

@@ -31,6 +31,7 @@ prioritization the leaves are 1 and indices are drawn uniformly (i.i.d.) among t
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -89,9 +90,17 @@ class Batch:
     next_observation: dict[str, np.ndarray]  # s′, keyed as `observation`
     terminated: np.ndarray  # (B,) float32: 1.0 where o_{t+1} is terminal (no bootstrap)
     weights: np.ndarray  # (B,) float32 importance weights, max 1 (all 1 when uniform)
+    first: np.ndarray  # (B,) bool: s is its episode's first observation (the state after reset)
 
     def __len__(self) -> int:
         return len(self.indices)
+
+    def rows(self, part: slice) -> Batch:
+        """Rows `part` of every array."""
+        def cut(value: Any) -> Any:
+            return {key: array[part] for key, array in value.items()} if isinstance(value, dict) else value[part]
+
+        return dataclasses.replace(self, **{f.name: cut(getattr(self, f.name)) for f in dataclasses.fields(self)})
 
 
 class ReplayBuffer:
@@ -271,6 +280,7 @@ class ReplayBuffer:
             next_observation=next_observation,
             terminated=self._terminated[indices].astype(np.float32),
             weights=weights,
+            first=steps == 1,
         )
 
     def _stack_slots(self, slots: np.ndarray, steps: np.ndarray) -> np.ndarray:

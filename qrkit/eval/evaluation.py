@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,7 @@ from qrkit.provenance import provenance
 from qrkit.rollout import worker
 from qrkit.rollout.episodes import open_recording
 from qrkit.rollout.metrics import EpisodeResult, Rounds, rounds_within
-from qrkit.rollout.policies import make_policy, policy_labels
+from qrkit.rollout.policies import Policy, as_policy, policy_labels, policy_name
 
 
 @dataclass
@@ -62,7 +62,7 @@ def check_report_size(config: SimConfig, policies: int, episodes: int) -> None:
 
 def evaluate(
     config: SimConfig,
-    policies: list[str],
+    policies: Sequence[str | Policy],
     episodes: int,
     seed: int,
     *,
@@ -74,7 +74,9 @@ def evaluate(
     on_episode: Callable[[str, EpisodeResult], None] | None = None,
 ) -> list[PolicyEvaluation]:
     """Episodes 0..episodes-1 of each policy; a trained agent (a checkpoint) acts ε-greedily with `epsilon`
-    (0: greedy), its random actions drawn from a stream seeded by each episode's seed.
+    (0: greedy), its random actions drawn from a stream seeded by each episode's seed. A policy is a name (random,
+    scripted), a checkpoint or run folder, or an object of the `qrkit.rollout.policies.Policy` protocol, which
+    acts as it always does (in worker processes, a pickled copy of it).
 
     With `step_budget`, each policy also drives episodes episodes, episodes+1, … until its rounds
     cover the budget (see `rounds_within`). With `record_dir`, the evaluation episodes of policy i go
@@ -86,15 +88,17 @@ def evaluate(
     check_report_size(config, len(policies), episodes)
     if not 0 <= epsilon <= 1:
         raise QrkitError(f"the evaluation's epsilon must be in [0, 1], got {epsilon}")
-    probes = [make_policy(spec, config, epsilon) for spec in policies]  # bad names and checkpoints fail here
-    evaluations = [PolicyEvaluation(spec, probe.describe(), episodes) for spec, probe in zip(policies, probes)]
+    probes = [as_policy(spec, config, epsilon) for spec in policies]  # bad names and checkpoints fail here
+    evaluations = [PolicyEvaluation(policy_name(spec), probe.describe(), episodes)
+                   for spec, probe in zip(policies, probes)]
     datasets: list[DatasetAppender] = []
     recordings: list[worker.Recording] = []
     if record_dir is not None:
         stamp = provenance()
         for label, spec, probe in zip(policy_labels(policies), policies, probes):
             datasets.append(open_recording(Path(record_dir) / label, config, probe,
-                                           {"seed": seed, "policy": spec, "source": "qrkit eval"}, stamp,
+                                           {"seed": seed, "policy": policy_name(spec), "source": "qrkit eval"},
+                                           stamp,
                                            resume=False, overwrite=overwrite))
             recordings.append(worker.Recording(str(datasets[-1].root), stamp, probe.distributional))
     one = functools.partial(_evaluate_one, seed, episodes, tuple(recordings))
@@ -109,7 +113,7 @@ def evaluate(
                 if row is not None:
                     datasets[index].append(row)
                 if on_episode is not None:
-                    on_episode(policies[index], result)
+                    on_episode(evaluations[index].spec, result)
             items = _more_rounds(evaluations, step_budget)
     finally:
         for dataset in datasets:

@@ -80,20 +80,19 @@ EXPLORE_STREAM = 7
 """The evaluation's ε draws come from the generator seeded with (episode seed, EXPLORE_STREAM)."""
 
 
-class CheckpointPolicy:
-    distributional = True  # its Z(s, ·, τ̂), one quantile for the expected-value algorithms
+class NetworkPolicy:
+    """A Q-network as a policy: greedy on the mean of its quantiles, or with probability ε a uniform action, drawn
+    from a stream seeded by each episode's seed. A training run evaluates its online network through it."""
 
-    def __init__(self, path: str | Path, config: SimConfig, epsilon: float = 0.0):
-        trained = load_trained_network(path)
-        check_compatible(trained.path, trained.sim.to_dict(), config, trained.agent.sensors)
-        self.name = str(trained.path)
-        self.sha256 = _sha256(trained.path)
-        self.algo = trained.agent.algo
-        check_precision(trained.agent.precision, "cpu")
-        self._precision = trained.agent.precision  # act as the agent acted in training
-        self._network = trained.network
-        self.step = trained.step
-        self._tau = quantile_midpoints(self._network.quantiles)
+    distributional = True  # its Z(s, ·, τ̂), one quantile for the expected-value algorithms
+    sha256: str | None = None
+
+    def __init__(self, network: QNetwork, *, name: str, algo: str, step: int, precision: str = "float32",
+                 epsilon: float = 0.0):
+        self.name, self.algo, self.step = name, algo, step
+        self._network = network
+        self._precision = precision  # act as the agent acted in training
+        self._tau = quantile_midpoints(network.quantiles)
         self.epsilon = float(epsilon)
         self._explore = np.random.default_rng([0, EXPLORE_STREAM])
 
@@ -118,6 +117,19 @@ class CheckpointPolicy:
 
     def act(self, observation: dict[str, np.ndarray]) -> int:
         return self.decide(observation)[0]
+
+    def describe(self) -> dict[str, object]:
+        return {"kind": "network", "name": self.name, "algo": self.algo, "step": self.step, "epsilon": self.epsilon}
+
+
+class CheckpointPolicy(NetworkPolicy):
+    def __init__(self, path: str | Path, config: SimConfig, epsilon: float = 0.0):
+        trained = load_trained_network(path)
+        check_compatible(trained.path, trained.sim.to_dict(), config, trained.agent.sensors)
+        check_precision(trained.agent.precision, "cpu")
+        super().__init__(trained.network, name=str(trained.path), algo=trained.agent.algo, step=trained.step,
+                         precision=trained.agent.precision, epsilon=epsilon)
+        self.sha256 = _sha256(trained.path)
 
     def describe(self) -> dict[str, object]:
         """Provenance for reports: which checkpoint, exactly."""

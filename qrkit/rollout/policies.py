@@ -7,6 +7,7 @@ and against recorded logs.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol
 
@@ -133,6 +134,16 @@ def make_policy(spec: str, config: SimConfig, epsilon: float = 0.0) -> Policy:
     return CheckpointPolicy(spec, config, epsilon)
 
 
+def as_policy(spec: str | Policy, config: SimConfig, epsilon: float = 0.0) -> Policy:
+    """`make_policy(spec, …)` for a name or a path; a policy object as it is (it acts as it always does, ε aside)."""
+    return make_policy(spec, config, epsilon) if isinstance(spec, str) else spec
+
+
+def policy_name(spec: str | Policy) -> str:
+    """What a report calls the policy: the spec as given, or a policy object's name."""
+    return spec if isinstance(spec, str) else spec.name
+
+
 def trained_task(specs: list[str]) -> tuple[str, SimConfig] | None:
     """The first trained agent among `specs` and the task it was trained on: the task to evaluate on when
     none is chosen. None when every policy is built in, or when that agent's path does not exist
@@ -145,12 +156,12 @@ def trained_task(specs: list[str]) -> tuple[str, SimConfig] | None:
     return trained, trained_sim_config(trained)
 
 
-def policy_labels(policies: list[str]) -> list[str]:
+def policy_labels(policies: Sequence[str | Policy]) -> list[str]:
     """A short name for each policy spec, distinct among them: its own name, or a checkpoint's or run
     folder's stem (folders for recorded episodes, legends of the path plots)."""
     labels = []
     for spec in policies:
-        path = Path(spec)
+        path = Path(policy_name(spec))
         base = (path.stem if path.suffix else path.name) or "policy"
         label, n = base, 2
         while label in labels:

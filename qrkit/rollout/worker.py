@@ -14,7 +14,7 @@ from qrkit.config import SimConfig
 from qrkit.log.recorder import EpisodeFile
 from qrkit.rollout.episodes import drive, start_episode
 from qrkit.rollout.metrics import EpisodeResult
-from qrkit.rollout.policies import BUILTIN_POLICIES, make_policy
+from qrkit.rollout.policies import BUILTIN_POLICIES, Policy, as_policy
 from qrkit.seeding import episode_seed
 from qrkit.sim import NavEnv
 
@@ -32,10 +32,10 @@ class Recording:
 _state: dict[str, Any] = {}
 
 
-def start(config: SimConfig, specs: tuple[str, ...], epsilon: float = 0.0) -> None:
+def start(config: SimConfig, specs: tuple[str | Policy, ...], epsilon: float = 0.0) -> None:
     """Make the env of `config`; the policies `specs` (trained agents ε-greedy with `epsilon`) are made when
     first driven."""
-    if not all(spec in BUILTIN_POLICIES for spec in specs):
+    if not all(isinstance(spec, str) and spec in BUILTIN_POLICIES for spec in specs):
         import torch
 
         # One thread everywhere: the same arithmetic, hence the same greedy actions, in any number
@@ -60,7 +60,7 @@ def drive_episode(policy: int, episode: int, seed: int, recording: Recording | N
     `recording`, also written to its dataset folder, and the row for its index returned."""
     config, env, policies = _state["config"], _state["env"], _state["policies"]
     if policy not in policies:
-        policies[policy] = make_policy(_state["specs"][policy], config, _state["epsilon"])
+        policies[policy] = as_policy(_state["specs"][policy], config, _state["epsilon"])
     seed_k = episode_seed(seed, episode)
     observation = start_episode(env, policies[policy], seed_k)
     log = None

@@ -13,6 +13,7 @@ from qrkit.config import PRESETS as SIM_PRESETS
 from qrkit.config import ConfigData, SimConfig, check_limits, read_config_data
 from qrkit.config import preset as sim_preset
 from qrkit.errors import ConfigError
+from qrkit.seeding import MAX_SEED
 
 MAX_STEP_COUNT = 10**7
 """The largest step count (budget, interval) a training config may give: a run writes a metrics row per
@@ -23,6 +24,11 @@ MAX_CHECKPOINTS = 10_000
 make the run mostly checkpointing."""
 MAX_LOG_ROWS = 100_000
 """The most loss/throughput rows a run may write (steps / log_every), beside its episode rows."""
+MAX_EVALUATIONS = 1000
+"""The most evaluations a run may make (steps / eval_every)."""
+MAX_EVAL_WORK = 10**7
+"""The most env steps all of a run's evaluations may drive at worst (evaluations × eval_episodes ×
+episode.max_steps): hours of the sim on a core, beside the training itself."""
 
 
 @dataclass
@@ -39,6 +45,15 @@ class TrainConfig(ConfigData):
     """Steps between loss/throughput rows in metrics.jsonl (episodes are logged as they end)."""
     keep_checkpoints: int = 2
     """Newest checkpoints kept in the run folder; 0 keeps every one (e.g. for a learning curve)."""
+    eval_episodes: int = 0
+    """Held-out worlds the online network drives greedily every `eval_every` steps (offline: updates) and at the
+    end, each evaluation a metrics row of kind 'eval' (success, collision, timeout and loop rates, SPL, route):
+    the learning curve of a run, and the one sign of learning offline. 0: none."""
+    eval_every: int = 5000
+    """Steps (offline: updates) between those evaluations."""
+    eval_seed: int = 5000
+    """Base seed of the evaluation's worlds: not the worlds of training, nor, by default, those of seed 1000 that
+    qrkit's final reports use, so that a checkpoint picked on this curve is still tested on unseen worlds."""
     reproducible: bool = False
     """Train with torch's kernels capped at AVX2 (`qrkit.kernels`), so that the same seed gives the same weights
     on any x86-64 CPU with AVX2; other numbers than the default kernels', and a little slower (bench_agent)."""
@@ -49,7 +64,10 @@ class TrainConfig(ConfigData):
         except ConfigError as exc:  # the task's own checks name its fields from the task's top
             raise ConfigError(f"sim.{exc}") from None
         self.agent.validate()
-        for name in ("steps", "checkpoint_every", "log_every"):
+        if self.eval_episodes < 0 or not 0 <= self.eval_seed <= MAX_SEED:
+            raise ConfigError(f"eval_episodes, eval_seed: impossible values {self.eval_episodes!r}, "
+                              f"{self.eval_seed!r} (a count, and a seed from 0 to {MAX_SEED})")
+        for name in ("steps", "checkpoint_every", "log_every", "eval_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)!r}")
         if self.keep_checkpoints < 0:
@@ -57,13 +75,19 @@ class TrainConfig(ConfigData):
         if self.reproducible and self.agent.precision != "float32":
             raise ConfigError("reproducible: the reproducible mode caps the kernels at AVX2, which has no bfloat16 "
                               "LSTM; train it with agent.precision float32")
-        counts = ("steps", "checkpoint_every", "log_every", "keep_checkpoints")
+        counts = ("steps", "checkpoint_every", "log_every", "keep_checkpoints", "eval_every")
         check_limits(self, dict.fromkeys(counts, (MAX_STEP_COUNT, "a step count whose rows qrkit reads back")))
         for name, most, what in (("checkpoint_every", MAX_CHECKPOINTS, "checkpoints, each with the replay"),
-                                 ("log_every", MAX_LOG_ROWS, "metrics rows")):
+                                 ("log_every", MAX_LOG_ROWS, "metrics rows"),
+                                 ("eval_every", MAX_EVALUATIONS, "evaluations")):
             if self.steps // getattr(self, name) > most:
                 raise ConfigError(f"{name}: {getattr(self, name)} makes {self.steps // getattr(self, name)} {what} "
                                   f"over {self.steps} steps (at most {most}); raise it")
+        evaluations = self.steps // self.eval_every + 1
+        if self.eval_episodes and evaluations * self.eval_episodes * self.sim.episode.max_steps > MAX_EVAL_WORK:
+            raise ConfigError(f"eval_episodes: {evaluations} evaluations of {self.eval_episodes} episodes drive up to "
+                              f"{evaluations * self.eval_episodes * self.sim.episode.max_steps} env steps (at most "
+                              f"{MAX_EVAL_WORK}); evaluate fewer episodes or less often (eval_every)")
         return self
 
 

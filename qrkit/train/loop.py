@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
 import math
 import time
@@ -26,7 +28,7 @@ from qrkit.provenance import provenance
 from qrkit.seeding import pack_generator, train_episode_seed, unpack_generator
 from qrkit.sim import OUTCOMES, NavEnv
 from qrkit.train.config import TrainConfig
-from qrkit.train.prefill import prefill
+from qrkit.train.prefill import LoggedData, logged_data, prefill
 from qrkit.train.run import Metrics, RunDir, settings_of
 
 
@@ -41,6 +43,7 @@ def train(
     seed: int = 0,
     datasets: Sequence[str | Path] = (),
     offline: bool = False,
+    validation: Sequence[str | Path] = (),
     resume: bool = False,
     overwrite: bool = False,
     record_dir: str | Path | None = None,
@@ -49,6 +52,10 @@ def train(
     on_note: Callable[[str], None] | None = None,
 ) -> Trained:
     """Train to `config.steps` env steps (offline: gradient updates); returns the final state.
+
+    With `validation` (held-out logs, e.g. `qrkit dataset split`'s val part), every evaluation (`eval_every`) also
+    writes a row of kind 'held_out': TD error, action agreement and initial-state value on them, the signals of
+    learning that need no sim.
 
     With `record_dir`, every live episode is also written there as a dataset (`qrkit record`'s
     format), so a run's experience can be shared and trained from. The run folder is locked while
@@ -65,18 +72,59 @@ def train(
         check_reproducible()
     if resume and overwrite:
         raise QrkitError("--resume continues a run, --overwrite replaces it: give one")
+    if not offline and cfg.agent.objective == "bc":
+        raise QrkitError("agent.objective bc clones the logged actions: train it with --offline and --dataset")
+    held_out_names = [str(Path(d)) for d in validation]
+    if set(held_out_names) & set(names):
+        raise QrkitError(f"{sorted(set(held_out_names) & set(names))[0]}: given as --dataset and as --validation; "
+                         "the held-out signals need logs the agent does not train on (qrkit dataset split)")
+    replay, data = _replay(cfg, names, offline, seed, on_note)
+    held_out = _held_out(cfg, held_out_names, seed)
     run = RunDir(run_dir)
     with run.locked():
-        run.start(settings_of(cfg, seed=seed, datasets=names, offline=offline, record=record_dir), resume=resume,
-                  overwrite=overwrite, machine=machine())
+        run.start(settings_of(cfg, seed=seed, datasets=names, offline=offline, record=record_dir,
+                              validation=held_out_names), resume=resume,
+                  overwrite=overwrite, machine=machine(), data=None if data is None else data.to_dict())
         keep_freed_memory()  # each update's tensors reuse the last one's memory instead of faulting in anew
-        learner = Trained(TrainState(), Agent(cfg.agent, cfg.sim, device=device, seed=seed),
-                          build_replay(cfg.agent, cfg.sim, seed=seed), np.random.default_rng([seed, 1]))
+        learner = Trained(TrainState(), Agent(cfg.agent, cfg.sim, device=device, seed=seed), replay,
+                          np.random.default_rng([seed, 1]))
         # a checkpoint that does not fit this run (tampered tensors, NaN weights) is passed over like a damaged one
         metrics_bytes = (run.load_last(lambda checkpoint: _restore(checkpoint, learner, cfg), on_note) if resume
                          else None)
         return _train(run, cfg, learner, metrics_bytes, seed=seed, datasets=names, offline=offline, resume=resume,
-                      record_dir=record_dir, on_progress=on_progress)
+                      record_dir=record_dir, held_out=held_out, on_progress=on_progress)
+
+
+def _replay(cfg: TrainConfig, names: list[str], offline: bool, seed: int,
+            on_note: Callable[[str], None] | None) -> tuple[ReplayBuffer, LoggedData | None]:
+    """The run's replay, and what its logs hold: all of them offline; live, the replay keeps the newest
+    `replay_size` of them (it is a ring), and a note says so."""
+    data = (logged_data(names, cfg.sim, cfg.agent.sensors, None if offline else cfg.agent.replay_size) if names
+            else None)
+    replay = build_replay(cfg.agent, cfg.sim, seed=seed,
+                          offline_observations=data.observations if offline and data else None)
+    if data is not None and data.kept < data.transitions and on_note is not None:
+        on_note(f"note: the replay (agent.replay_size {cfg.agent.replay_size}) keeps the newest {data.kept} of the "
+                f"{data.transitions} transitions in {', '.join(names)}")
+    return replay, data
+
+
+MAX_HELD_OUT = 2048
+"""The held-out transitions each evaluation reads (drawn once, uniformly, from the --validation logs)."""
+
+
+def _held_out(cfg: TrainConfig, names: list[str], seed: int) -> Batch | None:
+    """Up to MAX_HELD_OUT transitions of the --validation logs, the same at every evaluation and on resume."""
+    if not names:
+        return None
+    data = logged_data(names, cfg.sim, cfg.agent.sensors, None)
+    replay = build_replay(cfg.agent, cfg.sim, seed=seed, offline_observations=data.observations)
+    prefill(replay, names, cfg.sim)
+    return replay.sample_uniform(MAX_HELD_OUT, np.random.default_rng([seed, HELD_OUT_STREAM]))
+
+
+HELD_OUT_STREAM = 2
+"""The held-out draw's generator is seeded with (seed, HELD_OUT_STREAM); exploration's is (seed, 1)."""
 
 
 @dataclass
@@ -123,14 +171,14 @@ class Trained:
 
 def _train(run: RunDir, cfg: TrainConfig, learner: Trained, metrics_bytes: int | None, *,
            seed: int, datasets: list[str], offline: bool, resume: bool, record_dir: str | None,
-           on_progress: Callable[[dict[str, Any]], None] | None) -> Trained:
+           held_out: Batch | None, on_progress: Callable[[dict[str, Any]], None] | None) -> Trained:
     """Set up from where the run had got to (`metrics_bytes` None: a fresh run), then the live or the offline loop."""
     if metrics_bytes is None:  # a fresh run (or one resumed before its first checkpoint)
         learner.state = TrainState(prefilled=prefill(learner.replay, datasets, cfg.sim))
     # A run resumed before its first checkpoint starts afresh: the rows it had logged go too.
     metrics = Metrics(run.metrics_path, keep_bytes=metrics_bytes or 0)
     try:
-        steps = _Steps(run, cfg, learner, metrics, seed, on_progress)
+        steps = _Steps(run, cfg, learner, metrics, seed, held_out, on_progress)
         if offline:
             _offline(steps)
         else:
@@ -192,9 +240,9 @@ class _Steps:
     checkpoint every `checkpoint_every`."""
 
     def __init__(self, run: RunDir, cfg: TrainConfig, learner: Trained, metrics: Metrics, seed: int,
-                 on_progress: Callable[[dict[str, Any]], None] | None):
-        self.run, self.cfg, self.learner, self.metrics, self.seed, self.on_progress = (
-            run, cfg, learner, metrics, seed, on_progress)
+                 held_out: Batch | None, on_progress: Callable[[dict[str, Any]], None] | None):
+        self.run, self.cfg, self.learner, self.metrics, self.seed, self.held_out, self.on_progress = (
+            run, cfg, learner, metrics, seed, held_out, on_progress)
         self.started, self.started_step = time.perf_counter(), learner.state.step
         self.batch: Batch | None = None  # the interval's last update's, which its row's network health is measured on
 
@@ -214,6 +262,12 @@ class _Steps:
             agent.sync_target()
         if step % self.cfg.log_every == 0 or step == self.cfg.steps:
             self._row(step, epsilon)
+        # before the checkpoint, so that the row is in the metrics it keeps and a resumed run never evaluates twice
+        if step % self.cfg.eval_every == 0 or step == self.cfg.steps:
+            if self.cfg.eval_episodes:
+                self._evaluate(step)
+            if self.held_out is not None:
+                self._held_out_row(step)
         if step % self.cfg.checkpoint_every == 0 or step == self.cfg.steps:
             self.run.save(step, _checkpoint(self.cfg, self.seed, state, agent, replay, self.learner.explore,
                                             self.metrics), keep=self.cfg.keep_checkpoints)
@@ -238,6 +292,35 @@ class _Steps:
             row["epsilon"] = epsilon
         self.metrics.write(row)
         state.loss_sum, state.loss_count, state.q_sum, state.q_above = 0.0, 0, 0.0, 0
+        if self.on_progress is not None:
+            self.on_progress(row)
+
+
+    def _evaluate(self, step: int) -> None:
+        """The online network, greedy, on `eval_episodes` held-out worlds: a metrics row of kind 'eval'. It draws on
+        no training RNG, so a run trains the same numbers with or without it."""
+        from qrkit.eval import evaluate, summarize
+        from qrkit.rollout.checkpoint_policy import NetworkPolicy
+
+        cfg, agent = self.cfg, self.learner.agent
+        policy = NetworkPolicy(copy.deepcopy(agent.online).cpu().eval(), name=f"{self.run.root} at step {step}",
+                               algo=cfg.agent.algo, step=step, precision=cfg.agent.precision)
+        [evaluation] = evaluate(cfg.sim, [policy], cfg.eval_episodes, cfg.eval_seed)
+        aggregate = summarize(evaluation.evaluated)
+        row = {"kind": "eval", "step": step, "updates": self.learner.state.updates, "seed": cfg.eval_seed,
+               **{key: value for key, value in dataclasses.asdict(aggregate).items() if key != "rounds"}}
+        self.metrics.write(row)
+        if self.on_progress is not None:
+            self.on_progress(row)
+
+
+    def _held_out_row(self, step: int) -> None:
+        """The signals on the --validation logs (`Agent.held_out`): a metrics row of kind 'held_out'."""
+        assert self.held_out is not None
+        signals = self.learner.agent.held_out(self.held_out, self.cfg.agent.gamma)
+        row = {"kind": "held_out", "step": step, "updates": self.learner.state.updates,
+               "transitions": len(self.held_out), **signals._asdict()}
+        self.metrics.write(row)
         if self.on_progress is not None:
             self.on_progress(row)
 

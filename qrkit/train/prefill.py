@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 from qrkit.agents.replay import ReplayBuffer
 from qrkit.config import SimConfig, check_compatible
@@ -14,6 +16,54 @@ from qrkit.sim.sensors import SENSORS
 
 LOG_COLUMNS = {sensor.key: sensor.column for sensor in SENSORS.values()}
 """The `EpisodeLog` column that holds each observation key, one array per step (the camera's single frames)."""
+
+
+@dataclass(frozen=True)
+class LoggedData:
+    """What a run's --dataset logs hold, from their checked indexes, and how many of their transitions its replay
+    keeps: all of them offline, the newest `replay_size`'s worth live (the replay is a ring)."""
+
+    datasets: tuple[str, ...]
+    episodes: int
+    transitions: int
+    kept: int
+    """Transitions in the replay once prefilled."""
+
+    @property
+    def observations(self) -> int:
+        """Replay slots the episodes take: each stores its first observation besides one per transition."""
+        return self.episodes + self.transitions
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "datasets": list(self.datasets)}
+
+
+def logged_data(roots: Sequence[str | Path], sim: SimConfig, sensors: Collection[str],
+                capacity: int | None) -> LoggedData:
+    """Count the transitions of the datasets `roots` (each checked to fit `sim` for an agent reading `sensors`),
+    and those a replay of `capacity` observations keeps (None: a replay sized to hold them all). A dataset without
+    a transition is refused: a run would train on nothing, or on the other datasets without saying so."""
+    steps: list[int] = []
+    for root in map(Path, roots):
+        dataset = open_dataset(root)
+        check_compatible(root, dataset.info["config"], sim, sensors)
+        if not any(row["steps"] for row in dataset.rows):
+            raise QrkitError(f"{root}: no transitions to train from ({len(dataset.rows)} episodes of no step)")
+        steps += [row["steps"] for row in dataset.rows]
+    transitions = sum(steps)
+    return LoggedData(tuple(map(str, roots)), len(steps), transitions,
+                      transitions if capacity is None else _kept(steps, capacity))
+
+
+def _kept(steps: list[int], capacity: int) -> int:
+    """Transitions left in a ring of `capacity` observations after adding episodes of `steps` in order: the
+    newest `capacity` observations, less each episode's first one among them (a start ends no transition)."""
+    kept, room = 0, capacity
+    for n in reversed(steps):
+        if n + 1 > room:
+            return kept + min(room, n)
+        kept, room = kept + n, room - n - 1
+    return kept
 
 
 def prefill(replay: ReplayBuffer, roots: Sequence[str | Path], sim: SimConfig) -> int:

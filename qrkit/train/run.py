@@ -53,13 +53,14 @@ class RunDir:
         return self.root / METRICS
 
     def start(self, settings: dict[str, Any], *, resume: bool, overwrite: bool = False,
-              machine: dict[str, Any] | None = None) -> None:
+              machine: dict[str, Any] | None = None, data: dict[str, Any] | None = None) -> None:
         """Create the folder for a new run, or check that a resumed one was started the same way.
 
         A resumed run may only grow its `steps` (a finished run extended: PER's beta then anneals over
         the new budget from where it stood). `overwrite` replaces a run folder, and only one: it removes
         what a run writes and refuses a folder holding anything else. `machine` (`qrkit.kernels.machine`)
-        is recorded beside the settings of a new run, as provenance: a run may resume on another machine.
+        is recorded beside the settings of a new run, as provenance: a run may resume on another machine. So is
+        `data` (`LoggedData.to_dict`): what its --dataset logs held and what its replay kept of them.
         """
         path = self.root / RUN_CONFIG
         if resume:
@@ -67,11 +68,13 @@ class RunDir:
                 raise RunError(f"{self.root}: no run to resume (no {RUN_CONFIG})")
             recorded = read_settings(path)
             started_on = recorded.pop("machine", None)
+            logged = recorded.pop("data", None)
             # A config written before a field existed reads as that field's default.
             recorded["config"] = _filled(recorded["config"], path)
             changed = changed_fields(recorded, settings)
             if changed == ["config.steps"] and settings["config"]["steps"] > recorded["config"]["steps"]:
-                extended = settings if started_on is None else {**settings, "machine": started_on}
+                extended = {**settings, **({} if started_on is None else {"machine": started_on}),
+                            **({} if logged is None else {"data": logged})}
                 write_atomically(path, _settings_bytes(extended))  # extended: the run now aims further
             elif changed:
                 shown = ", ".join(f"{field} ({_get(recorded, field)!r} then, {_get(settings, field)!r} now)"
@@ -86,7 +89,8 @@ class RunDir:
                                "--overwrite to replace it")
             self._remove_run()
         (self.root / CHECKPOINTS).mkdir(parents=True, exist_ok=True)
-        write_atomically(path, _settings_bytes(settings if machine is None else {**settings, "machine": machine}))
+        extras = {key: value for key, value in (("machine", machine), ("data", data)) if value is not None}
+        write_atomically(path, _settings_bytes({**settings, **extras}))
 
     def _remove_run(self) -> None:
         """Delete a run folder's own files, after checking that nothing else is there."""
@@ -277,6 +281,7 @@ def _get(data: Any, dotted: str) -> Any:
 
 
 def settings_of(config: TrainConfig, *, seed: int, datasets: list[str], offline: bool,
-                record: str | None) -> dict[str, Any]:
-    """What defines a run: a resume must match it exactly."""
-    return {"config": config.to_dict(), "seed": seed, "datasets": datasets, "offline": offline, "record": record}
+                record: str | None, validation: list[str] | None = None) -> dict[str, Any]:
+    """What defines a run: a resume must match it exactly. `validation` (held-out logs) is recorded where given."""
+    return {"config": config.to_dict(), "seed": seed, "datasets": datasets, "offline": offline, "record": record,
+            **({"validation": validation} if validation else {})}

@@ -1,4 +1,5 @@
-"""A training run's curves from its metrics.jsonl: return, success rate, loss, mean Q and ε against env steps.
+"""A training run's curves from its metrics.jsonl: return, success rate (training's and held-out), loss, mean Q and
+ε against env steps (offline: updates).
 
 They go on their own `train_step` timeline: a run's steps count the whole training (tens of
 thousands), an episode's `step` counts one episode, and one axis for both would squash the episodes.
@@ -19,6 +20,7 @@ TIMELINE = "train_step"
 CURVES = {
     "return": ("episode", "return", "episode return"),
     "success_rate": ("train", "success_rate", "success rate (last 100 episodes)"),
+    "eval_success_rate": ("eval", "success_rate", "held-out success rate (greedy; eval_episodes worlds)"),
     "loss": ("train", "loss", "loss"),
     "q_mean": ("train", "q_mean", "mean Q(s, a) of the updates"),
     "epsilon": ("train", "epsilon", "ε"),
