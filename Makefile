@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 
 # reward check -> record -> export (Minari) and import (a ROS bag) -> train (offline from the import; live,
 # prefilled from the recording) -> eval against the baselines -> view -> dataset merge, filter, split and
-# offline training from the successes;
+# offline training from the successes; CQL from 100 scripted episodes against the scripted driver;
 # then the committed paper-lidar agent on the paper's own task; then a smoke sweep across seeds.
 demo: $(STAMP)
 	mkdir -p runs
@@ -45,6 +45,14 @@ demo: $(STAMP)
 	rm -rf runs/demo-offline-successes
 	$(BIN)/qrkit train --out runs/demo-offline-successes --preset fast --dataset runs/demo-split/train --offline \
 		--steps 300
+	# learning from logs: CQL from 100 scripted episodes, evaluated while it trains, then against its behaviour
+	$(BIN)/qrkit record --out runs/demo-logs --preset small --policy scripted --episodes 100 --seed 1 --workers 2 \
+		--overwrite
+	rm -rf runs/demo-offline-cql
+	$(BIN)/qrkit train --out runs/demo-offline-cql --preset fast --dataset runs/demo-logs --offline --objective cql \
+		--steps 5000 --eval-episodes 20 --eval-every 2500
+	$(BIN)/qrkit eval runs/demo-offline-cql scripted --preset small --episodes 20 --seed 1000 \
+		--out runs/demo-offline-eval.json --overwrite
 	$(BIN)/qrkit eval results/paper-camera/weights-seed1-step435000.pt results/paper-lidar/weights-seed0.pt scripted \
 		--preset paper --episodes 10 --seed 1000 --epsilon 0.05 --workers 2 --out runs/demo-paper-eval.json --overwrite
 	rm -rf runs/demo-sweep
@@ -63,6 +71,8 @@ demo: $(STAMP)
 	@echo "  runs/demo.rrd         the Rerun recording: open with  .venv/bin/rerun runs/demo.rrd"
 	@echo "  runs/demo-split/      the scripted successes (merged, filtered) as train and val datasets;"
 	@echo "                        runs/demo-offline-successes trained offline from train"
+	@echo "  runs/demo-offline-cql  CQL trained offline from 100 scripted episodes (runs/demo-logs), its held-out"
+	@echo "                        success in metrics.jsonl; runs/demo-offline-eval.json against the scripted driver"
 	@echo "  runs/demo-paper-eval.json  the committed paper (camera + lidar) and paper-lidar agents against scripted"
 	@echo "                        on 10 paper worlds, 0.05-greedy"
 	@echo "  runs/demo-sweep       a 2 algorithms x 2 seeds smoke sweep; its report: qrkit sweep report runs/demo-sweep"

@@ -112,7 +112,13 @@ def info_command(path: str, as_json: bool) -> None:
 @click.option("--out", "name", required=True, metavar="NAME",
               help="The Minari dataset id, e.g. qrkit/sample-small-v0.")
 @click.option("--overwrite", is_flag=True, help="Replace a Minari dataset of that id.")
-def export_command(dataset_path: str, fmt: str, name: str, overwrite: bool) -> None:
+@click.option("--ref-min-score", type=float, default=None,
+              help="The mean return that scores 0 in `minari.get_normalized_score` (D4RL's: a random policy's; "
+                   "`qrkit eval random … --out R.json` gives it as mean_return). With --ref-max-score.")
+@click.option("--ref-max-score", type=float, default=None,
+              help="The mean return that scores 100 (D4RL's: an expert's; qrkit's tables: the online agent's).")
+def export_command(dataset_path: str, fmt: str, name: str, overwrite: bool, ref_min_score: float | None,
+                   ref_max_score: float | None) -> None:
     """Export DATASET (a qrkit dataset folder) for other tools.
 
     Minari: every episode with the observations of qrkit/Nav-v0 (image stack, scan, goal), actions,
@@ -123,8 +129,13 @@ def export_command(dataset_path: str, fmt: str, name: str, overwrite: bool) -> N
     from qrkit.interop.minari import export_minari
     from qrkit.log.dataset import open_dataset
 
+    from qrkit.errors import QrkitError
+
+    if (ref_min_score is None) != (ref_max_score is None):
+        raise QrkitError("give --ref-min-score and --ref-max-score together (Minari normalises by both)")
     dataset = open_dataset(dataset_path)
-    exported = export_minari(dataset, name, overwrite=overwrite)
+    reference = None if ref_min_score is None or ref_max_score is None else (ref_min_score, ref_max_score)
+    exported = export_minari(dataset, name, overwrite=overwrite, reference=reference)
     click.echo(f"{name}: {exported.total_episodes} episodes, {exported.total_steps} steps (Minari, "
                f"{exported.spec.data_path})")
 

@@ -66,3 +66,20 @@ def test_a_relative_minari_datasets_path_is_taken_from_the_working_folder(tmp_pa
     assert result.exit_code == 0, result.output
     assert (tmp_path / "runs/minari/qrkit/rel-v0/data/main_data.hdf5").is_file()
     assert os.environ["MINARI_DATASETS_PATH"] == "runs/minari"
+
+
+def test_reference_scores_make_minari_normalise_returns(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    runner = CliRunner()
+    result = runner.invoke(cli, ["export", str(SAMPLE), "--out", "ref-v0", "--ref-min-score=-19.3",
+                                 "--ref-max-score", "18.9"])
+    assert result.exit_code == 0, result.output
+    exported = minari.load_dataset("ref-v0")
+    normalised = minari.get_normalized_score(exported, np.array([-19.3, 18.9, -0.2]))
+    np.testing.assert_allclose(normalised, [0.0, 1.0, 0.5], atol=1e-9)  # Minari's scale is 0 to 1
+    for args, message in ((["--ref-min-score", "1"], "together"),
+                          (["--ref-min-score", "2", "--ref-max-score", "1"], "the minimum first"),
+                          (["--ref-min-score", "nan", "--ref-max-score", "1"], "two finite returns")):
+        refused = runner.invoke(cli, ["export", str(SAMPLE), "--out", "bad-v0", *args])
+        assert refused.exit_code == 2 and message in refused.output and "Traceback" not in refused.output
+        assert "bad-v0" not in minari.list_local_datasets()

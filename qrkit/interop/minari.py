@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import re
 import shutil
@@ -43,8 +44,14 @@ DATASET_ID = re.compile(r"(?:[A-Za-z0-9_][A-Za-z0-9_-]*/)*[A-Za-z0-9_][A-Za-z0-9
 leading slash: the id names a folder inside MINARI_DATASETS_PATH and must not lead out of it."""
 
 
-def export_minari(dataset: Dataset, name: str, *, overwrite: bool = False) -> Any:
-    """Write `dataset` as the Minari dataset `name` ("namespace/name-v0" or "name-v0") and return it."""
+def export_minari(dataset: Dataset, name: str, *, overwrite: bool = False,
+                  reference: tuple[float, float] | None = None) -> Any:
+    """Write `dataset` as the Minari dataset `name` ("namespace/name-v0" or "name-v0") and return it. `reference`
+    (ref_min_score, ref_max_score): the mean returns that score 0 and 100 (D4RL's random and expert; qrkit's tables
+    take random and the online agent), so that `minari.get_normalized_score` works on it."""
+    if reference is not None and not (all(math.isfinite(x) for x in reference) and reference[0] < reference[1]):
+        raise ExportError(f"reference scores {reference[0]!r}, {reference[1]!r}: two finite returns, the minimum "
+                          "first and below the maximum")
     if not DATASET_ID.fullmatch(name) or len(name) > 200:
         raise ExportError(f"{name[:80]!r}: not a Minari dataset id such as qrkit/sample-small-v0 (namespaces and a "
                           "name of letters, digits, _ and -, then -v and a version number)")
@@ -53,7 +60,7 @@ def export_minari(dataset: Dataset, name: str, *, overwrite: bool = False) -> An
     except ImportError:
         raise ExportError("Minari is not installed: pip install 'qrkit[minari]'") from None
     with _absolute_datasets_path():
-        return _export(dataset, name, overwrite)
+        return _export(dataset, name, overwrite, reference)
 
 
 @contextlib.contextmanager
@@ -71,7 +78,7 @@ def _absolute_datasets_path() -> Iterator[None]:
         os.environ["MINARI_DATASETS_PATH"] = root
 
 
-def _export(dataset: Dataset, name: str, overwrite: bool) -> Any:
+def _export(dataset: Dataset, name: str, overwrite: bool, reference: tuple[float, float] | None) -> Any:
     import minari
 
     existing = name in minari.list_local_datasets()
@@ -105,7 +112,8 @@ def _export(dataset: Dataset, name: str, overwrite: bool) -> Any:
                 dataset_id=name, buffer=buffers, env=spec, eval_env=spec, observation_space=observation_space,
                 action_space=action_space, algorithm_name=str(dataset.info.get("recording", {}).get("policy")),
                 author="qrkit export", description="Exported by qrkit from a qrkit dataset: "
-                + json.dumps(provenance, sort_keys=True), jpeg_encoding=False)
+                + json.dumps(provenance, sort_keys=True), jpeg_encoding=False,
+                **({} if reference is None else {"ref_min_score": reference[0], "ref_max_score": reference[1]}))
     except BaseException as exc:
         if existing:  # what the failed export left goes, the previous dataset comes back
             shutil.rmtree(target, ignore_errors=True)
