@@ -126,10 +126,9 @@ def export_command(dataset_path: str, fmt: str, name: str, overwrite: bool, ref_
     `minari.load_dataset(NAME).recover_environment()` makes the same task. Needs `pip install
     'qrkit[minari]'`.
     """
+    from qrkit.errors import QrkitError
     from qrkit.interop.minari import export_minari
     from qrkit.log.dataset import open_dataset
-
-    from qrkit.errors import QrkitError
 
     if (ref_min_score is None) != (ref_max_score is None):
         raise QrkitError("give --ref-min-score and --ref-max-score together (Minari normalises by both)")

@@ -157,7 +157,9 @@ def export_weights_command(source: str, out: str, overwrite: bool) -> None:
 def probe_command(checkpoint: str, dataset: str | None, states: int, seed: int, as_json: bool) -> None:
     """How a trained network sees its inputs: on states of its replay (or --dataset), its Q(s, a) against the
     largest return the reward allows, each extractor's feature norm, the head's dead hidden units, and per
-    observation key how often the greedy action changes when that key is swapped between states.
+    observation key how often the greedy action changes when that key is swapped between states. With
+    --dataset (logs it did not train on) and a full checkpoint, also its TD error there, the share of logged
+    actions it takes greedily and its value of the episodes' first states.
 
     CHECKPOINT is a checkpoint file or a run folder (its last checkpoint). A healthy agent keeps Q below the
     bound, and its greedy action follows the goal as well as the sensors.
@@ -179,6 +181,10 @@ def probe_command(checkpoint: str, dataset: str | None, states: int, seed: int, 
                + f"; dead hidden units {report.dead_units:.0%}")
     click.echo("  greedy action changed by swapping between states: "
                + ", ".join(f"{k} {v:.0%}" for k, v in report.swap.items()))
+    if report.held_out is not None:
+        held, value = report.held_out, report.held_out["initial_value"]
+        click.echo(f"  on them as held-out logs: TD error {held['td_error']:.3g}, logged action taken "
+                   f"{held['action_agreement']:.0%}" + ("" if value is None else f", initial-state value {value:.3g}"))
 
 
 @click.command("doctor")

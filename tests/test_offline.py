@@ -259,3 +259,44 @@ def test_held_out_logs_give_their_signals_at_every_evaluation(logs, tmp_path):
     output = refused(["train", "--out", str(tmp_path / "again"), "--preset", "fast", "--offline", "--steps", "5",
                       "--dataset", str(tmp_path / "train"), "--validation", str(tmp_path / "train")])
     assert "given as --dataset and as --validation" in output and not (tmp_path / "again").exists()
+
+
+# -- which offline signal to trust: bench/bench_offline_signals.py ---------------------------------------------
+
+
+def test_the_signal_ranking_is_spearmans_rho(logs, tmp_path):
+    import subprocess
+    import sys
+
+    from scipy.stats import spearmanr
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    try:
+        from bench_offline_signals import spearman
+    finally:
+        sys.path.pop(0)
+    rng = np.random.default_rng(0)
+    x, y = rng.integers(0, 5, 30).tolist(), rng.normal(size=30).tolist()  # ties in x
+    assert spearman(x, y) == pytest.approx(spearmanr(x, y).statistic)
+    # a smoke run on a run that evaluated and kept two checkpoints, against held-out logs
+    config = small_run(steps=40, checkpoint_every=20, keep_checkpoints=0, eval_episodes=2, eval_every=20,
+                       **{"agent.objective": "bc"})
+    train(tmp_path / "run", config, datasets=[logs], offline=True)
+    held_out = Dataset(logs).where(episodes=range(2)).save(tmp_path / "held")
+    result = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / "bench" /
+                                                 "bench_offline_signals.py"), str(tmp_path / "run"), "--dataset",
+                             str(held_out.root), "--states", "16"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "2 checkpoints of 1 runs" in result.stdout and "action_agreement" in result.stdout
+
+
+def test_probe_gives_the_held_out_signals_of_a_full_checkpoint_only(evaluated, logs, tmp_path):
+    from qrkit.train.probe import probe_checkpoint
+
+    report = probe_checkpoint(evaluated, dataset=logs, states=64)
+    assert report.held_out is not None and 0 <= report.held_out["action_agreement"] <= 1
+    output = CliRunner().invoke(cli, ["probe", str(evaluated), "--dataset", str(logs), "--states", "64"]).output
+    assert "on them as held-out logs: TD error" in output
+    weights = tmp_path / "weights.pt"
+    assert CliRunner().invoke(cli, ["export-weights", str(evaluated), "--out", str(weights)]).exit_code == 0
+    assert probe_checkpoint(weights, dataset=logs, states=64).held_out is None

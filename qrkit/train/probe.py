@@ -11,12 +11,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qrkit.agents.agent import build_replay
-from qrkit.agents.checkpoint import CheckpointError
+from qrkit.agents.agent import Agent, build_replay
+from qrkit.agents.checkpoint import CheckpointError, check_tensors
 from qrkit.agents.diagnostics import ReturnBound, network_health, swap_sensitivity
 from qrkit.agents.losses import chosen, quantile_midpoints
+from qrkit.agents.replay import Batch
 from qrkit.errors import QrkitError
-from qrkit.rollout.checkpoint_policy import load_trained_network
+from qrkit.rollout.checkpoint_policy import TrainedNetwork, load_trained_network
 from qrkit.train.prefill import prefill
 
 MAX_STATES = 100_000
@@ -39,6 +40,9 @@ class ProbeReport:
     dead_units: float
     swap: dict[str, float]
     """Per observation key: the share of states whose greedy action changes when that key is swapped."""
+    held_out: dict[str, float | None] | None = None
+    """With a dataset (held-out logs) and a checkpoint that keeps its target network: the signals of
+    `Agent.held_out` on those states (td_error, action_agreement, initial_value); None otherwise."""
 
     def to_dict(self) -> dict[str, object]:
         return dataclasses.asdict(self)
@@ -81,4 +85,17 @@ def probe_checkpoint(path: str | Path, *, dataset: str | Path | None = None, sta
         checkpoint=str(checkpoint), step=trained.step, source=source, states=len(batch), q_mean=float(q.mean()),
         q_bound=None if bound is None else bound.task_max, q_above_bound=above, feature_norm=feature_norm,
         dead_units=dead_units, swap=swap_sensitivity(network, tau, observation, rng),
+        held_out=None if dataset is None else _held_out(trained, batch),
     )
+
+
+def _held_out(trained: TrainedNetwork, batch: Batch) -> dict[str, float | None] | None:
+    """`Agent.held_out` on `batch` with the checkpoint's online and target networks; None for weights alone."""
+    target = trained.payload["agent"].get("target")
+    if target is None:
+        return None
+    agent = Agent(trained.agent, trained.sim)
+    check_tensors(target, agent.target.state_dict(), f"{trained.path}: its target network")
+    agent.online.load_state_dict(trained.network.state_dict())
+    agent.target.load_state_dict(target)
+    return agent.held_out(batch, trained.agent.gamma)._asdict()
