@@ -113,10 +113,11 @@ def info_command(path: str, as_json: bool) -> None:
               help="The Minari dataset id, e.g. qrkit/sample-small-v0.")
 @click.option("--overwrite", is_flag=True, help="Replace a Minari dataset of that id.")
 @click.option("--ref-min-score", type=float, default=None,
-              help="The mean return that scores 0 in `minari.get_normalized_score` (D4RL's: a random policy's; "
+              help="The mean return that `minari.get_normalized_score` maps to 0 (D4RL's: a random policy's; "
                    "`qrkit eval random … --out R.json` gives it as mean_return). With --ref-max-score.")
 @click.option("--ref-max-score", type=float, default=None,
-              help="The mean return that scores 100 (D4RL's: an expert's; qrkit's tables: the online agent's).")
+              help="The mean return it maps to 1 (D4RL's: an expert's, 100 in its tables; qrkit's tables: the online "
+                   "agent's).")
 def export_command(dataset_path: str, fmt: str, name: str, overwrite: bool, ref_min_score: float | None,
                    ref_max_score: float | None) -> None:
     """Export DATASET (a qrkit dataset folder) for other tools.

@@ -107,9 +107,9 @@ def eval_status(row: dict) -> str:
 
 def held_out_status(row: dict) -> str:
     """A run's row of signals on held-out logs (kind 'held_out') in a few words."""
-    value = row.get("initial_value")
+    value, td = row.get("initial_value"), row.get("td_error")
     return (f"on {row['transitions']} held-out logged transitions at step {row['step']}: TD error "
-            f"{row['td_error']:.3g}, logged action taken {row['action_agreement']:.0%}"
+            + ("-" if td is None or td != td else f"{td:.3g}") + f", logged action taken {row['action_agreement']:.0%}"
             + ("" if value is None else f", initial-state value {value:.3g}"))
 
 

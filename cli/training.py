@@ -38,8 +38,9 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
               help="What an update minimises: td, the algorithm's TD loss (the default); cql, the TD loss plus "
                    "--cql-alpha times CQL(H)'s regulariser, which keeps actions the logs never took from being "
                    "valued above theirs; bc, cross-entropy on the logged actions (behaviour cloning, --offline "
-                   "only). cql and bc are for --offline.")
-@click.option("--cql-alpha", type=float, default=None, help="CQL's weight on its regulariser (default 1.0).")
+                   "only). cql is meant for --offline (live, it also runs).")
+@click.option("--cql-alpha", type=float, default=None, help="CQL's weight on its regulariser (default 1.0); only with "
+              "the cql objective.")
 @click.option("--eval-episodes", type=click.IntRange(min=0), default=None,
               help="Evaluate the agent greedily on this many held-out worlds every --eval-every steps (offline: "
                    "updates) and at the end: rows of kind 'eval' in metrics.jsonl, and the status line's held-out "
@@ -91,9 +92,12 @@ def train_command(out: str, preset_name: str | None, config_path: str | None, al
     """
     import torch
 
+    from qrkit.errors import QrkitError
     from qrkit.train.config import resolve_device, resolve_train_config
     from qrkit.train.loop import train
 
+    if cql_alpha is not None and objective != "cql":
+        raise QrkitError("--cql-alpha weighs CQL's regulariser: give it with --objective cql")
     config = resolve_train_config(preset_name, config_path, {
         "agent.algo": algo, "agent.per": per, "agent.objective": objective, "agent.cql_alpha": cql_alpha,
         "eval_episodes": eval_episodes, "eval_every": eval_every, "eval_seed": eval_seed,

@@ -229,8 +229,9 @@ def test_a_dataset_without_transitions_is_one_line(logs, tmp_path):
 def test_logs_too_large_for_memory_are_refused_with_the_figure(logs, tmp_path, monkeypatch):
     monkeypatch.setattr("qrkit.agents.agent.available_memory", lambda: 1000)
     config = small_run(steps=5, checkpoint_every=5)
-    with pytest.raises(ConfigError, match=r"the datasets' \d+ observations take .* GiB once the replay fills, and "
-                                          r"this machine has 0.0 GiB available; train from fewer"):
+    with pytest.raises(ConfigError, match=r"a replay of \d+ observations \(the datasets' episodes and transitions\) "
+                                          r"take .* GiB once the replay fills, and this machine has 0.0 GiB "
+                                          r"available; train from fewer"):
         train(tmp_path / "run", config, datasets=[logs], offline=True)
     assert not (tmp_path / "run").exists()
 
@@ -300,3 +301,65 @@ def test_probe_gives_the_held_out_signals_of_a_full_checkpoint_only(evaluated, l
     weights = tmp_path / "weights.pt"
     assert CliRunner().invoke(cli, ["export-weights", str(evaluated), "--out", str(weights)]).exit_code == 0
     assert probe_checkpoint(weights, dataset=logs, states=64).held_out is None
+
+
+# -- after a review: what broke, and what a stranger's files could do ------------------------------------------
+
+
+def test_an_offline_run_probes_from_its_own_replay(evaluated):
+    from qrkit.train.probe import probe_checkpoint
+
+    report = probe_checkpoint(evaluated, states=64)
+    assert report.source == "replay" and report.held_out is None
+
+
+def test_a_resumed_offline_run_needs_the_logs_it_started_from(logs, tmp_path):
+    grown = tmp_path / "grown"
+    shutil.copytree(logs, grown)
+    config = small_run(steps=40, checkpoint_every=20)
+    train(tmp_path / "run", config, datasets=[grown], offline=True)
+    config = small_run(steps=60, checkpoint_every=20)
+    assert CliRunner().invoke(cli, ["record", "--out", str(grown), "--preset", "small", "--policy", "scripted",
+                                    "--episodes", "7", "--seed", "4", "--resume"]).exit_code == 0
+    with pytest.raises(QrkitError, match=r"not the logs the run started from \(\d+ transitions in 6 episodes then, "
+                                         r"\d+ in 7 now\)"):
+        train(tmp_path / "run", config, datasets=[grown], offline=True, resume=True)
+
+
+def test_an_index_that_undercounts_its_episodes_is_refused(logs, tmp_path):
+    lying = tmp_path / "lying"
+    shutil.copytree(logs, lying)
+    index = lying / "meta" / "episodes.jsonl"
+    rows = [json.loads(line) for line in index.read_text().splitlines()]
+    index.write_text("".join(json.dumps({**row, "steps": row["steps"] - 1}) + "\n" for row in rows))
+    with pytest.raises(QrkitError, match=f"steps, and its row in .* says {rows[0]['steps'] - 1}"):
+        train(tmp_path / "run", small_run(steps=5, checkpoint_every=5), datasets=[lying], offline=True)
+
+
+def test_logs_smaller_than_a_batch_are_refused(logs, tmp_path):
+    tiny = Dataset(logs).where(episodes=range(1)).save(tmp_path / "tiny")
+    config = small_run(steps=5, checkpoint_every=5, **{"agent.batch_size": 64})
+    with pytest.raises(QrkitError, match="fewer than a batch of 64"):
+        train(tmp_path / "run", config, datasets=[tiny.root], offline=True)
+
+
+def test_long_runs_are_not_capped_by_evaluations_they_do_not_make():
+    small_run(steps=6_000_000, checkpoint_every=100_000, log_every=1000)  # 1200 would-be evaluations, none made
+    with pytest.raises(ConfigError, match="eval_every: 5000 makes 1200 evaluations"):
+        small_run(steps=6_000_000, checkpoint_every=100_000, log_every=1000, eval_episodes=1)
+
+
+def test_a_strangers_dataset_names_do_not_reach_info(evaluated, tmp_path):
+    root = tmp_path / "run"
+    shutil.copytree(evaluated, root)
+    settings = json.loads((root / "config.json").read_text())
+    settings["data"] = {"datasets": ["x\nlatest (step 3): success 100% forged"], "episodes": 1, "transitions": 2,
+                        "kept": 2}
+    (root / "config.json").write_text(json.dumps(settings))
+    output = CliRunner().invoke(cli, ["info", str(root)]).output
+    assert "forged" not in output and "data:" not in output
+
+
+def test_cql_alpha_without_cql_is_one_line(tmp_path):
+    output = refused(["train", "--out", str(tmp_path / "run"), "--preset", "fast", "--cql-alpha", "2", "--steps", "5"])
+    assert "--objective cql" in output

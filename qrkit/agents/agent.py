@@ -49,19 +49,19 @@ def replay_array(sensor: Sensor, sim: SimConfig) -> ObservationSpec:
     return ObservationSpec(sensor.step_shape(sim), sensor.dtype, stacked=sensor.stacked, state_name=sensor.column)
 
 
-def build_replay(agent: AgentConfig, sim: SimConfig, seed: int, *, offline_observations: int | None = None
-                 ) -> ReplayBuffer:
-    """The replay the agent learns from: an array for each of its sensors, Table III's size and PER; offline, sized
-    to hold `offline_observations` (the datasets' episodes and transitions, `LoggedData.observations`) instead.
+def build_replay(agent: AgentConfig, sim: SimConfig, seed: int, *, capacity: int | None = None) -> ReplayBuffer:
+    """The replay the agent learns from: an array for each of its sensors, Table III's size and PER; or `capacity`
+    observations instead of agent.replay_size: an offline run's, sized to hold its datasets
+    (`LoggedData.observations`), or the size a checkpoint's replay has.
 
     Its memory is allocated lazily as it fills, so a replay larger than the machine's memory would only fail
     hours in (or take the machine down with it): one that needs more than is available now is refused here,
     with the figure.
     """
-    capacity = agent.replay_size if offline_observations is None else offline_observations
-    sized = (f"agent.replay_size: {capacity} transitions" if offline_observations is None
-             else f"the datasets' {capacity} observations")
-    fix = "lower agent.replay_size" if offline_observations is None else "train from fewer or smaller datasets"
+    sized = (f"agent.replay_size: {agent.replay_size} transitions" if capacity is None
+             else f"a replay of {capacity} observations (the datasets' episodes and transitions)")
+    fix = "lower agent.replay_size" if capacity is None else "train from fewer or smaller datasets"
+    capacity = agent.replay_size if capacity is None else capacity
     most = AGENT_LIMITS["replay_size"][0]
     if capacity > most:
         raise ConfigError(f"{sized}: a replay holds at most {most} ({AGENT_LIMITS['replay_size'][1]}); {fix}")

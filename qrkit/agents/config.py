@@ -70,7 +70,9 @@ class AgentConfig:
     kappa: float = 1.0
     """Huber threshold (eq. 8)."""
     objective: str = "td"
-    """One of OBJECTIVES: 'td' (the paper's), 'cql' or 'bc' (offline)."""
+    """One of OBJECTIVES: 'td' (the paper's), 'cql' or 'bc' (offline). Under PER a transition's priority is its
+    whole loss, the TD loss and α times the cross-entropy for 'cql', the cross-entropy for 'bc': logged actions
+    that the network finds unlikely are drawn more often (`per: false` samples uniformly)."""
     cql_alpha: float = 1.0
     """CQL's weight α on its regulariser beside the TD loss (objective 'cql'). Kumar et al. use 1.0 with 10 % of an
     Atari replay and 4.0 with 1 %, d3rlpy's DiscreteCQL defaults to 1.0; qrkit's datasets are tens of thousands of

@@ -47,8 +47,8 @@ leading slash: the id names a folder inside MINARI_DATASETS_PATH and must not le
 def export_minari(dataset: Dataset, name: str, *, overwrite: bool = False,
                   reference: tuple[float, float] | None = None) -> Any:
     """Write `dataset` as the Minari dataset `name` ("namespace/name-v0" or "name-v0") and return it. `reference`
-    (ref_min_score, ref_max_score): the mean returns that score 0 and 100 (D4RL's random and expert; qrkit's tables
-    take random and the online agent), so that `minari.get_normalized_score` works on it."""
+    (ref_min_score, ref_max_score): the mean returns that `minari.get_normalized_score` maps to 0 and 1 (D4RL's
+    random and expert, ×100 in its tables; qrkit's tables take random and the online agent)."""
     if reference is not None and not (all(math.isfinite(x) for x in reference) and reference[0] < reference[1]):
         raise ExportError(f"reference scores {reference[0]!r}, {reference[1]!r}: two finite returns, the minimum "
                           "first and below the maximum")

@@ -79,8 +79,8 @@ class TrainConfig(ConfigData):
         check_limits(self, dict.fromkeys(counts, (MAX_STEP_COUNT, "a step count whose rows qrkit reads back")))
         for name, most, what in (("checkpoint_every", MAX_CHECKPOINTS, "checkpoints, each with the replay"),
                                  ("log_every", MAX_LOG_ROWS, "metrics rows"),
-                                 ("eval_every", MAX_EVALUATIONS, "evaluations")):
-            if self.steps // getattr(self, name) > most:
+                                 ("eval_every", MAX_EVALUATIONS if self.eval_episodes else None, "evaluations")):
+            if most is not None and self.steps // getattr(self, name) > most:
                 raise ConfigError(f"{name}: {getattr(self, name)} makes {self.steps // getattr(self, name)} {what} "
                                   f"over {self.steps} steps (at most {most}); raise it")
         evaluations = self.steps // self.eval_every + 1

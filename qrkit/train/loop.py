@@ -20,16 +20,16 @@ from qrkit.agents.agent import Agent, build_replay
 from qrkit.agents.checkpoint import CheckpointError
 from qrkit.agents.replay import Batch, ReplayBuffer
 from qrkit.errors import QrkitError
-from qrkit.kernels import check_reproducible, machine
+from qrkit.kernels import check_precision, check_reproducible, machine
 from qrkit.log.recorder import DatasetAppender, EpisodeFile
 from qrkit.malloc import keep_freed_memory
 from qrkit.numbers import is_count
 from qrkit.provenance import provenance
 from qrkit.seeding import pack_generator, train_episode_seed, unpack_generator
 from qrkit.sim import OUTCOMES, NavEnv
-from qrkit.train.config import TrainConfig
+from qrkit.train.config import MAX_EVALUATIONS, TrainConfig
 from qrkit.train.prefill import LoggedData, logged_data, prefill
-from qrkit.train.run import Metrics, RunDir, settings_of
+from qrkit.train.run import RUN_CONFIG, Metrics, RunDir, read_settings, settings_of
 
 
 def linear(start: float, end: float, progress: float) -> float:
@@ -72,13 +72,20 @@ def train(
         check_reproducible()
     if resume and overwrite:
         raise QrkitError("--resume continues a run, --overwrite replaces it: give one")
+    if cfg.eval_episodes:  # the evaluation acts on the CPU in the training's precision: say so now, not hours in
+        check_precision(cfg.agent.precision, "cpu")
     if not offline and cfg.agent.objective == "bc":
         raise QrkitError("agent.objective bc clones the logged actions: train it with --offline and --dataset")
     held_out_names = [str(Path(d)) for d in validation]
-    if set(held_out_names) & set(names):
-        raise QrkitError(f"{sorted(set(held_out_names) & set(names))[0]}: given as --dataset and as --validation; "
-                         "the held-out signals need logs the agent does not train on (qrkit dataset split)")
-    replay, data = _replay(cfg, names, offline, seed, on_note)
+    both = [name for name in held_out_names if Path(name).resolve() in {Path(d).resolve() for d in names}]
+    if both:
+        raise QrkitError(f"{both[0]}: given as --dataset and as --validation; the held-out signals need logs the "
+                         "agent does not train on (qrkit dataset split)")
+    if held_out_names and cfg.steps // cfg.eval_every > MAX_EVALUATIONS:
+        raise QrkitError(f"eval_every: {cfg.steps // cfg.eval_every} held-out evaluations over {cfg.steps} steps "
+                         f"(at most {MAX_EVALUATIONS}); raise it")
+    recorded = _recorded_data(Path(run_dir)) if resume else None
+    replay, data = _replay(cfg, names, offline, seed, on_note, resume=resume, recorded=recorded)
     held_out = _held_out(cfg, held_out_names, seed)
     run = RunDir(run_dir)
     with run.locked():
@@ -95,18 +102,33 @@ def train(
                       record_dir=record_dir, held_out=held_out, on_progress=on_progress)
 
 
-def _replay(cfg: TrainConfig, names: list[str], offline: bool, seed: int,
-            on_note: Callable[[str], None] | None) -> tuple[ReplayBuffer, LoggedData | None]:
+def _replay(cfg: TrainConfig, names: list[str], offline: bool, seed: int, on_note: Callable[[str], None] | None,
+            *, resume: bool, recorded: dict[str, Any] | None) -> tuple[ReplayBuffer, LoggedData | None]:
     """The run's replay, and what its logs hold: all of them offline; live, the replay keeps the newest
-    `replay_size` of them (it is a ring), and a note says so."""
+    `replay_size` of them (it is a ring), and a note says so. A resumed run needs the logs it started from
+    (`recorded`, config.json's `data`)."""
     data = (logged_data(names, cfg.sim, cfg.agent.sensors, None if offline else cfg.agent.replay_size) if names
             else None)
-    replay = build_replay(cfg.agent, cfg.sim, seed=seed,
-                          offline_observations=data.observations if offline and data else None)
-    if data is not None and data.kept < data.transitions and on_note is not None:
+    if resume and data is not None:
+        if recorded is None:  # started before qrkit recorded its logs, when every replay was agent.replay_size
+            return build_replay(cfg.agent, cfg.sim, seed=seed), None
+        if recorded != data.to_dict():
+            raise QrkitError(f"{', '.join(names)}: not the logs the run started from ({recorded.get('transitions')!r} "
+                             f"transitions in {recorded.get('episodes')!r} episodes then, {data.transitions} in "
+                             f"{data.episodes} now); resume from those, or start a new run")
+    elif data is not None and data.kept < data.transitions and on_note is not None:
         on_note(f"note: the replay (agent.replay_size {cfg.agent.replay_size}) keeps the newest {data.kept} of the "
                 f"{data.transitions} transitions in {', '.join(names)}")
-    return replay, data
+    if offline and data is not None and data.transitions < cfg.agent.batch_size:
+        raise QrkitError(f"{', '.join(names)}: {data.transitions} transitions, fewer than a batch of "
+                         f"{cfg.agent.batch_size}: no update could be made")
+    return build_replay(cfg.agent, cfg.sim, seed=seed, capacity=data.observations if offline and data else None), data
+
+
+def _recorded_data(root: Path) -> dict[str, Any] | None:
+    """config.json's record of a run's logs, if the run folder has one (`RunDir.start` refuses what is not a run)."""
+    path = root / RUN_CONFIG
+    return read_settings(path).get("data") if path.is_file() and not path.is_symlink() else None
 
 
 MAX_HELD_OUT = 2048
@@ -118,7 +140,7 @@ def _held_out(cfg: TrainConfig, names: list[str], seed: int) -> Batch | None:
     if not names:
         return None
     data = logged_data(names, cfg.sim, cfg.agent.sensors, None)
-    replay = build_replay(cfg.agent, cfg.sim, seed=seed, offline_observations=data.observations)
+    replay = build_replay(cfg.agent, cfg.sim, seed=seed, capacity=data.observations)
     prefill(replay, names, cfg.sim)
     return replay.sample_uniform(MAX_HELD_OUT, np.random.default_rng([seed, HELD_OUT_STREAM]))
 

@@ -10,7 +10,7 @@ from typing import Any
 from qrkit.agents.replay import ReplayBuffer
 from qrkit.config import SimConfig, check_compatible
 from qrkit.errors import QrkitError
-from qrkit.log.dataset import open_dataset
+from qrkit.log.dataset import EPISODES, open_dataset
 from qrkit.log.reader import TRANSITION_TOPICS, EpisodeLog
 from qrkit.sim.sensors import SENSORS
 
@@ -73,11 +73,14 @@ def prefill(replay: ReplayBuffer, roots: Sequence[str | Path], sim: SimConfig) -
     for root in map(Path, roots):
         dataset = open_dataset(root)
         check_compatible(root, dataset.info["config"], sim, sensors)
-        for log in dataset.episodes(TRANSITION_TOPICS):
-            # a stranger's file may not match its info.json
+        for row, log in zip(dataset.rows, dataset.episodes(TRANSITION_TOPICS)):
+            # a stranger's file may not match its info.json, nor its index row (which sized the replay)
             check_compatible(log.path, log.config.to_dict(), sim, sensors)
             # read with TRANSITION_TOPICS: /camera/image, /scan and /qrkit/step are there
             assert log.actions is not None and log.rewards is not None and log.terminated is not None
+            if len(log.actions) - 1 != row["steps"]:
+                raise QrkitError(f"{log.path}: {len(log.actions) - 1} steps, and its row in {root / EPISODES} says "
+                                 f"{row['steps']}; `qrkit info {root}` lists every problem")
             replay.add_episode(_observations(log, replay), log.actions[1:], log.rewards[1:], log.terminated[1:])
             added += len(log.actions) - 1
     if roots and added == 0:

@@ -5,6 +5,7 @@ action when swapped between states."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,12 +14,15 @@ import torch
 
 from qrkit.agents.agent import Agent, build_replay
 from qrkit.agents.checkpoint import CheckpointError, check_tensors
+from qrkit.agents.config import AGENT_LIMITS
 from qrkit.agents.diagnostics import ReturnBound, network_health, swap_sensitivity
 from qrkit.agents.losses import chosen, quantile_midpoints
 from qrkit.agents.replay import Batch
 from qrkit.errors import QrkitError
+from qrkit.numbers import is_count
 from qrkit.rollout.checkpoint_policy import TrainedNetwork, load_trained_network
-from qrkit.train.prefill import prefill
+from qrkit.train.prefill import logged_data, prefill
+from qrkit.typed import shown
 
 MAX_STATES = 100_000
 
@@ -58,11 +62,19 @@ def probe_checkpoint(path: str | Path, *, dataset: str | Path | None = None, sta
     checkpoint, sim, network = trained.path, trained.sim, trained.network
     if dataset is None and "replay" not in trained.payload:
         raise QrkitError(f"{checkpoint}: holds weights only, no replay to draw states from; give --dataset")
-    replay = build_replay(trained.agent, sim, seed=seed)
-    if dataset is not None:
+    if dataset is not None:  # all of its transitions
+        data = logged_data([dataset], sim, trained.agent.sensors, None)
+        replay = build_replay(trained.agent, sim, seed=seed, capacity=data.observations)
         prefill(replay, [dataset], sim)
         source = str(dataset)
     else:
+        # an offline run's replay holds its datasets, whatever agent.replay_size says
+        stored = trained.payload["replay"]
+        capacity = stored.get("capacity") if isinstance(stored, dict) else None
+        most = AGENT_LIMITS["replay_size"][0]
+        if not (isinstance(capacity, int) and is_count(capacity) and trained.agent.batch_size <= capacity <= most):
+            raise CheckpointError(f"{checkpoint}: its replay's capacity {shown(capacity)} is not a replay's")
+        replay = build_replay(trained.agent, sim, seed=seed, capacity=capacity)
         try:
             replay.load_state_dict(trained.payload["replay"])
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
@@ -98,4 +110,5 @@ def _held_out(trained: TrainedNetwork, batch: Batch) -> dict[str, float | None] 
     check_tensors(target, agent.target.state_dict(), f"{trained.path}: its target network")
     agent.online.load_state_dict(trained.network.state_dict())
     agent.target.load_state_dict(target)
-    return agent.held_out(batch, trained.agent.gamma)._asdict()
+    signals = agent.held_out(batch, trained.agent.gamma)._asdict()
+    return {key: value if value is None or math.isfinite(value) else None for key, value in signals.items()}

@@ -111,7 +111,7 @@ def summarise_run(root: str | Path) -> RunSummary:
             held_out = signals or held_out
         elif kind == "eval":
             evaluation = _evaluation(row)
-            if evaluation is None or len(evaluations) >= MAX_EVALUATIONS:
+            if evaluation is None or len(evaluations) > MAX_EVALUATIONS:  # one per eval_every, and the last
                 skipped += 1
             else:
                 evaluations.append(evaluation)
@@ -156,8 +156,9 @@ def _held_out(row: dict[str, Any]) -> dict[str, Any] | None:
     """A 'held_out' row's signals, or None where they are not numbers (the agreement a share)."""
     signals = {key: _number(row.get(key)) for key in ("td_error", "action_agreement", "initial_value")}
     agreement = signals["action_agreement"]
-    if (not is_count(row.get("transitions")) or signals["td_error"] is None or agreement is None
-            or not 0 <= agreement <= 1):
+    # a diverged network's TD error is not finite (None here), and still a row qrkit writes
+    if (not is_count(row.get("transitions")) or isinstance(row.get("td_error"), bool)
+            or not isinstance(row.get("td_error"), (int, float)) or agreement is None or not 0 <= agreement <= 1):
         return None
     return {"step": row["step"], "transitions": row["transitions"], **signals}
 
@@ -169,5 +170,7 @@ def _data(data: Any) -> dict[str, Any] | None:
             or not isinstance(data.get("datasets"), list) or not all(isinstance(d, str) for d in data["datasets"])):
         return None
     names = data["datasets"]
+    if not all(name.isprintable() for name in names):  # a stranger's newline or escape would forge lines
+        return None
     return {"datasets": [name[:256] for name in names[:MAX_DATASETS_SHOWN]], "more_datasets":
             max(len(names) - MAX_DATASETS_SHOWN, 0), **{key: data[key] for key in counts}}
