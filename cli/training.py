@@ -39,7 +39,7 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
                    "--cql-alpha times CQL(H)'s regulariser, which keeps actions the logs never took from being "
                    "valued above theirs; bc, cross-entropy on the logged actions (behaviour cloning, --offline "
                    "only). cql is meant for --offline (live, it also runs).")
-@click.option("--cql-alpha", type=float, default=None, help="CQL's weight on its regulariser (default 1.0); only with "
+@click.option("--cql-alpha", type=float, default=None, help="CQL's weight on its regulariser (default 0.5); only with "
               "the cql objective.")
 @click.option("--eval-episodes", type=click.IntRange(min=0), default=None,
               help="Evaluate the agent greedily on this many held-out worlds every --eval-every steps (offline: "

@@ -363,3 +363,42 @@ def test_a_strangers_dataset_names_do_not_reach_info(evaluated, tmp_path):
 def test_cql_alpha_without_cql_is_one_line(tmp_path):
     output = refused(["train", "--out", str(tmp_path / "run"), "--preset", "fast", "--cql-alpha", "2", "--steps", "5"])
     assert "--objective cql" in output
+
+
+def test_the_committed_offline_table_regenerates_and_is_the_results_pages():
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    result = subprocess.run([sys.executable, str(root / "bench" / "offline_table.py"), "report",
+                             str(root / "results" / "offline-fast")], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout == (root / "results" / "offline-fast" / "report.txt").read_text()
+    assert result.stdout.strip() in (root / "docs" / "results.md").read_text()
+
+
+def test_standing_still_earns_nothing_under_table_ii():
+    """Why an offline agent's greedy loops stand still (docs/results.md, "Learning from logs"): stopping costs 0, a
+    collision -20, so an agent that values every move below 0 stops, and the repeated observation keeps it there."""
+    from qrkit.config import preset
+
+    class Still:
+        name, distributional, sha256 = "still", False, None
+
+        def reset(self, seed):
+            pass
+
+        def act(self, observation):
+            return STOP
+
+        def decide(self, observation):
+            return STOP, None
+
+        def describe(self):
+            return {"kind": "test"}
+
+    small = preset("small")
+    STOP = small.robot.actions.index((0.0, 0.0))
+    [evaluation] = evaluate(small, [Still()], 3, 1000)
+    assert [(r.outcome, r.steps, r.episode_return, r.loop) for r in evaluation.evaluated] == [
+        ("timeout", small.episode.max_steps, 0.0, True)] * 3

@@ -73,11 +73,12 @@ class AgentConfig:
     """One of OBJECTIVES: 'td' (the paper's), 'cql' or 'bc' (offline). Under PER a transition's priority is its
     whole loss, the TD loss and α times the cross-entropy for 'cql', the cross-entropy for 'bc': logged actions
     that the network finds unlikely are drawn more often (`per: false` samples uniformly)."""
-    cql_alpha: float = 1.0
+    cql_alpha: float = 0.5
     """CQL's weight α on its regulariser beside the TD loss (objective 'cql'). Kumar et al. use 1.0 with 10 % of an
-    Atari replay and 4.0 with 1 %, d3rlpy's DiscreteCQL defaults to 1.0; qrkit's datasets are tens of thousands of
-    transitions from one or a few policies, the 10 % regime (docs/results.md, "Learning from logs", measures
-    others)."""
+    Atari replay and 4.0 with 1 %, d3rlpy's DiscreteCQL defaults to 1.0. On the small task from the scripted
+    driver's logs 0.5 reached 93.8 % over 3 seeds, 1.0 86.8 % and 4.0 78 % (docs/results.md, "Learning from logs"):
+    qrkit's QR loss sums over the quantiles, so the same α weighs less beside it than beside a scalar TD loss, and
+    still 1.0 copies too much of the driver's turning in place."""
     max_grad_norm: float = 10.0
     """Gradient clipping by global norm."""
     conv_channels: tuple[int, int, int] = (32, 64, 64)
