@@ -6,7 +6,8 @@ online agent) and 95 % bootstrap intervals over seeds (`qrkit.sweep.stats`).
     python bench/offline_table.py report results/offline-fast             # the table, from the committed files
 
 `collect` keeps, of each run RUNS_DIR/runs/NAME (with NAME.eval.json beside it), its evaluation curve (the rows
-of kind 'eval' of its metrics.jsonl) and its test aggregate; of RUNS_DIR/baselines.json the baselines' aggregates.
+of kind 'eval' of its metrics.jsonl) and its test aggregate, in OUT/trained/NAME.json; of RUNS_DIR/baselines.json
+the baselines' aggregates.
 NAME is REGIME-OBJECTIVE[-VARIANT]-sSEED (`VARIANTS`, or aALPHA). `report` prints the table that docs/results.md shows.
 """
 
@@ -28,10 +29,12 @@ VARIANTS = {"noper": "no PER", "lr1e4": "lr 1e-4"}
 REGIMES = {"scripted": "scripted driver", "online-s0-data": "online run's replay"}
 BEHAVIOUR = {"scripted": "scripted", "online-s0-data": "online-s0"}
 RATES = ("success_rate", "collision_rate", "loop_rate")
+TRAINED = "trained"
+"""The folder of one file per run: not `runs`, which .gitignore keeps for the demo's outputs."""
 
 
 def collect(runs: Path, out: Path) -> None:
-    (out / "runs").mkdir(parents=True, exist_ok=True)
+    (out / TRAINED).mkdir(parents=True, exist_ok=True)
     baselines = json.loads((runs / "baselines.json").read_text())
     (out / "baselines.json").write_text(json.dumps({"seed": baselines["seed"], "aggregate": baselines["aggregate"]},
                                                    indent=1, sort_keys=True) + "\n")
@@ -41,7 +44,7 @@ def collect(runs: Path, out: Path) -> None:
         rows = [json.loads(line) for line in (runs / "runs" / name / "metrics.jsonl").read_text().splitlines()]
         curve = [{key: row[key] for key in ("step", "episodes", "seed", *RATES)} for row in rows
                  if row["kind"] == "eval"]
-        (out / "runs" / f"{name}.json").write_text(json.dumps({"test": aggregate, "curve": curve}, indent=1,
+        (out / TRAINED / f"{name}.json").write_text(json.dumps({"test": aggregate, "curve": curve}, indent=1,
                                                               sort_keys=True) + "\n")
 
 
@@ -49,7 +52,7 @@ def report(folder: Path) -> str:
     baselines = json.loads((folder / "baselines.json").read_text())["aggregate"]
     low, high = baselines["random"]["success_rate"], baselines["online-s0"]["success_rate"]
     cells: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
-    for path in sorted((folder / "runs").glob("*.json")):
+    for path in sorted((folder / TRAINED).glob("*.json")):
         match = NAME.fullmatch(path.stem)
         assert match is not None, path
         cells[match["regime"], match["objective"], match["variant"] or ""].append(json.loads(path.read_text()))
