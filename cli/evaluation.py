@@ -54,8 +54,8 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
 def eval_command(policies: tuple[str, ...], config: SimConfig, episodes: int, seed: int, step_budget: int | None,
                  out: str | None, plot: str | None, record_dir: str | None, overwrite: bool, workers: int,
                  epsilon: float, reproducible: bool) -> None:
-    """Run each POLICY (random, scripted, or a checkpoint / run folder, greedy or --epsilon-greedy) on the same
-    seeded worlds.
+    """Run each POLICY (random, scripted, a checkpoint / run folder, greedy or --epsilon-greedy, or
+    module:factory, a policy of one's own that factory(config) makes) on the same seeded worlds.
 
     Without --preset or --config the task is the one the first checkpoint was trained on (the
     paper's when every POLICY is built in). Prints success, collision and timeout rates, steps, route

@@ -402,3 +402,64 @@ def test_standing_still_earns_nothing_under_table_ii():
     [evaluation] = evaluate(small, [Still()], 3, 1000)
     assert [(r.outcome, r.steps, r.episode_return, r.loop) for r in evaluation.evaluated] == [
         ("timeout", small.episode.max_steps, 0.0, True)] * 3
+
+
+# -- a policy of one's own from the command line: module:factory ------------------------------------------------
+
+FACTORY_MODULE = '''
+class Ahead:
+    name, distributional, sha256 = "ahead", False, None
+
+    def __init__(self, config):
+        speeds = config.robot.actions
+        self.action = max(range(len(speeds)), key=lambda i: (speeds[i][0], -abs(speeds[i][1])))
+
+    def reset(self, seed):
+        pass
+
+    def act(self, observation):
+        return self.action
+
+    def decide(self, observation):
+        return self.action, None
+
+    def describe(self):
+        return {"kind": "mine"}
+
+
+def make_ahead(config):
+    return Ahead(config)
+
+
+def make_nothing(config):
+    return object()
+
+
+def make_broken(config):
+    raise RuntimeError("no such robot")
+'''
+
+
+def test_a_module_factory_policy_evaluates_like_a_checkpoint_in_worker_processes(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "mypolicies.py").write_text(FACTORY_MODULE)
+    qrkit = Path(sys.executable).parent / "qrkit"
+    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
+    run = [str(qrkit), "eval", "mypolicies:make_ahead", "scripted", "--preset", "small", "--episodes", "4",
+           "--seed", "0"]
+    one = subprocess.run([*run, "--out", str(tmp_path / "one.json")], capture_output=True, text=True, env=env)
+    two = subprocess.run([*run, "--workers", "2", "--out", str(tmp_path / "two.json")], capture_output=True,
+                         text=True, env=env)
+    assert one.returncode == 0 and two.returncode == 0, one.stderr[-2000:] + two.stderr[-2000:]
+    first, second = (json.loads((tmp_path / name).read_text()) for name in ("one.json", "two.json"))
+    assert first["per_episode"] == second["per_episode"] and "mypolicies:make_ahead" in first["aggregate"]
+    assert "scripted vs mypolicies:make_ahead (paired by world" in one.stdout  # compared as a checkpoint is
+    for spec, message in (("mypolicies:make_nothing", "returned no Policy"), ("mypolicies:make_broken",
+                                                                             "raised RuntimeError: no such robot"),
+                          ("mypolicies:absent", "mypolicies has no absent"),
+                          ("nomodule:make", "cannot import nomodule")):
+        bad = subprocess.run([str(qrkit), "eval", spec, "--preset", "small", "--episodes", "1"], capture_output=True,
+                             text=True, env=env)
+        assert bad.returncode == 2 and message in bad.stderr and "Traceback" not in bad.stderr, bad.stderr

@@ -7,6 +7,7 @@ and against recorded logs.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Protocol
@@ -120,18 +121,52 @@ class ScriptedPolicy(_Builtin):
 BUILTIN_POLICIES = {"random": RandomPolicy, "scripted": ScriptedPolicy}
 
 
+FACTORY = re.compile(r"(?P<module>[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*):(?P<factory>[A-Za-z_]\w*)")
+"""`module:factory`, a policy of one's own: `factory(config)` returns an object of the `Policy` protocol."""
+POLICY_MEMBERS = ("name", "distributional", "sha256", "reset", "act", "decide", "describe")
+
+
 def make_policy(spec: str, config: SimConfig, epsilon: float = 0.0) -> Policy:
-    """A built-in policy by name, or a trained agent from a checkpoint file or run folder, ε-greedy with
-    `epsilon` (built-in policies act as they always do)."""
+    """A built-in policy by name, a trained agent from a checkpoint file or run folder, ε-greedy with `epsilon`
+    (built-in policies act as they always do), or `module:factory` (`FACTORY`), made by `factory(config)` from
+    an importable module."""
     if spec in BUILTIN_POLICIES:
         return BUILTIN_POLICIES[spec](config)
     from qrkit.errors import QrkitError
 
+    factory = FACTORY.fullmatch(spec)
+    if factory is not None and not Path(spec).exists():
+        return _from_factory(spec, factory["module"], factory["factory"], config)
     if not Path(spec).exists():
-        raise QrkitError(f"unknown policy {spec!r}: not {', '.join(BUILTIN_POLICIES)}, nor a checkpoint or run folder")
+        raise QrkitError(f"unknown policy {spec!r}: not {', '.join(BUILTIN_POLICIES)}, nor a checkpoint or run "
+                         "folder, nor module:factory")
     from qrkit.rollout.checkpoint_policy import CheckpointPolicy  # torch, only when a checkpoint is asked for
 
     return CheckpointPolicy(spec, config, epsilon)
+
+
+def _from_factory(spec: str, module: str, name: str, config: SimConfig) -> Policy:
+    """`module.name(config)`, checked to be a policy; what goes wrong is one QrkitError line."""
+    import importlib
+
+    from qrkit.errors import QrkitError
+
+    try:
+        factory = getattr(importlib.import_module(module), name)
+    except ImportError as exc:
+        raise QrkitError(f"policy {spec}: cannot import {module} ({type(exc).__name__}: {str(exc)[:120]}); it must "
+                         "be installed or on PYTHONPATH") from None
+    except AttributeError:
+        raise QrkitError(f"policy {spec}: {module} has no {name}") from None
+    try:
+        policy = factory(config)
+    except Exception as exc:  # a stranger's factory: its failure is one line, not our traceback
+        raise QrkitError(f"policy {spec}: {name}(config) raised {type(exc).__name__}: {str(exc)[:120]}") from None
+    missing = [member for member in POLICY_MEMBERS if not hasattr(policy, member)]
+    if missing:
+        raise QrkitError(f"policy {spec}: {name}(config) returned no Policy (it lacks {', '.join(missing)}; "
+                         "qrkit.rollout.policies.Policy)")
+    return policy
 
 
 def as_policy(spec: str | Policy, config: SimConfig, epsilon: float = 0.0) -> Policy:
