@@ -39,16 +39,17 @@ if TYPE_CHECKING:  # the library loads only when a command runs, so that --help 
                    "--cql-alpha times CQL(H)'s regulariser, which keeps actions the logs never took from being "
                    "valued above theirs; bc, cross-entropy on the logged actions (behaviour cloning, --offline "
                    "only). cql is meant for --offline (live, it also runs).")
-@click.option("--cql-alpha", type=float, default=None, help="CQL's weight on its regulariser (default 0.5); only with "
-              "the cql objective.")
+@click.option("--cql-alpha", type=float, default=None, help="Override CQL's weight on its regulariser "
+              "(agent.cql_alpha); only with the cql objective.")
 @click.option("--eval-episodes", type=click.IntRange(min=0), default=None,
               help="Evaluate the agent greedily on this many held-out worlds every --eval-every steps (offline: "
                    "updates) and at the end: rows of kind 'eval' in metrics.jsonl, and the status line's held-out "
-                   "success. Default 0: none.")
+                   "success. 0: none (the configs' eval_episodes).")
 @click.option("--eval-every", type=click.IntRange(min=1), default=None,
-              help="Steps (offline: updates) between evaluations (default 5000).")
+              help="Override the steps (offline: updates) between evaluations (eval_every).")
 @click.option("--eval-seed", type=click.IntRange(min=0, max=MAX_SEED), default=None,
-              help="Base seed of the evaluation's worlds (default 5000, apart from the seed 1000 of final reports).")
+              help="Override the base seed of the evaluation's worlds (eval_seed; keep it apart from the seed of "
+                   "final reports, 1000 in qrkit's).")
 @click.option("--precision", type=click.Choice(list(PRECISIONS)), default=None,
               help="Override the network's arithmetic: bfloat16 runs the training loop about 1.1x faster on "
                    "CPUs with AMX or AVX512-BF16 (bench/bench_agent.py; more on recent GPUs), with other "
