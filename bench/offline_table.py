@@ -26,8 +26,8 @@ from qrkit.sweep.stats import bootstrap_interval, mean
 NAME = re.compile(r"(?P<regime>.+)-(?P<objective>td|cql|bc)(?:-(?P<variant>a[0-9.]+|noper|lr1e4))?-s(?P<seed>\d+)")
 VARIANTS = {"noper": "no PER", "lr1e4": "lr 1e-4"}
 """What a run changed from the preset besides its objective: aALPHA is CQL's α (1 otherwise)."""
-REGIMES = {"scripted": "scripted driver", "online-s0-data": "online run's replay"}
-BEHAVIOUR = {"scripted": "scripted", "online-s0-data": "online-s0"}
+REGIMES = {"random": "random policy", "scripted": "scripted driver", "online-s0-data": "online run's replay"}
+BEHAVIOUR = {"random": "random", "scripted": "scripted", "online-s0-data": "online-s0"}
 RATES = ("success_rate", "collision_rate", "loop_rate")
 TRAINED = "trained"
 """The folder of one file per run: not `runs`, which .gitignore keeps for the demo's outputs."""
