@@ -10,6 +10,7 @@ import concurrent.futures
 import contextlib
 import ctypes
 import multiprocessing
+import os
 import signal
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
@@ -83,6 +84,11 @@ def _in_worker(initializer: Callable[..., None], initargs: tuple) -> None:
 
 
 def _die_with_parent() -> None:
-    """A worker outliving a killed parent would keep writing files into its output."""
+    """A worker outliving a killed parent would keep writing files into its output. The signal is armed only from
+    here on, so a parent killed while this worker was starting (a pool spawns a process for each job) is checked
+    for: seen once as an orphan that locked a sweep cell's run after the kill, refusing the rerun."""
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG, Linux only
+    parent = multiprocessing.parent_process()
+    if parent is not None and os.getppid() != parent.pid:
+        os._exit(1)
