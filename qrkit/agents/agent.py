@@ -149,8 +149,9 @@ class Agent:
         """One gradient step on `batch`."""
         observation = self._tensors(batch.observation)
         z = self._z(observation)  # (B, A, N)
-        current = chosen(z, torch.from_numpy(batch.action).to(self.device))  # (B, N)
-        per_sample = self._objective(batch, z, current, gamma)  # (B,)
+        action = torch.from_numpy(batch.action).to(self.device)
+        current = chosen(z, action)  # (B, N)
+        per_sample = self._objective(batch, z, action, current, gamma)  # (B,)
         loss = (torch.from_numpy(batch.weights).to(self.device) * per_sample).mean()  # eq. 9's importance weights
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -182,14 +183,15 @@ class Agent:
         with autocast(self.config.precision, self.device):
             return self.online(observation, self.tau).float()
 
-    def _objective(self, batch: Batch, z: torch.Tensor, current: torch.Tensor, gamma: float) -> torch.Tensor:
-        """The per-transition loss `agent.objective` names (B,), for Z(s, ·) `z` and `current` = Z(s, a)."""
+    def _objective(self, batch: Batch, z: torch.Tensor, action: torch.Tensor, current: torch.Tensor,
+                   gamma: float) -> torch.Tensor:
+        """The per-transition loss `agent.objective` names (B,), for Z(s, ·) `z`, the logged `action` (B,) and
+        `current` = Z(s, a)."""
         if self.config.objective == "bc":
-            return logged_action_cross_entropy(q_values(z), torch.from_numpy(batch.action).to(self.device))
+            return logged_action_cross_entropy(q_values(z), action)
         per_sample = self._td_loss(current, batch, gamma, cached=True)
         if self.config.objective == "cql":  # CQL(H): the TD loss + α (logsumexp_a Q − Q(s, a_data))
-            actions = torch.from_numpy(batch.action).to(self.device)
-            per_sample = per_sample + self.config.cql_alpha * logged_action_cross_entropy(q_values(z), actions)
+            per_sample = per_sample + self.config.cql_alpha * logged_action_cross_entropy(q_values(z), action)
         return per_sample
 
     def _td_loss(self, current: torch.Tensor, batch: Batch, gamma: float, *, cached: bool) -> torch.Tensor:

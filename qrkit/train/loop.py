@@ -28,7 +28,7 @@ from qrkit.provenance import provenance
 from qrkit.seeding import pack_generator, train_episode_seed, unpack_generator
 from qrkit.sim import OUTCOMES, NavEnv
 from qrkit.train.config import MAX_EVALUATIONS, TrainConfig
-from qrkit.train.prefill import LoggedData, logged_data, prefill
+from qrkit.train.prefill import LoggedData, logged_data, prefill, replay_of
 from qrkit.train.run import RUN_CONFIG, Metrics, RunDir, read_settings, settings_of
 
 
@@ -139,9 +139,7 @@ def _held_out(cfg: TrainConfig, names: list[str], seed: int) -> Batch | None:
     """Up to MAX_HELD_OUT transitions of the --validation logs, the same at every evaluation and on resume."""
     if not names:
         return None
-    data = logged_data(names, cfg.sim, cfg.agent.sensors, None)
-    replay = build_replay(cfg.agent, cfg.sim, seed=seed, capacity=data.observations)
-    prefill(replay, names, cfg.sim)
+    replay = replay_of(names, cfg.agent, cfg.sim, seed)
     return replay.sample_uniform(MAX_HELD_OUT, np.random.default_rng([seed, HELD_OUT_STREAM]))
 
 
@@ -312,11 +310,14 @@ class _Steps:
             self.batch = None
         if epsilon is not None:
             row["epsilon"] = epsilon
-        self.metrics.write(row)
         state.loss_sum, state.loss_count, state.q_sum, state.q_above = 0.0, 0, 0.0, 0
+        self._emit(row)
+
+    def _emit(self, row: dict[str, Any]) -> None:
+        """A metrics row, written and shown."""
+        self.metrics.write(row)
         if self.on_progress is not None:
             self.on_progress(row)
-
 
     def _evaluate(self, step: int) -> None:
         """The online network, greedy, on `eval_episodes` held-out worlds: a metrics row of kind 'eval'. It draws on
@@ -331,10 +332,7 @@ class _Steps:
         aggregate = summarize(evaluation.evaluated)
         row = {"kind": "eval", "step": step, "updates": self.learner.state.updates, "seed": cfg.eval_seed,
                **{key: value for key, value in dataclasses.asdict(aggregate).items() if key != "rounds"}}
-        self.metrics.write(row)
-        if self.on_progress is not None:
-            self.on_progress(row)
-
+        self._emit(row)
 
     def _held_out_row(self, step: int) -> None:
         """The signals on the --validation logs (`Agent.held_out`): a metrics row of kind 'held_out'."""
@@ -342,9 +340,7 @@ class _Steps:
         signals = self.learner.agent.held_out(self.held_out, self.cfg.agent.gamma)
         row = {"kind": "held_out", "step": step, "updates": self.learner.state.updates,
                "transitions": len(self.held_out), **signals._asdict()}
-        self.metrics.write(row)
-        if self.on_progress is not None:
-            self.on_progress(row)
+        self._emit(row)
 
 
 def _restore(checkpoint: dict[str, Any], learner: Trained, cfg: TrainConfig) -> int:

@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from qrkit.agents.agent import build_replay
+from qrkit.agents.config import AgentConfig
 from qrkit.agents.replay import ReplayBuffer
 from qrkit.config import SimConfig, check_compatible
 from qrkit.errors import QrkitError
@@ -64,6 +66,14 @@ def _kept(steps: list[int], capacity: int) -> int:
             return kept + min(room, n)
         kept, room = kept + n, room - n - 1
     return kept
+
+
+def replay_of(roots: Sequence[str | Path], agent: AgentConfig, sim: SimConfig, seed: int) -> ReplayBuffer:
+    """A replay sized to hold every transition of the datasets `roots`, holding them."""
+    data = logged_data(roots, sim, agent.sensors, None)
+    replay = build_replay(agent, sim, seed=seed, capacity=data.observations)
+    prefill(replay, roots, sim)
+    return replay
 
 
 def prefill(replay: ReplayBuffer, roots: Sequence[str | Path], sim: SimConfig) -> int:

@@ -21,7 +21,7 @@ from qrkit.agents.replay import Batch
 from qrkit.errors import QrkitError
 from qrkit.numbers import is_count
 from qrkit.rollout.checkpoint_policy import TrainedNetwork, load_trained_network
-from qrkit.train.prefill import logged_data, prefill
+from qrkit.train.prefill import replay_of
 from qrkit.typed import shown
 
 MAX_STATES = 100_000
@@ -63,9 +63,7 @@ def probe_checkpoint(path: str | Path, *, dataset: str | Path | None = None, sta
     if dataset is None and "replay" not in trained.payload:
         raise QrkitError(f"{checkpoint}: holds weights only, no replay to draw states from; give --dataset")
     if dataset is not None:  # all of its transitions
-        data = logged_data([dataset], sim, trained.agent.sensors, None)
-        replay = build_replay(trained.agent, sim, seed=seed, capacity=data.observations)
-        prefill(replay, [dataset], sim)
+        replay = replay_of([dataset], trained.agent, sim, seed)
         source = str(dataset)
     else:
         # an offline run's replay holds its datasets, whatever agent.replay_size says
